@@ -1,0 +1,296 @@
+"""One configuration schema for every ``safeland`` command.
+
+A config is a YAML file validated with pydantic. Every model forbids unknown keys, every
+number must be finite, and the cross-checks (a UAV's target UGV exists, no two UAVs share a
+pad, UAV ids are unique) run before anything starts. :func:`load_config` raises
+:class:`ConfigError` naming the file and the field; the CLI turns it into exit status 2.
+
+Frames and units: positions and velocities are world ENU (x east, y north, z up) in metres
+and metres per second around the geodetic ``origin``; times are seconds of simulated time
+with ``t = 0`` at controller switch-on.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Literal, Union
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+Vec3 = tuple[float, float, float]
+PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+FiniteVec3 = tuple[Finite, Finite, Finite]
+
+
+class ConfigError(Exception):
+    """A config that cannot be used: names the file and the field."""
+
+
+class Strict(BaseModel):
+    """Base model: unknown keys are errors, NaN and inf are rejected."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class Origin(Strict):
+    """Geodetic mission origin of the world ENU frame (WGS-84 degrees, metres AMSL)."""
+
+    lat_deg: Annotated[float, Field(ge=-90.0, le=90.0)] = 47.397742
+    lon_deg: Annotated[float, Field(ge=-180.0, le=180.0)] = 8.545594
+    alt_m: Finite = 488.0
+
+
+class BarrierConfig(Strict):
+    """Parameters of the landing and collision barriers (``eq:lcbf``, ``eq:scbf``).
+
+    ``order: 1`` is the paper's law (``h' >= -rho h``); ``order: 2`` imposes every barrier at
+    relative degree two on the velocity-loop model ``v' = (u - v)/tau``:
+    ``h'' + (k1 + k2) h' + k1 k2 h >= 0``.
+    """
+
+    order: Literal[1, 2] = 2
+    alpha: PositiveFloat = 2.0
+    beta: PositiveFloat = 1.0
+    rho_l: PositiveFloat = 10.0
+    rho_s: PositiveFloat = 10.0
+    k1: PositiveFloat = 3.0
+    k2: PositiveFloat = 3.0
+    axis_epsilon_m: PositiveFloat = 1e-3
+    radius_margin_m: NonNegFloat = 0.0
+
+
+class TouchdownConfig(Strict):
+    """The touchdown zone: where the landing row is dropped and the UAV descends onto its pad.
+
+    A UAV is in the zone when it is closer than ``radius_m`` to its pad's vertical axis, lower
+    than ``height_m`` above the pad and slower than ``max_relative_speed_mps`` relative to it.
+    In the zone the nominal vertical command relative to the pad is at most
+    ``-descent_speed_mps``.
+    """
+
+    radius_m: PositiveFloat = 0.05
+    height_m: PositiveFloat = 0.15
+    max_relative_speed_mps: PositiveFloat = 0.5
+    descent_speed_mps: PositiveFloat = 0.3
+
+
+class ControlConfig(Strict):
+    """The supervisor's law: nominal tracking, safety filter, rate."""
+
+    rate_hz: PositiveFloat = 50.0
+    kp: PositiveFloat = 2.0
+    sigma_mps: PositiveFloat = 2.0
+    solver: Literal["daqp", "osqp"] = "daqp"
+    pruning: bool = True
+    barrier: BarrierConfig = BarrierConfig()
+    touchdown: TouchdownConfig = TouchdownConfig()
+
+
+class ConstantMotion(Strict):
+    """UGV moving at a constant world ENU velocity (m/s)."""
+
+    kind: Literal["constant"] = "constant"
+    velocity: FiniteVec3 = (0.0, 0.0, 0.0)
+
+
+class SinusoidMotion(Strict):
+    """Per-axis velocity ``v = c + a cos(w t + phi)`` (m/s, rad/s, rad; t simulated time)."""
+
+    kind: Literal["sinusoid"] = "sinusoid"
+    c: FiniteVec3 = (0.0, 0.0, 0.0)
+    a: FiniteVec3 = (0.0, 0.0, 0.0)
+    w: FiniteVec3 = (0.0, 0.0, 0.0)
+    phi: FiniteVec3 = (0.0, 0.0, 0.0)
+
+
+class WaypointMotion(Strict):
+    """UGV driving through ``points`` (world ENU, m) in order at ``speed_mps``; ``loop`` repeats."""
+
+    kind: Literal["waypoints"] = "waypoints"
+    points: list[FiniteVec3] = Field(min_length=1)
+    speed_mps: PositiveFloat = 0.5
+    loop: bool = False
+
+
+Motion = Annotated[Union[ConstantMotion, SinusoidMotion, WaypointMotion], Field(discriminator="kind")]
+
+
+class MavlinkEndpoint(Strict):
+    """How the supervisor reaches one vehicle, and how the simulator serves it.
+
+    ``url`` is a pymavlink connection string for the supervisor (default: PX4 SITL's
+    ``udpin:0.0.0.0:14540+i-1``); ``sim_port`` is the UDP port the simulated vehicle sends to.
+    """
+
+    system_id: Annotated[int, Field(ge=1, le=255)] | None = None
+    url: str | None = None
+    sim_port: Annotated[int, Field(ge=1, le=65535)] | None = None
+
+
+class UgvConfig(Strict):
+    """One ground vehicle with a landing pad on top.
+
+    ``start`` is the pad-centre position (world ENU, m) at ``sim.start_time_s``; its z is the
+    pad's top surface, the landing spot ``p_d``.
+    """
+
+    id: Annotated[int, Field(ge=1)]
+    start: FiniteVec3
+    pad_radius_m: PositiveFloat = 0.3
+    max_speed_mps: PositiveFloat = 1.5
+    motion: Motion = ConstantMotion()
+    mavlink: MavlinkEndpoint = MavlinkEndpoint()
+
+
+class UavConfig(Strict):
+    """One UAV: where it starts, which UGV it must land on, its safety radius and lag.
+
+    ``start_on_ugv`` puts it on that UGV's pad at ``sim.start_time_s``; otherwise ``start``
+    (world ENU, m) is used. ``tau_s`` is the velocity-loop time constant of the lag-aware law
+    (identify it with ``safeland identify``).
+    """
+
+    id: Annotated[int, Field(ge=1)]
+    target_ugv: Annotated[int, Field(ge=1)]
+    start_on_ugv: Annotated[int, Field(ge=1)] | None = None
+    start: FiniteVec3 | None = None
+    radius_m: PositiveFloat = 0.25
+    tau_s: PositiveFloat = 0.5
+    mavlink: MavlinkEndpoint = MavlinkEndpoint()
+
+    @model_validator(mode="after")
+    def _one_start(self) -> "UavConfig":
+        if (self.start is None) == (self.start_on_ugv is None):
+            raise ValueError("give exactly one of 'start' or 'start_on_ugv'")
+        return self
+
+
+class SimConfig(Strict):
+    """The bundled simulator and the offline harness."""
+
+    dynamics: Literal["kinematic", "quadrotor"] = "quadrotor"
+    velocity_loop: Literal["paper", "px4"] = "paper"
+    kv: PositiveFloat = 2.0
+    attitude_gains: tuple[PositiveFloat, PositiveFloat] = (0.5, 0.5)
+    physics_hz: Annotated[float, Field(ge=100.0, allow_inf_nan=False)] = 500.0
+    start_time_s: Annotated[float, Field(le=0.0, allow_inf_nan=False)] = 0.0
+    duration_s: PositiveFloat = 20.0
+    command_latency_s: NonNegFloat = 0.0
+
+
+class ZenohConfig(Strict):
+    """Zenoh session settings: peer mode, no multicast, explicit endpoints."""
+
+    listen: list[str] = ["tcp/127.0.0.1:7447"]
+    connect: list[str] = []
+    lease_ms: Annotated[int, Field(ge=100)] = 1000
+    publish_hz: Annotated[float, Field(ge=1.0, allow_inf_nan=False)] = 20.0
+
+
+class Config(Strict):
+    """A whole SafeLand scenario: vehicles, law, simulator."""
+
+    name: str = "scenario"
+    origin: Origin = Origin()
+    control: ControlConfig = ControlConfig()
+    sim: SimConfig = SimConfig()
+    zenoh: ZenohConfig = ZenohConfig()
+    ugvs: list[UgvConfig] = Field(min_length=1)
+    uavs: list[UavConfig] = Field(min_length=1)
+
+    @field_validator("ugvs", "uavs")
+    @classmethod
+    def _unique_ids(cls, vehicles: list) -> list:
+        ids = [v.id for v in vehicles]
+        duplicates = sorted({i for i in ids if ids.count(i) > 1})
+        if duplicates:
+            raise ValueError(f"duplicate id(s) {duplicates}")
+        return vehicles
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> "Config":
+        ugv_ids = {g.id for g in self.ugvs}
+        targets: dict[int, int] = {}
+        for k, uav in enumerate(self.uavs):
+            if uav.target_ugv not in ugv_ids:
+                raise _FieldError(f"uavs.{k}.target_ugv", f"UGV {uav.target_ugv} does not exist (UGVs: {sorted(ugv_ids)})")
+            if uav.start_on_ugv is not None and uav.start_on_ugv not in ugv_ids:
+                raise _FieldError(f"uavs.{k}.start_on_ugv", f"UGV {uav.start_on_ugv} does not exist")
+            if uav.target_ugv in targets:
+                raise _FieldError(
+                    f"uavs.{k}.target_ugv",
+                    f"UGV {uav.target_ugv} is already the pad of UAV {targets[uav.target_ugv]}: one UAV per pad",
+                )
+            targets[uav.target_ugv] = uav.id
+        return self
+
+    def uav_index(self) -> dict[int, int]:
+        """Map UAV id to its array index (config order)."""
+        return {u.id: k for k, u in enumerate(self.uavs)}
+
+    def ugv_index(self) -> dict[int, int]:
+        """Map UGV id to its array index (config order)."""
+        return {g.id: k for k, g in enumerate(self.ugvs)}
+
+
+class _FieldError(ValueError):
+    """A cross-check failure tied to a field path."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field = field
+
+
+def _format_validation_error(path: str, error: ValidationError) -> str:
+    lines = [f"{path}: invalid config"]
+    for item in error.errors():
+        location = ".".join(str(part) for part in item["loc"])
+        message = item["msg"]
+        context = item.get("ctx", {}).get("error")
+        if isinstance(context, _FieldError):
+            location, message = context.field, str(context).split(": ", 1)[1]
+        field = location or "(top level)"
+        lines.append(f"  {field}: {message}")
+    return "\n".join(lines)
+
+
+def parse_config(data: object, source: str = "<config>") -> Config:
+    """Validate an already-parsed mapping; raise :class:`ConfigError` naming ``source``."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: expected a mapping at the top level, got {type(data).__name__}")
+    try:
+        return Config.model_validate(data)
+    except ValidationError as error:
+        raise ConfigError(_format_validation_error(source, error)) from None
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a YAML config; raise :class:`ConfigError` naming the file and field."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise ConfigError(f"{path}: cannot read: {error.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{path}: not valid YAML: {error}") from None
+    return parse_config(data, str(path))
+
+
+def dump_config(config: Config) -> str:
+    """The config as YAML text that :func:`load_config` reads back to an equal config."""
+    return yaml.safe_dump(_plain(config.model_dump(mode="json")), sort_keys=False)
+
+
+def _plain(value: object) -> object:
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError("non-finite value in config")
+    return value
