@@ -1,0 +1,44 @@
+"""Nominal tracking command and the touchdown zone.
+
+Paper ``eq:position_control``: ``u' = Kp (p_target - p) + p_target'`` (world ENU, m/s).
+
+The touchdown zone is where the landing boundary no longer helps: it meets the pad only on
+its axis, so a UAV a few centimetres off-centre would hover above the boundary's floor
+forever. A UAV is in its zone when it is closer than ``radius_m`` to the pad axis, lower than
+``height_m`` above the pad and slower than ``max_relative_speed_mps`` relative to it; there its
+landing row is dropped (as the paper drops it on the axis) and its nominal vertical command
+relative to the pad is at most ``-descent_speed_mps``, so it settles onto the pad.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from gcs.config import TouchdownConfig
+
+
+def nominal_command(kp: float, position: np.ndarray, target_position: np.ndarray, target_velocity: np.ndarray) -> np.ndarray:
+    """``u' = kp (p_target - p) + p_target'`` for every UAV, (N, 3) m/s."""
+    return kp * (target_position - position) + target_velocity
+
+
+def touchdown_zone(
+    touchdown: TouchdownConfig,
+    relative_position: np.ndarray,
+    axis_distance: np.ndarray,
+    relative_velocity: np.ndarray,
+) -> np.ndarray:
+    """(N,) bool: UAVs close to the axis, low over the pad and slow relative to it."""
+    speed_sq = np.einsum("ij,ij->i", relative_velocity, relative_velocity)
+    return (
+        (axis_distance < touchdown.radius_m)
+        & (relative_position[:, 2] < touchdown.height_m)
+        & (speed_sq < touchdown.max_relative_speed_mps**2)
+    )
+
+
+def apply_touchdown_descent(nominal: np.ndarray, in_zone: np.ndarray, pad_velocity: np.ndarray, descent_speed: float) -> np.ndarray:
+    """Nominal command with the vertical part capped at ``pad_vz - descent_speed`` inside the zone."""
+    capped = np.minimum(nominal[:, 2], pad_velocity[:, 2] - descent_speed)
+    out = nominal.copy()
+    out[:, 2] = np.where(in_zone, capped, nominal[:, 2])
+    return out

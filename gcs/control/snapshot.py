@@ -1,0 +1,127 @@
+"""What the control law sees at one tick, and what it returns.
+
+Both are plain frozen containers of numpy arrays; world ENU frame, SI units, UAVs indexed
+from 0 in config order. The law is a pure function ``SafetyFilter.step(Snapshot) -> Command``:
+no clock, no I/O, so the offline harness, the live supervisor and log replay compute the
+same command from the same snapshot.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+STATUS_OK = 0
+STATUS_LANDING_RELAXED = 1
+STATUS_BRAKING = 2
+STATUS_IDLE = 3
+STATUS_NAMES = ("ok", "landing_relaxed", "braking", "idle")
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The fleet at controller time ``t`` (s since switch-on).
+
+    Attributes
+    ----------
+    position, velocity : (N, 3) UAV positions (m) and velocities (m/s), world ENU.
+    pad_position, pad_velocity, pad_acceleration : (N, 3) the landing spot of each UAV's own
+        target UGV (pad centre, top surface) and its first two derivatives, extrapolated to ``t``.
+    radius : (N,) safety radius of each UAV (m), already grown for stale data.
+    controlled : (N,) bool. ``False``: the UAV is only an obstacle (landed, or its telemetry is
+        stale); it gets no command and is assumed to keep its velocity (order 1) or to have
+        zero acceleration (order 2).
+    landing : (N,) bool. ``False`` drops the UAV's landing row (for example while it holds
+        above a pad whose state is stale).
+    target_position, target_velocity : (N, 3) what the nominal command tracks; the pad itself
+        unless the supervisor holds the UAV elsewhere.
+    """
+
+    t: float
+    position: np.ndarray
+    velocity: np.ndarray
+    pad_position: np.ndarray
+    pad_velocity: np.ndarray
+    pad_acceleration: np.ndarray
+    radius: np.ndarray
+    controlled: np.ndarray
+    landing: np.ndarray
+    target_position: np.ndarray
+    target_velocity: np.ndarray
+
+    @classmethod
+    def landing_fleet(
+        cls,
+        t: float,
+        position: np.ndarray,
+        velocity: np.ndarray,
+        pad_position: np.ndarray,
+        pad_velocity: np.ndarray,
+        radius: np.ndarray,
+        pad_acceleration: np.ndarray | None = None,
+        controlled: np.ndarray | None = None,
+    ) -> "Snapshot":
+        """A snapshot where every UAV tracks its own pad (the usual case)."""
+        n = position.shape[0]
+        return cls(
+            t=float(t),
+            position=np.asarray(position, dtype=float),
+            velocity=np.asarray(velocity, dtype=float),
+            pad_position=np.asarray(pad_position, dtype=float),
+            pad_velocity=np.asarray(pad_velocity, dtype=float),
+            pad_acceleration=np.zeros((n, 3)) if pad_acceleration is None else np.asarray(pad_acceleration, dtype=float),
+            radius=np.asarray(radius, dtype=float),
+            controlled=np.ones(n, dtype=bool) if controlled is None else np.asarray(controlled, dtype=bool),
+            landing=np.ones(n, dtype=bool),
+            target_position=np.asarray(pad_position, dtype=float),
+            target_velocity=np.asarray(pad_velocity, dtype=float),
+        )
+
+    @property
+    def n_uavs(self) -> int:
+        return int(self.position.shape[0])
+
+    def is_finite(self) -> bool:
+        """True when every number in the snapshot is finite."""
+        arrays = (self.position, self.velocity, self.pad_position, self.pad_velocity, self.pad_acceleration,
+                  self.radius, self.target_position, self.target_velocity)
+        return bool(np.isfinite(self.t)) and all(bool(np.isfinite(a).all()) for a in arrays)
+
+
+@dataclass(frozen=True)
+class Command:
+    """The filter's answer for one snapshot.
+
+    Attributes
+    ----------
+    velocity : (N, 3) safe velocity setpoint, world ENU, m/s, inside ``|u_k| <= sigma``
+        (zero for UAVs that are not controlled).
+    nominal : (N, 3) the nominal tracking command ``u'`` before filtering, m/s.
+    status : (N,) int codes into :data:`STATUS_NAMES`, per UAV (a UAV's status is the one of
+        the sub-problem it was solved in).
+    h_landing : (N,) landing barrier values, m.
+    in_touchdown_zone : (N,) bool, the landing row was dropped for the final descent.
+    pairs : (P, 2) UAV index pairs whose collision rows were kept (could bind).
+    h_pairs : (P,) their barrier values, m^2.
+    active_rows : number of rows that hold with equality (within 1e-7) at the solution.
+    max_violation : largest row or box violation of the returned command (0 when all hold).
+    solve_time_s : time spent inside the QP backend this tick.
+    """
+
+    velocity: np.ndarray
+    nominal: np.ndarray
+    status: np.ndarray
+    h_landing: np.ndarray
+    in_touchdown_zone: np.ndarray
+    pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=int))
+    h_pairs: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    active_rows: int = 0
+    max_violation: float = 0.0
+    solve_time_s: float = 0.0
+
+    def status_names(self) -> list[str]:
+        return [STATUS_NAMES[s] for s in self.status]
+
+    @property
+    def all_ok(self) -> bool:
+        return bool(np.all((self.status == STATUS_OK) | (self.status == STATUS_IDLE)))
