@@ -42,7 +42,6 @@ from gcs.control.solvers import QpBackend, make_backend, project_halfspace_box
 
 ROW_TOLERANCE = 1e-6
 BOX_TOLERANCE = 1e-9
-SOLVE_MARGIN = 2e-7
 SLACK_WEIGHT = 1e6
 ALL_PAIRS_UP_TO = 40
 _NO_BOUND = -1e30
@@ -186,7 +185,7 @@ class SafetyFilter:
         target = nominal[members].ravel()
         bound = np.full(3 * k, sigma * (1.0 - 1e-12))
         weights = np.ones(3 * k)
-        x, solved = self.backend.solve(target, weights, A, lb + SOLVE_MARGIN, -bound, bound)
+        x, solved = self.backend.solve(target, weights, A, lb + self.backend.margin, -bound, bound)
         if solved and _holds(x, A, lb, sigma):
             velocity[members] = x.reshape(k, 3)
             status[members] = STATUS_OK
@@ -199,7 +198,7 @@ class SafetyFilter:
             hi = np.concatenate((bound, np.full(n_landing, 1e6)))
             w = np.concatenate((weights, np.full(n_landing, SLACK_WEIGHT)))
             x, solved = self.backend.solve(np.concatenate((target, np.zeros(n_landing))), w, A_soft,
-                                           lb + SOLVE_MARGIN, lo, hi)
+                                           lb + self.backend.margin, lo, hi)
             if solved and _holds(x[: 3 * k], A[n_landing:, :], lb[n_landing:], sigma) and np.isfinite(x).all():
                 velocity[members] = x[: 3 * k].reshape(k, 3)
                 status[members] = STATUS_LANDING_RELAXED

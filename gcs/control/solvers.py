@@ -35,6 +35,7 @@ class QpBackend(Protocol):
 
     name: str
     solve_time_s: float
+    margin: float  # rows are tightened by this much before the solve (absolute units of the row)
 
     def solve(self, target: np.ndarray, weights: np.ndarray, A: np.ndarray, lb: np.ndarray,
               lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -46,6 +47,7 @@ class DaqpBackend:
     """DAQP dual active-set solver (exact to its primal tolerance)."""
 
     name = "daqp"
+    margin = 1e-9
 
     def __init__(self, primal_tol: float = 1e-10, iter_limit: int = 1000):
         import daqp
@@ -70,6 +72,7 @@ class OsqpBackend:
     """OSQP with a fixed sparsity pattern per problem shape, updated in place each call."""
 
     name = "osqp"
+    margin = 5e-7
 
     def __init__(self, eps: float = 1e-9, max_iter: int = 20000, cache_size: int = 64):
         import osqp
@@ -111,7 +114,7 @@ class OsqpBackend:
         upper = np.concatenate((np.full(m, np.inf), hi))
         start = time.perf_counter()
         solver = self._solver(weights, A, -weights * target, lower, upper)
-        result = solver.solve()
+        result = solver.solve(raise_error=False)
         self.solve_time_s += time.perf_counter() - start
         solved = result.info.status_val == 1 and result.x is not None and bool(np.isfinite(result.x).all())
         return (np.asarray(result.x) if solved else np.zeros(A.shape[1])), solved
@@ -145,11 +148,12 @@ def project_halfspace_box(target: np.ndarray, a: np.ndarray, b: np.ndarray, sigm
     """
     base = np.clip(target, -sigma, sigma)
     g0 = np.einsum("ij,ij->i", a, base)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        enter = (-sigma * np.sign(a) - target) / a
-        leave = (sigma * np.sign(a) - target) / a
+    moving = np.abs(a) > 1e-12
+    safe_a = np.where(moving, a, 1.0)
+    enter = (-sigma * np.sign(a) - target) / safe_a
+    leave = (sigma * np.sign(a) - target) / safe_a
     breaks = np.concatenate((enter, leave), axis=1)
-    breaks = np.where(np.isfinite(breaks) & (breaks > 0.0), breaks, 0.0)
+    breaks = np.where(np.tile(moving, 2) & (breaks > 0.0), breaks, 0.0)
     breaks.sort(axis=1)
     points = np.clip(target[:, None, :] + breaks[:, :, None] * a[:, None, :], -sigma, sigma)
     g = np.einsum("kbj,kj->kb", points, a)

@@ -1,0 +1,219 @@
+"""The safety filter against independent checks: KKT certificates, a dense SLSQP solve, pruning."""
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.optimize import minimize, nnls
+
+from gcs.config import ControlConfig
+from gcs.control.filter import SafetyFilter, connected_labels
+from gcs.control.rows import LawGains, landing_rows, pair_rows
+from gcs.control.snapshot import STATUS_BRAKING, STATUS_LANDING_RELAXED, STATUS_OK, Snapshot
+from gcs.control.solvers import project_halfspace_box
+
+SIGMA = 2.0
+
+
+def _control(order=1, solver="daqp", pruning=True, **barrier):
+    control = ControlConfig()
+    return control.model_copy(update={
+        "solver": solver, "pruning": pruning,
+        "barrier": control.barrier.model_copy(update={"order": order, **barrier}),
+    })
+
+
+def _random_snapshot(rng, n, spread=2.0, controlled=None):
+    position = rng.uniform(-spread, spread, (n, 3))
+    position[:, 2] = rng.uniform(0.1, 2.0, n)
+    for k in range(1, n):  # keep the fleet separated (h_s > 0), as the filter's invariant has it
+        for _ in range(100):
+            if np.min(np.linalg.norm(position[:k] - position[k], axis=1)) > 0.55:
+                break
+            position[k] = rng.uniform(-spread, spread, 3) + [0.0, 0.0, 1.0]
+    pad = rng.uniform(-spread, spread, (n, 3))
+    pad[:, 2] = 0.1
+    return Snapshot.landing_fleet(
+        t=0.0, position=position, velocity=rng.uniform(-1.5, 1.5, (n, 3)), pad_position=pad,
+        pad_velocity=rng.uniform(-0.3, 0.3, (n, 3)), radius=np.full(n, 0.25),
+        pad_acceleration=rng.uniform(-0.2, 0.2, (n, 3)), controlled=controlled)
+
+
+def _all_rows(control, snap, tau):
+    """Every row of the full QP (independent of the filter's pruning), as dense A u >= lb."""
+    b = control.barrier
+    gains = LawGains(order=b.order, alpha=b.alpha, beta=b.beta, rho_l=b.rho_l, rho_s=b.rho_s, k1=b.k1, k2=b.k2,
+                     sigma=control.sigma_mps, tau=tau)
+    n = snap.n_uavs
+    landing = landing_rows(gains, snap.position, snap.velocity, snap.pad_position, snap.pad_velocity,
+                           snap.pad_acceleration)
+    i, j = np.triu_indices(n, 1)
+    pairs = pair_rows(gains, snap.position, snap.velocity, snap.radius, snap.controlled, i, j)
+    rows, lbs = [], []
+    for k in range(n):
+        if landing.axis_distance[k] >= b.axis_epsilon_m:
+            row = np.zeros(3 * n)
+            row[3 * k:3 * k + 3] = landing.a[k]
+            rows.append(row)
+            lbs.append(landing.lb[k])
+    for k in range(i.size):
+        row = np.zeros(3 * n)
+        row[3 * i[k]:3 * i[k] + 3] = pairs.ci[k]
+        row[3 * j[k]:3 * j[k] + 3] += pairs.cj[k]
+        rows.append(row)
+        lbs.append(pairs.lb[k])
+    return np.array(rows), np.array(lbs)
+
+
+def _kkt_residual(u, target, A, lb, sigma):
+    """Residual of the KKT stationarity with nonnegative multipliers on the active rows and bounds."""
+    active = np.flatnonzero(A @ u - lb < 1e-6)
+    hi = np.flatnonzero(u > sigma - 1e-9)
+    lo = np.flatnonzero(u < -sigma + 1e-9)
+    columns = [A[active].T, -np.eye(u.size)[:, hi], np.eye(u.size)[:, lo]]
+    M = np.hstack([c for c in columns if c.size] or [np.zeros((u.size, 1))])
+    _, residual = nnls(M, u - target)
+    return residual
+
+
+def _dense_reference(target, A, lb, sigma):
+    constraints = [{"type": "ineq", "fun": lambda x: A @ x - lb, "jac": lambda x: A}]
+    result = minimize(lambda x: 0.5 * np.sum((x - target) ** 2), np.clip(target, -sigma, sigma),
+                      jac=lambda x: x - target, bounds=[(-sigma, sigma)] * target.size, constraints=constraints,
+                      method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
+    return result
+
+
+def _no_touchdown(snap):
+    """Keep UAVs out of the touchdown zone so the reference rows match the filter's."""
+    return snap.position[:, 2] - snap.pad_position[:, 2] >= 0.2
+
+
+@pytest.mark.parametrize("order", [1, 2])
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 5))
+def test_filter_solution_is_the_qp_optimum(order, solver, seed, n):
+    rng = np.random.default_rng(seed)
+    snap = _random_snapshot(rng, n, spread=1.2)
+    if not _no_touchdown(snap).all():
+        return
+    control = _control(order=order, solver=solver)
+    tau = np.full(n, 0.5)
+    command = SafetyFilter(control, tau).step(snap)
+    A, lb = _all_rows(control, snap, tau)
+    u = command.velocity.ravel()
+    assert np.isfinite(u).all() and np.abs(u).max() <= SIGMA + 1e-9
+    if not (command.status == STATUS_OK).all():
+        reference = _dense_reference(command.nominal.ravel(), A, lb, SIGMA)
+        assert not (reference.success and np.min(A @ reference.x - lb) > 1e-6), "filter gave up on a feasible QP"
+        return
+    assert np.min(A @ u - lb) >= -1e-6, "a row is violated"
+    assert _kkt_residual(u, command.nominal.ravel(), A, lb, SIGMA) < 1e-6, "not a KKT point"
+    reference = _dense_reference(command.nominal.ravel(), A, lb, SIGMA)
+    if reference.success:
+        np.testing.assert_allclose(u, reference.x, atol=1e-4)
+
+
+@pytest.mark.parametrize("order", [1, 2])
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 60))
+def test_pruned_filter_equals_all_pairs_filter(order, seed, n):
+    rng = np.random.default_rng(seed)
+    spread = float(rng.uniform(1.0, 12.0))
+    controlled = rng.random(n) > 0.15
+    snap = _random_snapshot(rng, n, spread=spread, controlled=controlled)
+    tau = np.full(n, 0.5)
+    pruned = SafetyFilter(_control(order=order, pruning=True), tau).step(snap)
+    full = SafetyFilter(_control(order=order, pruning=False), tau).step(snap)
+    if (full.status[controlled] == STATUS_OK).all():
+        np.testing.assert_array_equal(pruned.status, full.status)
+        np.testing.assert_allclose(pruned.velocity, full.velocity, atol=1e-6)
+    else:  # the all-pairs QP fails as a whole; the split one only in the failing component
+        assert (pruned.status[controlled] != STATUS_OK).any()
+
+
+def test_pruned_rows_hold_for_every_command_in_the_box():
+    """The pruning bound: a pair row left out holds at all corners of the box (and so everywhere)."""
+    rng = np.random.default_rng(3)
+    snap = _random_snapshot(rng, 30, spread=8.0)
+    for order in (1, 2):
+        control = _control(order=order)
+        tau = np.full(30, 0.5)
+        kept = {tuple(p) for p in SafetyFilter(control, tau).step(snap).pairs.tolist()}
+        A, lb = _all_rows(control, snap, tau)
+        corners = SIGMA * np.sign(rng.standard_normal((400, A.shape[1])))
+        landing_count = A.shape[0] - 30 * 29 // 2
+        i, j = np.triu_indices(30, 1)
+        for k in range(i.size):
+            if (i[k], j[k]) in kept:
+                continue
+            row = A[landing_count + k]
+            worst = -SIGMA * np.abs(row).sum()
+            assert lb[landing_count + k] <= worst + 1e-12
+            assert np.min(corners @ row) >= lb[landing_count + k] - 1e-9
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-5, 5), min_size=3, max_size=3), st.lists(st.floats(-3, 3), min_size=3, max_size=3),
+       st.floats(-15, 15))
+def test_closed_form_projection_matches_dense_solve(target, a, b):
+    target, a = np.array(target), np.array(a)
+    if np.abs(a).sum() < 1e-3:
+        return
+    u, feasible = project_halfspace_box(target[None], a[None], np.array([b]), SIGMA)
+    reachable = SIGMA * np.abs(a).sum() >= b
+    assert feasible[0] == reachable
+    if reachable:
+        assert a @ u[0] >= b - 1e-9 and np.abs(u[0]).max() <= SIGMA
+        assert _kkt_residual(u[0], target, a[None], np.array([b]), SIGMA) < 1e-7
+        ref = _dense_reference(target, a[None], np.array([b]), SIGMA)
+        if ref.success:
+            assert 0.5 * np.sum((u[0] - target) ** 2) <= 0.5 * np.sum((ref.x - target) ** 2) + 1e-7
+
+
+def test_landing_row_dropped_on_the_pad_axis():
+    pad = np.array([[0.0, 0.0, 0.1]])
+    snap = Snapshot.landing_fleet(0.0, np.array([[0.0, 0.0, 1.0]]), np.zeros((1, 3)), pad, np.zeros((1, 3)),
+                                  np.array([0.25]))
+    command = SafetyFilter(_control(order=1), np.array([0.5])).step(snap)
+    np.testing.assert_allclose(command.velocity, command.nominal)  # on the axis: the nominal command
+    assert command.active_rows == 0
+
+
+def test_collision_rows_stay_hard_when_landing_rows_are_infeasible():
+    """A UAV far below its boundary and two UAVs almost touching: landing relaxed, pair rows kept."""
+    position = np.array([[0.5, 0.0, -0.4], [0.5, 0.3, -0.4]])
+    pad = np.array([[0.0, 0.0, 0.1], [5.0, 5.0, 0.1]])
+    velocity = np.array([[0.0, 0.0, -2.0], [0.0, 0.0, -2.0]])
+    snap = Snapshot.landing_fleet(0.0, position, velocity, pad, np.zeros((2, 3)), np.full(2, 0.25))
+    control = _control(order=2)
+    command = SafetyFilter(control, np.full(2, 0.5)).step(snap)
+    assert np.isfinite(command.velocity).all() and np.abs(command.velocity).max() <= SIGMA
+    assert set(command.status.tolist()) <= {STATUS_LANDING_RELAXED, STATUS_BRAKING}
+
+
+def test_nan_snapshot_brakes_and_returns_finite_commands():
+    snap = Snapshot.landing_fleet(0.0, np.array([[np.nan, 0, 1], [1, 1, 1]]), np.zeros((2, 3)),
+                                  np.zeros((2, 3)), np.zeros((2, 3)), np.full(2, 0.25))
+    command = SafetyFilter(_control(), np.full(2, 0.5)).step(snap)
+    assert np.isfinite(command.velocity).all()
+    assert (command.status == STATUS_BRAKING).all()
+
+
+def test_obstacle_is_avoided_but_not_commanded():
+    """An uncontrolled UAV keeps no command; the controlled one heading at it is slowed by the pair row."""
+    position = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 1.0]])
+    pad = np.array([[3.0, 0.0, 1.0], [0.6, 0.0, 0.1]])
+    snap = Snapshot.landing_fleet(0.0, position, np.zeros((2, 3)), pad, np.zeros((2, 3)), np.full(2, 0.25),
+                                  controlled=np.array([True, False]))
+    command = SafetyFilter(_control(order=1), np.full(2, 0.5)).step(snap)
+    assert np.all(command.velocity[1] == 0.0)
+    r = position[0] - position[1]
+    h = r @ r - 0.25
+    assert 2 * r @ command.velocity[0] >= -10.0 * h - 1e-6
+    assert command.velocity[0, 0] < command.nominal[0, 0] - 0.1
+
+
+def test_connected_labels_finds_components():
+    labels = connected_labels(7, np.array([0, 1, 4, 6]), np.array([1, 2, 5, 5]))
+    assert labels.tolist() == [0, 0, 0, 3, 4, 4, 4]
