@@ -71,7 +71,7 @@ class TouchdownConfig(Strict):
     ``-descent_speed_mps``.
     """
 
-    radius_m: PositiveFloat = 0.05
+    radius_m: PositiveFloat = 0.02
     height_m: PositiveFloat = 0.15
     max_relative_speed_mps: PositiveFloat = 0.5
     descent_speed_mps: PositiveFloat = 0.3
@@ -267,18 +267,65 @@ def parse_config(data: object, source: str = "<config>") -> Config:
         raise ConfigError(_format_validation_error(source, error)) from None
 
 
-def load_config(path: str | Path) -> Config:
-    """Read and validate a YAML config; raise :class:`ConfigError` naming the file and field."""
+def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
+    """Read and validate a YAML config; raise :class:`ConfigError` naming the file and field.
+
+    ``overrides`` are ``path=value`` assignments (dotted path into the mapping, list items by
+    index, value parsed as YAML, e.g. ``control.barrier.order=1`` or ``uavs.0.tau_s=0.25``),
+    applied to the raw mapping before validation so that a bad value is reported like a bad file.
+    """
     path = Path(path)
     try:
-        text = path.read_text()
+        data = yaml.safe_load(path.read_text())
     except OSError as error:
         raise ConfigError(f"{path}: cannot read: {error.strerror}") from None
-    try:
-        data = yaml.safe_load(text)
     except yaml.YAMLError as error:
         raise ConfigError(f"{path}: not valid YAML: {error}") from None
+    if isinstance(data, dict):
+        for assignment in overrides or []:
+            apply_override(data, assignment, str(path))
     return parse_config(data, str(path))
+
+
+def apply_override(data: dict, assignment: str, source: str) -> None:
+    """Set one ``path=value`` in the raw config mapping ``data`` (in place)."""
+    if "=" not in assignment:
+        raise ConfigError(f"{source}: override {assignment!r} is not of the form path=value")
+    path, text = assignment.split("=", 1)
+    keys = path.strip().split(".")
+    node: object = data
+    for depth, key in enumerate(keys[:-1]):
+        node = _child(node, key, keys[: depth + 1], source, create=True)
+    last = keys[-1]
+    value = yaml.safe_load(text)
+    if isinstance(node, list):
+        node[_index(node, last, keys, source)] = value
+    elif isinstance(node, dict):
+        node[last] = value
+    else:
+        raise ConfigError(f"{source}: {path}: cannot set a field inside a {type(node).__name__}")
+
+
+def _child(node: object, key: str, trail: list[str], source: str, create: bool) -> object:
+    if isinstance(node, list):
+        return node[_index(node, key, trail, source)]
+    if isinstance(node, dict):
+        if key not in node or node[key] is None:
+            if not create:
+                raise ConfigError(f"{source}: {'.'.join(trail)}: no such field")
+            node[key] = {}
+        return node[key]
+    raise ConfigError(f"{source}: {'.'.join(trail)}: not a mapping or list")
+
+
+def _index(node: list, key: str, trail: list[str], source: str) -> int:
+    try:
+        index = int(key)
+    except ValueError:
+        raise ConfigError(f"{source}: {'.'.join(trail)}: expected a list index") from None
+    if not -len(node) <= index < len(node):
+        raise ConfigError(f"{source}: {'.'.join(trail)}: index {index} out of range ({len(node)} items)")
+    return index
 
 
 def dump_config(config: Config) -> str:

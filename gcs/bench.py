@@ -1,0 +1,184 @@
+"""``safeland bench``: benchmarks (never timed unit tests).
+
+- ``bench filter``: median and p99 tick time (build + solve + check) of the safety filter per
+  fleet size, for both barrier orders and both backends; the pruned filter beside the
+  all-pairs filter and (with the optional ``bench`` extra) a cvxpy formulation written the way a
+  researcher would start; the QP backend's own time as the floor.
+- ``bench sim``: real-time factor of the MAVLink simulator (see ``sim_bridge.server``).
+- ``bench supervisor``: tick latency and CPU use of the live supervisor.
+
+States for ``bench filter`` are consecutive control ticks of a random fleet
+(:func:`gcs.scenarios.random_scenario`, UGVs 3 m apart, crossing paths) flown by the
+kinematic closed loop, so the active set changes as in flight.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gcs.config import ControlConfig
+from gcs.control.filter import SafetyFilter
+from gcs.control.snapshot import Snapshot
+from gcs.scenarios import random_scenario
+
+
+def fleet_states(n: int, ticks: int, seed: int = 0, skip_s: float = 0.6) -> list[Snapshot]:
+    """``ticks`` consecutive snapshots of a random ``n``-UAV fleet in flight.
+
+    The fleet is flown by the kinematic closed loop (:mod:`gcs.harness`) from switch-on; the
+    snapshots start ``skip_s`` later, when the UAVs have risen and their paths cross.
+    """
+    from gcs.harness import ClosedLoop
+
+    loop = ClosedLoop(random_scenario(max(n, 2), seed), dynamics="kinematic")
+    loop.world.arm(np.arange(n))
+    states = []
+    for k in range(int(skip_s * loop.config.control.rate_hz) + ticks):
+        snap = loop.snapshot()
+        loop.tick(None)
+        if len(states) < ticks and loop.world.t > skip_s:
+            states.append(snap)
+    return states
+
+
+def _time_filter(filter_: SafetyFilter, states: list[Snapshot], warmup: int = 20) -> dict:
+    for snap in states[:warmup]:
+        filter_.step(snap)
+    ticks, solves, not_ok = [], [], 0
+    for snap in states:
+        start = time.perf_counter()
+        command = filter_.step(snap)
+        ticks.append(time.perf_counter() - start)
+        solves.append(command.solve_time_s)
+        not_ok += int(not command.all_ok)
+    t = np.array(ticks) * 1e6
+    return {"median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)),
+            "solver_median_us": float(np.median(np.array(solves) * 1e6)), "ticks": len(ticks), "not_ok": not_ok}
+
+
+def _time_cvxpy(states: list[Snapshot], control: ControlConfig) -> dict | None:
+    """The paper's QP as a researcher would first write it: cvxpy + OSQP, rebuilt each tick."""
+    try:
+        import cvxpy as cp
+    except ImportError:
+        return None
+    from gcs.control.rows import LawGains, landing_rows, pair_rows
+
+    b = control.barrier
+    ticks = []
+    for snap in states:
+        start = time.perf_counter()
+        n = snap.n_uavs
+        gains = LawGains(order=1, alpha=b.alpha, beta=b.beta, rho_l=b.rho_l, rho_s=b.rho_s, k1=b.k1, k2=b.k2,
+                         sigma=control.sigma_mps, tau=np.full(n, 0.5))
+        nominal = control.kp * (snap.target_position - snap.position) + snap.target_velocity
+        landing = landing_rows(gains, snap.position, snap.velocity, snap.pad_position, snap.pad_velocity,
+                               snap.pad_acceleration)
+        i, j = np.triu_indices(n, 1)
+        pairs = pair_rows(gains, snap.position, snap.velocity, snap.radius, snap.controlled, i, j)
+        u = cp.Variable((n, 3))
+        constraints = [cp.abs(u) <= control.sigma_mps]
+        constraints += [landing.a[k] @ u[k] >= landing.lb[k] for k in range(n)]
+        constraints += [pairs.ci[k] @ u[i[k]] + pairs.cj[k] @ u[j[k]] >= pairs.lb[k] for k in range(i.size)]
+        cp.Problem(cp.Minimize(cp.sum_squares(u - nominal)), constraints).solve(solver=cp.OSQP)
+        ticks.append(time.perf_counter() - start)
+    t = np.array(ticks) * 1e6
+    return {"median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)), "ticks": len(ticks)}
+
+
+def bench_filter(sizes: list[int], orders: list[int], solvers: list[str], ticks: int = 200,
+                 all_pairs_up_to: int = 300, cvxpy_up_to: int = 30) -> dict:
+    """Filter tick times per fleet size; see the module docstring."""
+    results: dict = {"sizes": {}}
+    for n in sizes:
+        reps = ticks if n <= 100 else max(20, ticks // 10)
+        states = fleet_states(n, reps)
+        entry: dict = {}
+        for order in orders:
+            for solver in solvers:
+                control = ControlConfig().model_copy(update={
+                    "solver": solver, "barrier": ControlConfig().barrier.model_copy(update={"order": order})})
+                key = f"order{order}_{solver}"
+                entry[key] = {"pruned": _time_filter(SafetyFilter(control, np.full(n, 0.5), pruning=True), states)}
+                if n <= all_pairs_up_to:
+                    full = _time_filter(SafetyFilter(control, np.full(n, 0.5), pruning=False), states[: max(20, reps // 4)])
+                    entry[key]["all_pairs"] = full
+                    entry[key]["all_pairs_over_pruned"] = full["median_us"] / entry[key]["pruned"]["median_us"]
+        if n <= cvxpy_up_to:
+            control = ControlConfig().model_copy(update={"barrier": ControlConfig().barrier.model_copy(update={"order": 1})})
+            reference = _time_cvxpy(states[:20], control)
+            if reference is not None:
+                entry["cvxpy_osqp_order1"] = reference
+                for order in orders:
+                    key = f"order{order}_daqp"
+                    if order == 1 and key in entry:
+                        entry["cvxpy_over_pruned"] = reference["median_us"] / entry[key]["pruned"]["median_us"]
+        results["sizes"][str(n)] = entry
+    return results
+
+
+def _print_filter(results: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="safeland bench filter: tick = build + solve + check (microseconds)")
+    for column in ("N", "law / backend", "pruned median", "pruned p99", "solver median", "all-pairs median",
+                   "all-pairs / pruned", "not ok"):
+        table.add_column(column, justify="right")
+    for n, entry in results["sizes"].items():
+        for key, value in entry.items():
+            if not isinstance(value, dict) or "pruned" not in value:
+                continue
+            pruned, full = value["pruned"], value.get("all_pairs")
+            table.add_row(n, key, f"{pruned['median_us']:.1f}", f"{pruned['p99_us']:.1f}",
+                          f"{pruned['solver_median_us']:.1f}", "-" if full is None else f"{full['median_us']:.1f}",
+                          "-" if full is None else f"{value['all_pairs_over_pruned']:.1f}x", str(pruned["not_ok"]))
+        if "cvxpy_osqp_order1" in entry:
+            ref = entry["cvxpy_osqp_order1"]
+            table.add_row(n, "cvxpy+OSQP (order 1)", f"{ref['median_us']:.0f}", f"{ref['p99_us']:.0f}", "-", "-",
+                          f"{entry.get('cvxpy_over_pruned', float('nan')):.0f}x slower than pruned daqp", "-")
+    Console().print(table)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="target", required=True, metavar="TARGET")
+    f = sub.add_parser("filter", help="safety-filter tick time per fleet size")
+    f.add_argument("--uavs", default="3,10", help="comma-separated fleet sizes (default 3,10)")
+    f.add_argument("--orders", default="1,2", help="barrier orders to time (default 1,2)")
+    f.add_argument("--solvers", default="daqp,osqp", help="backends to time (default daqp,osqp)")
+    f.add_argument("--ticks", type=int, default=200, help="ticks timed per configuration")
+    f.add_argument("--json", type=Path, metavar="FILE", help="also write the results as JSON")
+    s = sub.add_parser("sim", help="real-time factor of the MAVLink simulator")
+    s.add_argument("--uavs", default="3,10,50")
+    s.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per size")
+    s.add_argument("--json", type=Path, metavar="FILE")
+    v = sub.add_parser("supervisor", help="supervisor tick latency and CPU use at 50 Hz")
+    v.add_argument("--uavs", default="3,10")
+    v.add_argument("--seconds", type=float, default=10.0)
+    v.add_argument("--json", type=Path, metavar="FILE")
+
+
+def _ints(text: str) -> list[int]:
+    return [int(x) for x in text.split(",") if x.strip()]
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.target == "filter":
+        results = bench_filter(_ints(args.uavs), _ints(args.orders), [s.strip() for s in args.solvers.split(",")],
+                               ticks=args.ticks)
+        _print_filter(results)
+    elif args.target == "sim":
+        from sim_bridge.server import bench_sim
+
+        results = bench_sim(_ints(args.uavs), seconds=args.seconds)
+    else:
+        from gcs.supervisor.bench import bench_supervisor
+
+        results = bench_supervisor(_ints(args.uavs), seconds=args.seconds)
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=2))
+    return 0

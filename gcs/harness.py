@@ -1,0 +1,267 @@
+"""``safeland simulate``: the closed loop in one process, no network.
+
+The control law (:mod:`gcs.control`) and the simulated fleet (:class:`sim_bridge.world.World`)
+are coupled directly: at every control tick (``control.rate_hz``) the harness builds a
+snapshot from the simulated state, runs the filter, and hands the setpoints to the simulated
+flight stacks (optionally ``sim.command_latency_s`` later). The UGVs move from
+``sim.start_time_s``; the controller, and ``ticks.csv``, start at ``t = 0``.
+
+Touchdown: a UAV that rests on its own target pad (physical contact, inside the pad) is
+disarmed and from then on is an obstacle that the others avoid. Separation is monitored
+five times per control tick.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from gcs.config import Config, load_config
+from gcs.control.filter import SafetyFilter
+from gcs.control.snapshot import STATUS_NAMES, STATUS_OK, STATUS_IDLE, Command, Snapshot
+from gcs.logs.ticks import TicksWriter, read_ticks
+from gcs.report.plots import plot_run
+from gcs.report.summary import summarize, write_summary
+from sim_bridge.world import World
+
+MONITOR_SUBSTEPS = 5
+
+
+@dataclass
+class RunResult:
+    """What one closed-loop run produced."""
+
+    summary: dict
+    out_dir: Path | None
+    plots: list[Path] = field(default_factory=list)
+
+
+@dataclass
+class _Touchdowns:
+    time_s: dict[int, float] = field(default_factory=dict)
+    error_m: dict[int, float] = field(default_factory=dict)
+
+    def as_summary_input(self, uav_ids: list[int]) -> dict[int, tuple[float, float] | None]:
+        return {u: ((self.time_s[u], self.error_m[u]) if u in self.time_s else None) for u in uav_ids}
+
+
+class ClosedLoop:
+    """The offline harness: one :class:`SafetyFilter` flying one :class:`World`."""
+
+    def __init__(self, config: Config, dynamics: str | None = None):
+        self.config = config
+        self.world = World(config, dynamics=dynamics)
+        self.filter = SafetyFilter.from_config(config)
+        ugv_index = config.ugv_index()
+        self.target = np.array([ugv_index[u.target_ugv] for u in config.uavs])
+        self.uav_ids = [u.id for u in config.uavs]
+        self.radius = np.array([u.radius_m for u in config.uavs])
+        self.pad_radius = np.array([g.pad_radius_m for g in config.ugvs])[self.target]
+        self.landed = np.zeros(len(config.uavs), dtype=bool)
+        self.touchdowns = _Touchdowns()
+        self.min_separation = np.inf
+        self.step_times: list[float] = []
+        self.solve_times: list[float] = []
+        self.max_violation = 0.0
+        self.not_ok_ticks = 0
+        self.fallback_ticks: dict[str, int] = {}
+        self._pending: deque[tuple[float, np.ndarray]] = deque()
+
+    def snapshot(self) -> Snapshot:
+        """The exact simulated state as the law sees it (no noise, no delay)."""
+        w = self.world
+        return Snapshot(
+            t=w.t, position=w.uav_position.copy(), velocity=w.uav_velocity.copy(),
+            pad_position=w.ugv_position[self.target], pad_velocity=w.ugv_velocity[self.target],
+            pad_acceleration=w.ugv_acceleration[self.target], radius=self.radius, controlled=~self.landed,
+            landing=np.ones_like(self.landed), target_position=w.ugv_position[self.target],
+            target_velocity=w.ugv_velocity[self.target],
+        )
+
+    def ride_until_switch_on(self) -> None:
+        """Let the UGVs carry the (disarmed) UAVs from ``sim.start_time_s`` to ``t = 0``."""
+        if self.world.t < 0.0:
+            self.world.step(-self.world.t)
+
+    def tick(self, writer: TicksWriter | None) -> Command:
+        """One control tick: snapshot, filter, setpoints, physics until the next tick."""
+        snap = self.snapshot()
+        start = time.perf_counter()
+        command = self.filter.step(snap)
+        self.step_times.append(time.perf_counter() - start)
+        self.solve_times.append(command.solve_time_s)
+        self._account(command)
+        if writer is not None:
+            writer.write_tick(snap.t, self.uav_ids, snap.position, snap.velocity, snap.pad_position,
+                              snap.pad_velocity, command.nominal, command.velocity, command.h_landing,
+                              command.status_names())
+        self._send(snap.t, command.velocity)
+        dt = 1.0 / self.config.control.rate_hz
+        for _ in range(MONITOR_SUBSTEPS):
+            self.world.step(dt / MONITOR_SUBSTEPS)
+            self._apply_due_setpoints()
+            self._monitor_separation()
+        self._detect_touchdowns()
+        return command
+
+    def _send(self, t: float, velocity: np.ndarray) -> None:
+        latency = self.config.sim.command_latency_s
+        self._pending.append((t + latency, velocity))
+        self._apply_due_setpoints()
+
+    def _apply_due_setpoints(self) -> None:
+        while self._pending and self._pending[0][0] <= self.world.t + 1e-9:
+            _, velocity = self._pending.popleft()
+            self.world.set_velocity_setpoints(np.where(self.landed[:, None], 0.0, velocity), np.zeros(len(velocity)))
+
+    def _account(self, command: Command) -> None:
+        self.max_violation = max(self.max_violation, command.max_violation)
+        active = command.status[~self.landed]
+        if active.size and not np.all(active == STATUS_OK):
+            self.not_ok_ticks += 1
+            for code in np.unique(active[active != STATUS_OK]):
+                name = STATUS_NAMES[code]
+                self.fallback_ticks[name] = self.fallback_ticks.get(name, 0) + 1
+
+    def _monitor_separation(self) -> None:
+        p = self.world.uav_position
+        if p.shape[0] < 2:
+            return
+        i, j = np.triu_indices(p.shape[0], 1)
+        self.min_separation = min(self.min_separation, float(np.min(np.linalg.norm(p[i] - p[j], axis=1))))
+
+    def _detect_touchdowns(self) -> None:
+        w = self.world
+        pads = w.ugv_position[self.target]
+        offset = np.hypot(*(w.uav_position[:, :2] - pads[:, :2]).T)
+        on_own_pad = (w.contact == self.target) & (offset <= self.pad_radius) & ~self.landed
+        for k in np.flatnonzero(on_own_pad):
+            uav = self.uav_ids[k]
+            self.touchdowns.time_s[uav] = float(w.t)
+            self.touchdowns.error_m[uav] = float(offset[k])
+            self.landed[k] = True
+            w.disarm(k)
+
+    def qp_stats(self) -> dict:
+        times = np.array(self.step_times) * 1e6
+        solves = np.array(self.solve_times) * 1e6
+        return {
+            "ticks": len(self.step_times),
+            "not_ok": self.not_ok_ticks,
+            "median_solve_us": float(np.median(solves)) if solves.size else None,
+            "median_tick_us": float(np.median(times)) if times.size else None,
+            "max_violation": self.max_violation,
+            "fallback_ticks": dict(self.fallback_ticks),
+            "solver": self.filter.backend.name,
+            "order": self.filter.gains.order,
+        }
+
+
+def run_closed_loop(config: Config, dynamics: str | None = None, duration_s: float | None = None,
+                    out_dir: Path | None = None, progress: bool = False, plots: bool = True) -> RunResult:
+    """Fly ``config`` from switch-on for ``duration_s`` (default ``sim.duration_s``).
+
+    With ``out_dir``, writes ``ticks.csv``, ``summary.json`` and the plots there.
+    """
+    loop = ClosedLoop(config, dynamics=dynamics)
+    loop.ride_until_switch_on()
+    loop.world.arm(np.arange(len(config.uavs)))
+    duration = config.sim.duration_s if duration_s is None else duration_s
+    n_ticks = int(round(duration * config.control.rate_hz))
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    ticks_path = out_dir / "ticks.csv" if out_dir is not None else None
+    with _maybe_writer(ticks_path) as writer, _progress(progress, n_ticks, config.name) as advance:
+        for _ in range(n_ticks):
+            loop.tick(writer)
+            advance()
+    table = read_ticks(ticks_path) if ticks_path is not None else None
+    summary = summarize(table, config, loop.touchdowns.as_summary_input(loop.uav_ids),
+                        min_separation_m=float(loop.min_separation), qp_stats=loop.qp_stats()) if table else {}
+    summary["dynamics"] = dynamics or config.sim.dynamics
+    result = RunResult(summary=summary, out_dir=out_dir)
+    if out_dir is not None:
+        write_summary(out_dir / "summary.json", summary)
+        if plots:
+            result.plots = plot_run(table, config, summary, out_dir)
+    return result
+
+
+class _NoWriter:
+    def __enter__(self):
+        return None
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+
+def _maybe_writer(path: Path | None):
+    return TicksWriter(path) if path is not None else _NoWriter()
+
+
+class _progress:
+    """A rich progress bar (or nothing) whose ``__enter__`` returns an ``advance()`` callable."""
+
+    def __init__(self, enabled: bool, total: int, label: str):
+        self.enabled, self.total, self.label = enabled, total, label
+        self._bar = None
+
+    def __enter__(self):
+        if not self.enabled:
+            return lambda: None
+        from rich.progress import Progress
+
+        self._bar = Progress(transient=True)
+        self._bar.start()
+        task = self._bar.add_task(f"simulating {self.label}", total=self.total)
+        return lambda: self._bar.advance(task)
+
+    def __exit__(self, *exc) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
+# ---------------------------------------------------------------------- command line
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("config", type=Path, help="scenario YAML (e.g. configs/scenario2.yaml)")
+    parser.add_argument("--dynamics", choices=["kinematic", "quadrotor"], help="override sim.dynamics")
+    parser.add_argument("--duration", type=float, metavar="S", help="seconds from switch-on (default sim.duration_s)")
+    parser.add_argument("--out", type=Path, metavar="DIR", help="output folder (default runs/simulate-<name>-<dynamics>)")
+    parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                        help="override a config field, e.g. --set control.barrier.order=1 (repeatable)")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_config(args.config, args.set)
+    dynamics = args.dynamics or config.sim.dynamics
+    out_dir = args.out or Path("runs") / f"simulate-{config.name}-{dynamics}"
+    result = run_closed_loop(config, dynamics=dynamics, duration_s=args.duration, out_dir=out_dir,
+                             progress=True, plots=not args.no_plots)
+    _print_summary(result)
+    return 0
+
+
+def _print_summary(result: RunResult) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    s = result.summary
+    table = Table(title=f"safeland simulate -> {result.out_dir}")
+    for column in ("UAV", "landed", "landing time (s)", "touchdown error (m)", "deepest dip below boundary (m)"):
+        table.add_column(column)
+    for uav, landed in s["landed"].items():
+        t = s["landing_time_s"].get(uav)
+        err = s["touchdown_error_m"].get(uav)
+        dip = s.get("max_landing_dip_m", {}).get(uav)
+        table.add_row(str(uav), "yes" if landed else "NO", "-" if t is None else f"{t:.2f}",
+                      "-" if err is None else f"{err:.3f}", "-" if dip is None else f"{dip:.4f}")
+    console = Console()
+    console.print(table)
+    qp = s["qp"]
+    console.print(f"smallest separation {s['min_separation_m']:.4f} m; QP ticks {qp['ticks']}, not ok {qp['not_ok']}, "
+                  f"median tick {qp['median_tick_us']:.0f} us, max violation {qp['max_violation']:.1e}")

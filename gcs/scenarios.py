@@ -1,0 +1,106 @@
+"""``safeland scenario random``: valid fleet configs with N UAV-UGV pairs.
+
+Layout: the UGVs sit on a square grid with ``spacing_m`` between neighbours and all drift
+with one common velocity ``c`` (below ``sigma``) plus a per-UGV sinusoid of displacement
+amplitude at most ``spacing_m / 4`` per axis. Two UGVs therefore stay at least
+``spacing_m / 2`` apart (more than the sum of two UAV radii), and their speed is at most
+``|c| + |a|`` < ``sigma``: the paper's assumptions.
+
+Assignment: the grid is cut into blocks of three neighbouring UGVs (two or four at the end);
+inside a block each UAV starts on the next UGV's pad and must land on its own, a cyclic
+shift, so no UAV starts on its own target and the paths inside a block cross, as in the
+paper's scenario 1.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+
+from gcs.config import Config, dump_config, parse_config
+
+
+def block_derangement(n: int) -> np.ndarray:
+    """``start[k]``: index of the UGV that UAV k starts on; cyclic shifts inside blocks of 3 (2 or 4 at the end)."""
+    if n < 2:
+        raise ValueError("a random scenario needs at least 2 UAV-UGV pairs")
+    sizes = [3] * (n // 3)
+    if n % 3 == 1:
+        sizes[-1] = 4 if sizes else 1
+    elif n % 3 == 2:
+        sizes.append(2)
+    start = np.empty(n, dtype=int)
+    first = 0
+    for size in sizes:
+        block = np.arange(first, first + size)
+        start[block] = np.roll(block, -1)
+        first += size
+    return start
+
+
+def random_scenario(n: int, seed: int, spacing_m: float = 3.0, sigma: float = 2.0, duration_s: float = 30.0,
+                    dynamics: str = "kinematic") -> Config:
+    """A validated config with ``n`` pairs (see the module docstring for the guarantees)."""
+    rng = np.random.default_rng(seed)
+    side = math.ceil(math.sqrt(n))
+    cells = np.array([(k % side, k // side) for k in range(n)], dtype=float)
+    # snake order so consecutive UGVs (one block) are grid neighbours
+    odd_rows = cells[:, 1] % 2 == 1
+    cells[odd_rows, 0] = side - 1 - cells[odd_rows, 0]
+    centre = cells * spacing_m - (side - 1) * spacing_m / 2.0
+    drift_speed = rng.uniform(0.0, 0.2 * sigma)
+    heading = rng.uniform(0.0, 2 * math.pi)
+    drift = (drift_speed * math.cos(heading), drift_speed * math.sin(heading), 0.0)
+    max_amplitude = spacing_m / 4.0
+    ugvs = []
+    for k in range(n):
+        w = rng.uniform(0.2, 0.6, 2)
+        displacement = rng.uniform(0.2, 1.0, 2) * max_amplitude
+        a = np.minimum(displacement * w, 0.4 * sigma - drift_speed)  # speed |c| + |a| < sigma
+        ugvs.append({
+            "id": k + 1,
+            "start": [float(centre[k, 0]), float(centre[k, 1]), 0.1],
+            "max_speed_mps": float(drift_speed + np.hypot(*a) + 0.1),
+            "motion": {"kind": "sinusoid", "c": list(drift), "a": [float(a[0]), float(a[1]), 0.0],
+                       "w": [float(w[0]), float(w[1]), 0.0],
+                       "phi": [float(p) for p in rng.uniform(0, 2 * math.pi, 2)] + [0.0]},
+        })
+    start = block_derangement(n)
+    uavs = [{"id": k + 1, "target_ugv": k + 1, "start_on_ugv": int(start[k]) + 1, "radius_m": 0.25, "tau_s": 0.5}
+            for k in range(n)]
+    data = {
+        "name": f"random-{n}-seed{seed}",
+        "control": {"sigma_mps": sigma},
+        "sim": {"dynamics": dynamics, "start_time_s": 0.0, "duration_s": duration_s},
+        "zenoh": {"listen": ["tcp/127.0.0.1:7447"]},
+        "ugvs": ugvs,
+        "uavs": uavs,
+    }
+    return parse_config(data, f"random scenario (n={n}, seed={seed})")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="kind", required=True, metavar="KIND")
+    rnd = sub.add_parser("random", help="N UAV-UGV pairs on a grid, crossing paths, moving UGVs")
+    rnd.add_argument("--uavs", type=int, required=True, metavar="N")
+    rnd.add_argument("--seed", type=int, default=0)
+    rnd.add_argument("--spacing", type=float, default=3.0, help="grid spacing between UGVs (m)")
+    rnd.add_argument("--duration", type=float, default=30.0, help="sim.duration_s of the config (s)")
+    rnd.add_argument("--dynamics", choices=["kinematic", "quadrotor"], default="kinematic")
+    rnd.add_argument("--out", type=Path, metavar="FILE", help="write the YAML here (default: standard output)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.uavs < 2:
+        print("safeland scenario random: --uavs must be at least 2")
+        return 2
+    config = random_scenario(args.uavs, args.seed, spacing_m=args.spacing, duration_s=args.duration,
+                             dynamics=args.dynamics)
+    text = dump_config(config)
+    if args.out is None:
+        print(text, end="")
+    else:
+        args.out.write_text(text)
+    return 0
