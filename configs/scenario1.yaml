@@ -10,7 +10,7 @@ sim:
   dynamics: quadrotor
   velocity_loop: paper
   kv: 2.0
-  attitude_gains: [0.5, 0.5]
+  attitude: {k_r: [1.0, 1.0, 0.035], k_w: [0.22, 0.22, 0.01]}   # RotorS Pelican
   start_time_s: 0.0
   duration_s: 20.0
 ugvs:

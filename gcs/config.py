@@ -168,13 +168,29 @@ class UavConfig(Strict):
         return self
 
 
+PositiveVec3 = tuple[PositiveFloat, PositiveFloat, PositiveFloat]
+
+
+class AttitudeGainsConfig(Strict):
+    """Geometric attitude controller gains per body axis x, y, z (``M = -k_r e_R - k_w e_W``).
+
+    ``k_r`` in N m/rad, ``k_w`` in N m s/rad. The default is the RotorS Pelican's
+    (attitude 1, 1, 0.035; rate 0.22, 0.22, 0.01). The paper's ``K1 = K2 = 0.5 I`` on the
+    Pelican's inertia (0.01 kg m^2) puts an attitude pole near 1 rad/s, far slower than the
+    velocity loop it serves; see the README.
+    """
+
+    k_r: PositiveVec3 = (1.0, 1.0, 0.035)
+    k_w: PositiveVec3 = (0.22, 0.22, 0.01)
+
+
 class SimConfig(Strict):
     """The bundled simulator and the offline harness."""
 
     dynamics: Literal["kinematic", "quadrotor"] = "quadrotor"
     velocity_loop: Literal["paper", "px4"] = "paper"
     kv: PositiveFloat = 2.0
-    attitude_gains: tuple[PositiveFloat, PositiveFloat] = (0.5, 0.5)
+    attitude: AttitudeGainsConfig = AttitudeGainsConfig()
     physics_hz: Annotated[float, Field(ge=100.0, allow_inf_nan=False)] = 500.0
     start_time_s: Annotated[float, Field(le=0.0, allow_inf_nan=False)] = 0.0
     duration_s: PositiveFloat = 20.0

@@ -14,8 +14,11 @@ How a tick is solved (``pruning: true``, the default):
    clipped to the box; a UAV with one row gets the exact closed form
    (:func:`~gcs.control.solvers.project_halfspace_box`); larger components go to the backend.
 
-With ``pruning: false`` every row goes into one QP (the paper's formulation), with a fixed
-shape as long as the set of controlled UAVs does not change.
+Fleets of at most ``ONE_QP_UP_TO`` UAVs, and every fleet with ``pruning: false`` (the paper's
+formulation), are solved as one QP with a fixed shape (3N variables, N landing rows, every
+pair row): rows that are dropped or cannot bind get no lower bound, UAVs that are not
+controlled get the bounds ``[0, 0]`` and zero coefficients. For three UAVs the split costs more
+than it saves; the answer is the same.
 
 Every command is checked before it is returned: each kept row holds to 1e-6 and the box to
 1e-9. When a component's QP fails or its answer fails the check, the fallback is:
@@ -44,6 +47,7 @@ ROW_TOLERANCE = 1e-6
 BOX_TOLERANCE = 1e-9
 SLACK_WEIGHT = 1e6
 ALL_PAIRS_UP_TO = 40
+ONE_QP_UP_TO = 8
 _NO_BOUND = -1e30
 
 
@@ -61,6 +65,7 @@ class SafetyFilter:
         self.backend = backend if backend is not None else make_backend(control.solver)
         self.pruning = control.pruning if pruning is None else pruning
         self._all_i, self._all_j = np.triu_indices(self.n_uavs, k=1)
+        self._one_qp = _OneQpLayout(self.n_uavs, self._all_i, self._all_j)
 
     @classmethod
     def from_config(cls, config: Config, **overrides) -> "SafetyFilter":
@@ -89,32 +94,49 @@ class SafetyFilter:
         radius = snap.radius + self.control.barrier.radius_margin_m
         pairs = pair_rows(self.gains, snap.position, snap.velocity, radius, controlled, *self._candidates(snap, radius))
 
-        if self.pruning:
-            landing_on &= rows_that_can_bind(landing.lb, sigma, landing.a)
-            pair_on = rows_that_can_bind(pairs.lb, sigma, pairs.ci, pairs.cj)
+        one_qp = not self.pruning or n <= ONE_QP_UP_TO
+        if one_qp:
+            pair_on = controlled[pairs.i] | controlled[pairs.j]
         else:
-            pair_on = np.ones(pairs.i.shape[0], dtype=bool)
-        pair_on &= controlled[pairs.i] | controlled[pairs.j]
+            landing_on &= rows_that_can_bind(landing.lb, sigma, landing.a)
+            pair_on = rows_that_can_bind(pairs.lb, sigma, pairs.ci, pairs.cj) & (controlled[pairs.i] | controlled[pairs.j])
 
         velocity = np.zeros((n, 3))
         status = np.full(n, STATUS_IDLE, dtype=np.int8)
-        velocity[controlled] = np.clip(nominal[controlled], -sigma, sigma)
-        status[controlled] = STATUS_OK
-        if self.pruning:
+        if one_qp:
+            violation, active = self._solve_one_qp(nominal, landing, landing_on, pairs, pair_on, controlled,
+                                                   velocity, status)
+        else:
+            velocity[controlled] = np.clip(nominal[controlled], -sigma, sigma)
+            status[controlled] = STATUS_OK
             self._solve_split(nominal, landing, landing_on, pairs, pair_on, controlled, velocity, status)
-        elif controlled.any():
-            members = np.flatnonzero(controlled)
-            self._solve_component(members, nominal, landing, landing_on, pairs, pair_on, velocity, status,
-                                  keep_shape=True)
-
-        velocity = np.clip(velocity, -sigma, sigma)
-        violation, active = self._check(velocity, status, landing, landing_on, pairs, pair_on)
+            np.clip(velocity, -sigma, sigma, out=velocity)
+            violation, active = self._check(velocity, status, landing, landing_on, pairs, pair_on)
         kept = np.flatnonzero(pair_on)
         return Command(
             velocity=velocity, nominal=nominal, status=status, h_landing=landing.h, in_touchdown_zone=zone,
             pairs=np.stack((pairs.i[kept], pairs.j[kept]), axis=1), h_pairs=pairs.h[kept], active_rows=active,
             max_violation=violation, solve_time_s=self.backend.solve_time_s - solve_before,
         )
+
+    def _solve_one_qp(self, nominal: np.ndarray, landing: LandingRows, landing_on: np.ndarray, pairs: PairRows,
+                      pair_on: np.ndarray, controlled: np.ndarray, velocity: np.ndarray,
+                      status: np.ndarray) -> tuple[float, int]:
+        """Every UAV and row in one fixed-shape QP; returns (max violation, active rows)."""
+        if not controlled.any():
+            return 0.0, 0
+        n = controlled.shape[0]
+        A, lb = self._one_qp.assemble(landing.a, np.where(landing_on, landing.lb, _NO_BOUND), pairs.ci, pairs.cj,
+                                      np.where(pair_on, pairs.lb, _NO_BOUND))
+        bound = np.repeat(np.where(controlled, self.gains.sigma, 0.0), 3)
+        target = np.where(controlled[:, None], nominal, 0.0).ravel()
+        x, code = self._solve_with_fallback(target, A, lb, bound, n)
+        velocity[:] = x.reshape(n, 3)
+        status[controlled] = code
+        gaps = A @ x - lb
+        held = gaps[lb > _NO_BOUND]
+        violation = float(max(0.0, -held.min())) if held.size and code == STATUS_OK else 0.0
+        return violation, int(np.count_nonzero(np.abs(held) < 1e-7))
 
     # ------------------------------------------------------------------ pieces
     def _candidates(self, snap: Snapshot, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -155,8 +177,7 @@ class SafetyFilter:
             return
         for component in np.unique(label[busy]):
             members = np.flatnonzero(label == component)
-            self._solve_component(members, nominal, landing, landing_on, pairs, pair_on, velocity, status,
-                                  keep_shape=False)
+            self._solve_component(members, nominal, landing, landing_on, pairs, pair_on, velocity, status)
 
     @staticmethod
     def _single_rows(single: np.ndarray, landing: LandingRows, landing_on: np.ndarray, pairs: PairRows,
@@ -177,34 +198,38 @@ class SafetyFilter:
 
     def _solve_component(self, members: np.ndarray, nominal: np.ndarray, landing: LandingRows,
                          landing_on: np.ndarray, pairs: PairRows, pair_on: np.ndarray, velocity: np.ndarray,
-                         status: np.ndarray, keep_shape: bool) -> None:
-        """One QP over ``members`` with the fallback chain; writes their commands and status."""
+                         status: np.ndarray) -> None:
+        """One QP over the UAVs of one component; writes their commands and status."""
+        A, lb, n_landing = component_matrix(members, landing, landing_on, pairs, pair_on)
+        bound = np.full(3 * members.size, self.gains.sigma)
+        x, code = self._solve_with_fallback(nominal[members].ravel(), A, lb, bound, n_landing)
+        velocity[members] = x.reshape(members.size, 3)
+        status[members] = code
+
+    def _solve_with_fallback(self, target: np.ndarray, A: np.ndarray, lb: np.ndarray, bound: np.ndarray,
+                             n_landing: int) -> tuple[np.ndarray, int]:
+        """``argmin ||x - target||^2 s.t. A x >= lb, |x| <= bound``, checked, with the fallback chain.
+
+        The first ``n_landing`` rows of ``A`` are landing rows (relaxed first). Returns the command
+        (clipped to the box) and its status code.
+        """
         sigma = self.gains.sigma
-        A, lb, n_landing = component_matrix(members, landing, landing_on, pairs, pair_on, keep_shape)
-        k = members.size
-        target = nominal[members].ravel()
-        bound = np.full(3 * k, sigma * (1.0 - 1e-12))
-        weights = np.ones(3 * k)
-        x, solved = self.backend.solve(target, weights, A, lb + self.backend.margin, -bound, bound)
+        size = target.size
+        inner = bound * (1.0 - 1e-12)
+        weights = np.ones(size)
+        x, solved = self.backend.solve(target, weights, A, lb + self.backend.margin, -inner, inner)
         if solved and _holds(x, A, lb, sigma):
-            velocity[members] = x.reshape(k, 3)
-            status[members] = STATUS_OK
-            return
+            return np.clip(x, -bound, bound), STATUS_OK
         if n_landing:
             slack = np.zeros((A.shape[0], n_landing))
             slack[np.arange(n_landing), np.arange(n_landing)] = 1.0
-            A_soft = np.hstack((A, slack))
-            lo = np.concatenate((-bound, np.zeros(n_landing)))
-            hi = np.concatenate((bound, np.full(n_landing, 1e6)))
-            w = np.concatenate((weights, np.full(n_landing, SLACK_WEIGHT)))
-            x, solved = self.backend.solve(np.concatenate((target, np.zeros(n_landing))), w, A_soft,
-                                           lb + self.backend.margin, lo, hi)
-            if solved and _holds(x[: 3 * k], A[n_landing:, :], lb[n_landing:], sigma) and np.isfinite(x).all():
-                velocity[members] = x[: 3 * k].reshape(k, 3)
-                status[members] = STATUS_LANDING_RELAXED
-                return
-        velocity[members] = 0.0
-        status[members] = STATUS_BRAKING
+            x, solved = self.backend.solve(
+                np.concatenate((target, np.zeros(n_landing))), np.concatenate((weights, np.full(n_landing, SLACK_WEIGHT))),
+                np.hstack((A, slack)), lb + self.backend.margin, np.concatenate((-inner, np.zeros(n_landing))),
+                np.concatenate((inner, np.full(n_landing, 1e6))))
+            if solved and _holds(x[:size], A[n_landing:], lb[n_landing:], sigma):
+                return np.clip(x[:size], -bound, bound), STATUS_LANDING_RELAXED
+        return np.zeros(size), STATUS_BRAKING
 
     def _check(self, velocity: np.ndarray, status: np.ndarray, landing: LandingRows, landing_on: np.ndarray,
                pairs: PairRows, pair_on: np.ndarray) -> tuple[float, int]:
@@ -258,33 +283,50 @@ def _holds(x: np.ndarray, A: np.ndarray, lb: np.ndarray, sigma: float) -> bool:
 
 
 def component_matrix(members: np.ndarray, landing: LandingRows, landing_on: np.ndarray, pairs: PairRows,
-                     pair_on: np.ndarray, keep_shape: bool) -> tuple[np.ndarray, np.ndarray, int]:
-    """Dense rows ``A x >= lb`` of one component; landing rows first. Returns ``(A, lb, n_landing)``.
-
-    ``keep_shape`` keeps every landing row of the members (disabled ones with no bound), so the
-    all-pairs QP keeps one shape while UAVs enter and leave their touchdown zone.
-    """
+                     pair_on: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Dense rows ``A x >= lb`` of one component; landing rows first. Returns ``(A, lb, n_landing)``."""
     n = landing.a.shape[0]
     local = np.full(n, -1)
     local[members] = np.arange(members.size)
-    l_rows = members if keep_shape else members[landing_on[members]]
-    in_component = (local[pairs.i] >= 0) | (local[pairs.j] >= 0)
-    p_rows = np.flatnonzero(in_component & (pair_on | keep_shape))
+    l_rows = members[landing_on[members]]
+    p_rows = np.flatnonzero(((local[pairs.i] >= 0) | (local[pairs.j] >= 0)) & pair_on)
     n_landing, m = l_rows.size, l_rows.size + p_rows.size
     A = np.zeros((m, 3 * members.size))
     lb = np.empty(m)
     span = np.arange(3)
     if n_landing:
         A[np.arange(n_landing)[:, None], 3 * local[l_rows][:, None] + span] = landing.a[l_rows]
-        lb[:n_landing] = np.where(landing_on[l_rows], landing.lb[l_rows], _NO_BOUND)
+        lb[:n_landing] = landing.lb[l_rows]
     if p_rows.size:
         rows = n_landing + np.arange(p_rows.size)
         for ends, coeff in ((pairs.i, pairs.ci), (pairs.j, pairs.cj)):
             slot = local[ends[p_rows]]
             has = slot >= 0
             A[rows[has][:, None], 3 * slot[has][:, None] + span] = coeff[p_rows[has]]
-        lb[n_landing:] = np.where(pair_on[p_rows], pairs.lb[p_rows], _NO_BOUND)
+        lb[n_landing:] = pairs.lb[p_rows]
     return A, lb, n_landing
+
+
+class _OneQpLayout:
+    """Where each coefficient of the fixed-shape QP goes: N landing rows, then every pair row."""
+
+    def __init__(self, n: int, i: np.ndarray, j: np.ndarray):
+        cols = 3 * n
+        span = np.arange(3)
+        self.shape = (n + i.size, cols)
+        self.landing_at = ((np.arange(n) * cols)[:, None] + 3 * np.arange(n)[:, None] + span).ravel()
+        pair_rows_at = ((n + np.arange(i.size)) * cols)[:, None]
+        self.pair_i_at = (pair_rows_at + 3 * i[:, None] + span).ravel()
+        self.pair_j_at = (pair_rows_at + 3 * j[:, None] + span).ravel()
+
+    def assemble(self, a: np.ndarray, landing_lb: np.ndarray, ci: np.ndarray, cj: np.ndarray,
+                 pair_lb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        A = np.zeros(self.shape)
+        flat = A.reshape(-1)
+        flat[self.landing_at] = a.ravel()
+        flat[self.pair_i_at] = ci.ravel()
+        flat[self.pair_j_at] = cj.ravel()
+        return A, np.concatenate((landing_lb, pair_lb))
 
 
 def connected_labels(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
