@@ -10,14 +10,16 @@ sim:
   dynamics: quadrotor
   velocity_loop: paper
   kv: 2.0
-  attitude: {k_r: [1.0, 1.0, 0.035], k_w: [0.22, 0.22, 0.01]}   # RotorS Pelican
+  attitude: {k_r: [4.0, 4.0, 0.2], k_w: [0.4, 0.4, 0.08]}   # 20 rad/s roll/pitch, as a PX4 multicopter
   start_time_s: 0.0
   duration_s: 20.0
 ugvs:
   - {id: 1, start: [-2.0, 2.0, 0.1]}
   - {id: 2, start: [0.0, 0.0, 0.1]}
   - {id: 3, start: [2.0, -2.0, 0.1]}
+# tau_s [horizontal, vertical] (s): the lag the order-2 law assumes; see the README (identify, and
+# what a wrong tau costs) for why horizontal is 0.8 s and not the fitted 0.38 s + 0.1 s dead time.
 uavs:
-  - {id: 1, target_ugv: 1, start_on_ugv: 3, radius_m: 0.25, tau_s: 0.5}
-  - {id: 2, target_ugv: 2, start_on_ugv: 1, radius_m: 0.25, tau_s: 0.5}
-  - {id: 3, target_ugv: 3, start_on_ugv: 2, radius_m: 0.25, tau_s: 0.5}
+  - {id: 1, target_ugv: 1, start_on_ugv: 3, radius_m: 0.25, tau_s: [0.8, 0.5]}
+  - {id: 2, target_ugv: 2, start_on_ugv: 1, radius_m: 0.25, tau_s: [0.8, 0.5]}
+  - {id: 3, target_ugv: 3, start_on_ugv: 2, radius_m: 0.25, tau_s: [0.8, 0.5]}

@@ -68,13 +68,22 @@ class TouchdownConfig(Strict):
     A UAV is in the zone when it is closer than ``radius_m`` to its pad's vertical axis, lower
     than ``height_m`` above the pad and slower than ``max_relative_speed_mps`` relative to it.
     In the zone the nominal vertical command relative to the pad is at most
-    ``-descent_speed_mps``.
+    ``-descent_speed_mps``. A UAV in the zone stays in it while closer than ``exit_radius_m`` to
+    the axis and lower than ``exit_height_m`` (hysteresis).
     """
 
-    radius_m: PositiveFloat = 0.02
+    radius_m: PositiveFloat = 0.1
     height_m: PositiveFloat = 0.15
-    max_relative_speed_mps: PositiveFloat = 0.5
-    descent_speed_mps: PositiveFloat = 0.3
+    max_relative_speed_mps: PositiveFloat = 0.25
+    descent_speed_mps: PositiveFloat = 0.15
+    exit_radius_m: PositiveFloat = 0.25
+    exit_height_m: PositiveFloat = 0.3
+
+    @model_validator(mode="after")
+    def _exit_outside_entry(self) -> "TouchdownConfig":
+        if self.exit_radius_m < self.radius_m or self.exit_height_m < self.height_m:
+            raise ValueError("exit_radius_m and exit_height_m must be at least radius_m and height_m")
+        return self
 
 
 class ControlConfig(Strict):
@@ -150,7 +159,7 @@ class UavConfig(Strict):
 
     ``start_on_ugv`` puts it on that UGV's pad at ``sim.start_time_s``; otherwise ``start``
     (world ENU, m) is used. ``tau_s`` is the velocity-loop time constant of the lag-aware law
-    (identify it with ``safeland identify``).
+    (s): one number, or ``[horizontal, vertical]`` (identify it with ``safeland identify``).
     """
 
     id: Annotated[int, Field(ge=1)]
@@ -158,7 +167,7 @@ class UavConfig(Strict):
     start_on_ugv: Annotated[int, Field(ge=1)] | None = None
     start: FiniteVec3 | None = None
     radius_m: PositiveFloat = 0.25
-    tau_s: PositiveFloat = 0.5
+    tau_s: PositiveFloat | tuple[PositiveFloat, PositiveFloat] = 0.5
     mavlink: MavlinkEndpoint = MavlinkEndpoint()
 
     @model_validator(mode="after")
@@ -174,14 +183,15 @@ PositiveVec3 = tuple[PositiveFloat, PositiveFloat, PositiveFloat]
 class AttitudeGainsConfig(Strict):
     """Geometric attitude controller gains per body axis x, y, z (``M = -k_r e_R - k_w e_W``).
 
-    ``k_r`` in N m/rad, ``k_w`` in N m s/rad. The default is the RotorS Pelican's
-    (attitude 1, 1, 0.035; rate 0.22, 0.22, 0.01). The paper's ``K1 = K2 = 0.5 I`` on the
-    Pelican's inertia (0.01 kg m^2) puts an attitude pole near 1 rad/s, far slower than the
-    velocity loop it serves; see the README.
+    ``k_r`` in N m/rad, ``k_w`` in N m s/rad. The default puts roll and pitch at a critically
+    damped 20 rad/s on the Pelican's inertia (0.01 kg m^2), the attitude bandwidth of a PX4
+    multicopter. The paper's ``K1 = K2 = 0.5 I`` puts an attitude pole near 1 rad/s, and
+    RotorS's Pelican gains (1, 1, 0.035 / 0.22, 0.22, 0.01) one near 6 rad/s: with either, the
+    attitude lag makes the UAVs orbit their pads on the landing boundary (see the README).
     """
 
-    k_r: PositiveVec3 = (1.0, 1.0, 0.035)
-    k_w: PositiveVec3 = (0.22, 0.22, 0.01)
+    k_r: PositiveVec3 = (4.0, 4.0, 0.2)
+    k_w: PositiveVec3 = (0.4, 0.4, 0.08)
 
 
 class SimConfig(Strict):

@@ -62,6 +62,7 @@ class ClosedLoop:
         self.radius = np.array([u.radius_m for u in config.uavs])
         self.pad_radius = np.array([g.pad_radius_m for g in config.ugvs])[self.target]
         self.landed = np.zeros(len(config.uavs), dtype=bool)
+        self.in_touchdown = np.zeros(len(config.uavs), dtype=bool)
         self.touchdowns = _Touchdowns()
         self.min_separation = np.inf
         self.step_times: list[float] = []
@@ -79,7 +80,7 @@ class ClosedLoop:
             pad_position=w.ugv_position[self.target], pad_velocity=w.ugv_velocity[self.target],
             pad_acceleration=w.ugv_acceleration[self.target], radius=self.radius, controlled=~self.landed,
             landing=np.ones_like(self.landed), target_position=w.ugv_position[self.target],
-            target_velocity=w.ugv_velocity[self.target],
+            target_velocity=w.ugv_velocity[self.target], touchdown=self.in_touchdown.copy(),
         )
 
     def ride_until_switch_on(self) -> None:
@@ -95,6 +96,7 @@ class ClosedLoop:
         self.step_times.append(time.perf_counter() - start)
         self.solve_times.append(command.solve_time_s)
         self._account(command)
+        self.in_touchdown = command.in_touchdown_zone & ~self.landed
         if writer is not None:
             writer.write_tick(snap.t, self.uav_ids, snap.position, snap.velocity, snap.pad_position,
                               snap.pad_velocity, command.nominal, command.velocity, command.h_landing,

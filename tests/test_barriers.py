@@ -6,6 +6,7 @@ from hypothesis import strategies as st
 
 from gcs.control.barriers import (landing_barrier, landing_hessian, landing_quadratic_form, landing_time_derivative,
                                   pair_barrier)
+from gcs.control.filter import per_axis_tau
 from gcs.control.rows import LawGains, landing_rows, pair_rows
 
 ALPHA, BETA = 2.0, 1.0
@@ -98,7 +99,7 @@ def test_pair_barrier_value_and_gradient(pi, pj, si, sj):
 
 def _gains(order, tau=0.5):
     return LawGains(order=order, alpha=ALPHA, beta=BETA, rho_l=10.0, rho_s=10.0, k1=3.0, k2=3.0, sigma=2.0,
-                    tau=np.array([tau, tau]))
+                    tau=per_axis_tau(np.array([tau, tau])))
 
 
 def _second_derivative(h_of_state, state, dt=1e-4):
@@ -133,7 +134,7 @@ def test_order2_pair_row_is_the_second_derivative_of_h_under_the_lag_model(pi, p
     v = np.array([vi, vj], dtype=float)
     u = np.array([ui, uj], dtype=float)
     tau = np.array([0.5, 0.25])
-    gains = LawGains(order=2, alpha=ALPHA, beta=BETA, rho_l=10, rho_s=10, k1=3.0, k2=3.0, sigma=2.0, tau=tau)
+    gains = LawGains(order=2, alpha=ALPHA, beta=BETA, rho_l=10, rho_s=10, k1=3.0, k2=3.0, sigma=2.0, tau=per_axis_tau(tau))
     radius = np.array([0.25, 0.25])
     acc = (u - v) / tau[:, None]
     traj = lambda t: p + v * t + 0.5 * acc * t * t

@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 from scipy.optimize import minimize, nnls
 
 from gcs.config import ControlConfig
-from gcs.control.filter import SafetyFilter, connected_labels
+from gcs.control.filter import SafetyFilter, connected_labels, per_axis_tau
 from gcs.control.rows import LawGains, landing_rows, pair_rows
 from gcs.control.snapshot import STATUS_BRAKING, STATUS_LANDING_RELAXED, STATUS_OK, Snapshot
 from gcs.control.solvers import project_halfspace_box
@@ -42,7 +42,7 @@ def _all_rows(control, snap, tau):
     """Every row of the full QP (independent of the filter's pruning), as dense A u >= lb."""
     b = control.barrier
     gains = LawGains(order=b.order, alpha=b.alpha, beta=b.beta, rho_l=b.rho_l, rho_s=b.rho_s, k1=b.k1, k2=b.k2,
-                     sigma=control.sigma_mps, tau=tau)
+                     sigma=control.sigma_mps, tau=per_axis_tau(tau))
     n = snap.n_uavs
     landing = landing_rows(gains, snap.position, snap.velocity, snap.pad_position, snap.pad_velocity,
                            snap.pad_acceleration)

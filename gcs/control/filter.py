@@ -60,7 +60,7 @@ class SafetyFilter:
         self.control = control
         self.gains = LawGains(order=barrier.order, alpha=barrier.alpha, beta=barrier.beta, rho_l=barrier.rho_l,
                               rho_s=barrier.rho_s, k1=barrier.k1, k2=barrier.k2, sigma=control.sigma_mps,
-                              tau=np.asarray(tau, dtype=float))
+                              tau=per_axis_tau(tau))
         self.n_uavs = int(self.gains.tau.shape[0])
         self.backend = backend if backend is not None else make_backend(control.solver)
         self.pruning = control.pruning if pruning is None else pruning
@@ -70,8 +70,7 @@ class SafetyFilter:
     @classmethod
     def from_config(cls, config: Config, **overrides) -> "SafetyFilter":
         """The filter for a whole config (``tau`` per UAV from the config)."""
-        tau = np.array([u.tau_s for u in config.uavs])
-        return cls(config.control, tau, **overrides)
+        return cls(config.control, uav_tau(config), **overrides)
 
     # ------------------------------------------------------------------ the tick
     def step(self, snap: Snapshot) -> Command:
@@ -87,7 +86,7 @@ class SafetyFilter:
         landing = landing_rows(self.gains, snap.position, snap.velocity, snap.pad_position, snap.pad_velocity,
                                snap.pad_acceleration)
         zone = touchdown_zone(touchdown, snap.position - snap.pad_position, landing.axis_distance,
-                              snap.velocity - snap.pad_velocity)
+                              snap.velocity - snap.pad_velocity, snap.touchdown)
         nominal = apply_touchdown_descent(nominal, zone, snap.pad_velocity, touchdown.descent_speed_mps)
         controlled = snap.controlled
         landing_on = controlled & snap.landing & ~zone & (landing.axis_distance >= self.control.barrier.axis_epsilon_m)
@@ -273,6 +272,22 @@ class SafetyFilter:
         zeros = np.zeros((n, 3))
         return Command(velocity=zeros, nominal=zeros.copy(), status=status, h_landing=np.zeros(n),
                        in_touchdown_zone=np.zeros(n, dtype=bool))
+
+
+def per_axis_tau(tau: np.ndarray) -> np.ndarray:
+    """``tau`` as (N, 3) per world axis from (N,) (same on every axis), (N, 2) (horizontal, vertical) or (N, 3)."""
+    tau = np.asarray(tau, dtype=float)
+    if tau.ndim == 1:
+        return np.repeat(tau[:, None], 3, axis=1)
+    if tau.shape[1] == 2:
+        return tau[:, [0, 0, 1]]
+    return tau
+
+
+def uav_tau(config: Config) -> np.ndarray:
+    """Each UAV's velocity-loop time constants (N, 3), s, from ``uavs[*].tau_s``."""
+    return per_axis_tau(np.array([[u.tau_s, u.tau_s] if isinstance(u.tau_s, float) else list(u.tau_s)
+                                  for u in config.uavs]))
 
 
 def _holds(x: np.ndarray, A: np.ndarray, lb: np.ndarray, sigma: float) -> bool:

@@ -4,10 +4,16 @@ Paper ``eq:position_control``: ``u' = Kp (p_target - p) + p_target'`` (world ENU
 
 The touchdown zone is where the landing boundary no longer helps: it meets the pad only on
 its axis, so a UAV a few centimetres off-centre would hover above the boundary's floor
-forever. A UAV is in its zone when it is closer than ``radius_m`` to the pad axis, lower than
+forever. A UAV enters its zone when it is closer than ``radius_m`` to the pad axis, lower than
 ``height_m`` above the pad and slower than ``max_relative_speed_mps`` relative to it; there its
 landing row is dropped (as the paper drops it on the axis) and its nominal vertical command
 relative to the pad is at most ``-descent_speed_mps``, so it settles onto the pad.
+
+The zone has hysteresis: a UAV that was in it last tick stays in it while it is closer than
+``exit_radius_m`` to the axis and lower than ``exit_height_m``, so that the velocity loop's
+lag, drifting it a few centimetres off while it descends, cannot throw it back under its
+boundary. The caller carries the flag from tick to tick (``Snapshot.touchdown``); the law
+itself stays a pure function of the snapshot.
 """
 from __future__ import annotations
 
@@ -26,14 +32,19 @@ def touchdown_zone(
     relative_position: np.ndarray,
     axis_distance: np.ndarray,
     relative_velocity: np.ndarray,
+    was_in_zone: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(N,) bool: UAVs close to the axis, low over the pad and slow relative to it."""
+    """(N,) bool: UAVs in their touchdown zone this tick (entry test, or stay test if ``was_in_zone``)."""
     speed_sq = np.einsum("ij,ij->i", relative_velocity, relative_velocity)
-    return (
+    enters = (
         (axis_distance < touchdown.radius_m)
         & (relative_position[:, 2] < touchdown.height_m)
         & (speed_sq < touchdown.max_relative_speed_mps**2)
     )
+    if was_in_zone is None:
+        return enters
+    stays = was_in_zone & (axis_distance < touchdown.exit_radius_m) & (relative_position[:, 2] < touchdown.exit_height_m)
+    return enters | stays
 
 
 def apply_touchdown_descent(nominal: np.ndarray, in_zone: np.ndarray, pad_velocity: np.ndarray, descent_speed: float) -> np.ndarray:

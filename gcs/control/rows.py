@@ -38,7 +38,8 @@ from gcs.control.barriers import landing_barrier, landing_quadratic_form, pair_b
 class LawGains:
     """Gains of the barrier law (paper ``eq:cbf_form`` and the lag-aware extension).
 
-    ``tau`` (N,) is each UAV's velocity-loop time constant in seconds (order 2 only).
+    ``tau`` (N, 3) is each UAV's velocity-loop time constant per world axis x, y, z in seconds
+    (order 2 only): the model is ``v_k' = (u_k - v_k) / tau_k`` axis by axis.
     """
 
     order: int
@@ -86,9 +87,9 @@ def landing_rows(gains: LawGains, position: np.ndarray, velocity: np.ndarray, pa
     relative_velocity = velocity - pad_velocity
     h_dot = np.einsum("ij,ij->i", grad, relative_velocity)
     curvature = landing_quadratic_form(e, relative_velocity, gains.alpha, gains.beta)
-    drift = np.einsum("ij,ij->i", grad, velocity * inv_tau[:, None] + pad_acceleration)
+    drift = np.einsum("ij,ij->i", grad, velocity * inv_tau + pad_acceleration)
     lb = -(curvature - drift + (gains.k1 + gains.k2) * h_dot + gains.k1 * gains.k2 * h)
-    return LandingRows(h=h, axis_distance=d, a=grad * inv_tau[:, None], lb=lb)
+    return LandingRows(h=h, axis_distance=d, a=grad * inv_tau, lb=lb)
 
 
 def pair_rows(gains: LawGains, position: np.ndarray, velocity: np.ndarray, radius: np.ndarray,
@@ -105,8 +106,8 @@ def pair_rows(gains: LawGains, position: np.ndarray, velocity: np.ndarray, radiu
             "ij,ij->i", np.where(ctrl_j, 0.0, full), velocity[j])
         return PairRows(i=i, j=j, h=h, ci=ci, cj=cj, lb=-gains.rho_s * h - known)
     inv_tau = 1.0 / gains.tau
-    ci = np.where(ctrl_i, 2.0 * r * inv_tau[i][:, None], 0.0)
-    cj = np.where(ctrl_j, -2.0 * r * inv_tau[j][:, None], 0.0)
+    ci = np.where(ctrl_i, 2.0 * r * inv_tau[i], 0.0)
+    cj = np.where(ctrl_j, -2.0 * r * inv_tau[j], 0.0)
     dv = velocity[i] - velocity[j]
     h_dot = 2.0 * np.einsum("ij,ij->i", r, dv)
     free = 2.0 * np.einsum("ij,ij->i", dv, dv) + (gains.k1 + gains.k2) * h_dot + gains.k1 * gains.k2 * h

@@ -35,6 +35,8 @@ class Snapshot:
         above a pad whose state is stale).
     target_position, target_velocity : (N, 3) what the nominal command tracks; the pad itself
         unless the supervisor holds the UAV elsewhere.
+    touchdown : (N,) bool, the UAV was in its touchdown zone at the previous tick
+        (``Command.in_touchdown_zone``); the zone's hysteresis needs it.
     """
 
     t: float
@@ -48,6 +50,7 @@ class Snapshot:
     landing: np.ndarray
     target_position: np.ndarray
     target_velocity: np.ndarray
+    touchdown: np.ndarray
 
     @classmethod
     def landing_fleet(
@@ -60,6 +63,7 @@ class Snapshot:
         radius: np.ndarray,
         pad_acceleration: np.ndarray | None = None,
         controlled: np.ndarray | None = None,
+        touchdown: np.ndarray | None = None,
     ) -> "Snapshot":
         """A snapshot where every UAV tracks its own pad (the usual case)."""
         n = position.shape[0]
@@ -75,6 +79,7 @@ class Snapshot:
             landing=np.ones(n, dtype=bool),
             target_position=np.asarray(pad_position, dtype=float),
             target_velocity=np.asarray(pad_velocity, dtype=float),
+            touchdown=np.zeros(n, dtype=bool) if touchdown is None else np.asarray(touchdown, dtype=bool),
         )
 
     @property

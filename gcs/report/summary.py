@@ -66,14 +66,19 @@ def uav_radii(config: Config, uav_ids: np.ndarray) -> np.ndarray:
 def in_touchdown_zone(config: Config, ticks: PerUavTicks) -> np.ndarray:
     """(T, N) bool: the UAV is in its touchdown zone (``config.control.touchdown``) at the tick.
 
-    Close to the pad axis (``< radius_m``), low over the pad (``< height_m``) and slow relative
-    to it (``< max_relative_speed_mps``), the same test the safety filter applies.
+    The same test the safety filter applies, hysteresis included: the zone of each tick is
+    computed from the previous tick's, in order.
     """
     t_count, n = ticks.h_landing.shape
-    relative = (ticks.position - ticks.pad_position).reshape(-1, 3)
-    zone = touchdown_zone(config.control.touchdown, relative, np.hypot(relative[:, 0], relative[:, 1]),
-                          (ticks.velocity - ticks.pad_velocity).reshape(-1, 3))
-    return zone.reshape(t_count, n)
+    relative = ticks.position - ticks.pad_position
+    distance = np.hypot(relative[..., 0], relative[..., 1])
+    relative_velocity = ticks.velocity - ticks.pad_velocity
+    zone = np.zeros((t_count, n), dtype=bool)
+    previous = np.zeros(n, dtype=bool)
+    for k in range(t_count):
+        previous = touchdown_zone(config.control.touchdown, relative[k], distance[k], relative_velocity[k], previous)
+        zone[k] = previous
+    return zone
 
 
 def landing_dips(ticks: PerUavTicks, zone: np.ndarray, touchdown_times: list[float | None]) -> list[float | None]:
