@@ -22,7 +22,7 @@ import numpy as np
 
 from gcs.config import Config, load_config
 from gcs.control.filter import SafetyFilter
-from gcs.control.snapshot import STATUS_NAMES, STATUS_OK, STATUS_IDLE, Command, Snapshot
+from gcs.control.snapshot import STATUS_NAMES, STATUS_OK, Command, Snapshot
 from gcs.logs.ticks import TicksWriter, read_ticks
 from gcs.report.plots import plot_run
 from gcs.report.summary import summarize, write_summary
@@ -36,7 +36,7 @@ class RunResult:
     """What one closed-loop run produced."""
 
     summary: dict
-    out_dir: Path | None
+    out_dir: Path
     plots: list[Path] = field(default_factory=list)
 
 
@@ -163,46 +163,32 @@ class ClosedLoop:
         }
 
 
-def run_closed_loop(config: Config, dynamics: str | None = None, duration_s: float | None = None,
-                    out_dir: Path | None = None, progress: bool = False, plots: bool = True) -> RunResult:
+def run_closed_loop(config: Config, out_dir: Path, dynamics: str | None = None, duration_s: float | None = None,
+                    progress: bool = False, plots: bool = True) -> RunResult:
     """Fly ``config`` from switch-on for ``duration_s`` (default ``sim.duration_s``).
 
-    With ``out_dir``, writes ``ticks.csv``, ``summary.json`` and the plots there.
+    Writes ``ticks.csv``, ``summary.json`` and (with ``plots``) the PNG plots into ``out_dir``.
     """
     loop = ClosedLoop(config, dynamics=dynamics)
     loop.ride_until_switch_on()
     loop.world.arm(np.arange(len(config.uavs)))
     duration = config.sim.duration_s if duration_s is None else duration_s
     n_ticks = int(round(duration * config.control.rate_hz))
-    if out_dir is not None:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    ticks_path = out_dir / "ticks.csv" if out_dir is not None else None
-    with _maybe_writer(ticks_path) as writer, _progress(progress, n_ticks, config.name) as advance:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ticks_path = out_dir / "ticks.csv"
+    with TicksWriter(ticks_path) as writer, _progress(progress, n_ticks, config.name) as advance:
         for _ in range(n_ticks):
             loop.tick(writer)
             advance()
-    table = read_ticks(ticks_path) if ticks_path is not None else None
+    table = read_ticks(ticks_path)
     summary = summarize(table, config, loop.touchdowns.as_summary_input(loop.uav_ids),
-                        min_separation_m=float(loop.min_separation), qp_stats=loop.qp_stats()) if table else {}
+                        min_separation_m=float(loop.min_separation), qp_stats=loop.qp_stats())
     summary["dynamics"] = dynamics or config.sim.dynamics
+    write_summary(out_dir / "summary.json", summary)
     result = RunResult(summary=summary, out_dir=out_dir)
-    if out_dir is not None:
-        write_summary(out_dir / "summary.json", summary)
-        if plots:
-            result.plots = plot_run(table, config, summary, out_dir)
+    if plots:
+        result.plots = plot_run(table, config, summary, out_dir)
     return result
-
-
-class _NoWriter:
-    def __enter__(self):
-        return None
-
-    def __exit__(self, *exc) -> None:
-        return None
-
-
-def _maybe_writer(path: Path | None):
-    return TicksWriter(path) if path is not None else _NoWriter()
 
 
 class _progress:
@@ -242,8 +228,8 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, args.set)
     dynamics = args.dynamics or config.sim.dynamics
     out_dir = args.out or Path("runs") / f"simulate-{config.name}-{dynamics}"
-    result = run_closed_loop(config, dynamics=dynamics, duration_s=args.duration, out_dir=out_dir,
-                             progress=True, plots=not args.no_plots)
+    result = run_closed_loop(config, out_dir, dynamics=dynamics, duration_s=args.duration, progress=True,
+                             plots=not args.no_plots)
     _print_summary(result)
     return 0
 

@@ -1,0 +1,119 @@
+"""``safeland identify``: fit each UAV's velocity-loop lag from a velocity step response.
+
+The lag-aware law models a flight stack's velocity tracking as ``v' = (u - v) / tau`` per axis.
+This command hovers a vehicle, steps its velocity setpoint (horizontal, then vertical), records
+the velocity, and fits two models to each step:
+
+- first order plus dead time: ``v(t) = g u (1 - exp(-(t - L) / tau))`` for ``t > L``
+  (time constant ``tau``, dead time ``L``, steady-state gain ``g``);
+- the law's own model, first order with unit gain and no dead time (``tau`` alone).
+
+It reports both with their RMS fit errors (in units of the step). The vehicle is the simulated
+one of the config (:class:`sim_bridge.world.World`, exactly the dynamics of ``safeland simulate``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import curve_fit
+
+from gcs.config import Config, load_config
+
+
+@dataclass(frozen=True)
+class StepFit:
+    """Fits of one velocity step (times in s, errors in units of the step size)."""
+
+    axis: str
+    step_mps: float
+    tau_s: float
+    dead_time_s: float
+    gain: float
+    rmse: float
+    first_order_tau_s: float
+    first_order_rmse: float
+
+
+def _first_order_dead_time(t: np.ndarray, tau: float, dead: float, gain: float) -> np.ndarray:
+    return gain * (1.0 - np.exp(-np.clip(t - dead, 0.0, None) / tau))
+
+
+def fit_step(t: np.ndarray, response: np.ndarray, axis: str, step_mps: float) -> StepFit:
+    """Fit both models to a normalized step response (``response`` = v / step, from 0 to ~1)."""
+    (tau, dead, gain), _ = curve_fit(_first_order_dead_time, t, response, p0=(0.5, 0.05, 1.0),
+                                     bounds=([1e-3, 0.0, 0.1], [10.0, 2.0, 2.0]))
+    rmse = float(np.sqrt(np.mean((_first_order_dead_time(t, tau, dead, gain) - response) ** 2)))
+    (tau1,), _ = curve_fit(lambda x, a: _first_order_dead_time(x, a, 0.0, 1.0), t, response, p0=(0.5,),
+                           bounds=([1e-3], [10.0]))
+    rmse1 = float(np.sqrt(np.mean((_first_order_dead_time(t, tau1, 0.0, 1.0) - response) ** 2)))
+    return StepFit(axis=axis, step_mps=step_mps, tau_s=float(tau), dead_time_s=float(dead), gain=float(gain),
+                   rmse=rmse, first_order_tau_s=float(tau1), first_order_rmse=rmse1)
+
+
+def step_response_simulated(config: Config, uav: int, axis: int, step_mps: float, duration_s: float = 4.0,
+                            sample_s: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+    """Hover UAV ``uav`` (index) at ~1.5 m above its start, step its velocity setpoint on ``axis``.
+
+    Returns sample times since the step (s) and the velocity on that axis divided by the step.
+    """
+    from sim_bridge.world import World
+
+    world = World(config.model_copy(update={"sim": config.sim.model_copy(update={"start_time_s": 0.0})}))
+    n = len(config.uavs)
+    world.arm(np.arange(n))
+    climb = np.zeros((n, 3))
+    climb[:, 2] = 1.0
+    world.set_velocity_setpoints(climb, np.zeros(n))
+    world.step(1.5)
+    world.set_velocity_setpoints(np.zeros((n, 3)), np.zeros(n))
+    world.step(3.0)
+    command = np.zeros((n, 3))
+    command[uav, axis] = step_mps
+    world.set_velocity_setpoints(command, np.zeros(n))
+    start, times, values = world.t, [], []
+    for _ in range(int(round(duration_s / sample_s))):
+        world.step(sample_s)
+        times.append(world.t - start)
+        values.append(world.uav_velocity[uav, axis] / step_mps)
+    return np.array(times), np.array(values)
+
+
+def identify_simulated(config: Config, step_mps: float = 0.5) -> dict[int, list[StepFit]]:
+    """Horizontal (east) and vertical (up) step fits for every UAV of the config."""
+    fits: dict[int, list[StepFit]] = {}
+    for k, uav in enumerate(config.uavs):
+        fits[uav.id] = [fit_step(*step_response_simulated(config, k, axis, step_mps), name, step_mps)
+                        for axis, name in ((0, "horizontal"), (2, "vertical"))]
+    return fits
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("config", type=Path, help="scenario YAML whose simulated UAVs are identified")
+    parser.add_argument("--step", type=float, default=0.5, help="velocity step (m/s, default 0.5)")
+    parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", help="override a config field")
+    parser.add_argument("--json", type=Path, metavar="FILE", help="also write the fits as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    config = load_config(args.config, args.set)
+    fits = identify_simulated(config, args.step)
+    table = Table(title=f"safeland identify {args.config} ({config.sim.dynamics}, {config.sim.velocity_loop} loop)")
+    for column in ("UAV", "axis", "tau (s)", "dead time (s)", "gain", "fit rmse", "first-order tau (s)",
+                   "first-order rmse", "configured tau_s"):
+        table.add_column(column, justify="right")
+    for k, uav in enumerate(config.uavs):
+        for fit in fits[uav.id]:
+            table.add_row(str(uav.id), fit.axis, f"{fit.tau_s:.3f}", f"{fit.dead_time_s:.3f}", f"{fit.gain:.3f}",
+                          f"{fit.rmse:.4f}", f"{fit.first_order_tau_s:.3f}", f"{fit.first_order_rmse:.4f}",
+                          str(uav.tau_s))
+    Console().print(table)
+    if args.json is not None:
+        args.json.write_text(json.dumps({str(u): [asdict(f) for f in v] for u, v in fits.items()}, indent=2))
+    return 0
