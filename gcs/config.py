@@ -132,11 +132,15 @@ class MavlinkEndpoint(Strict):
 
     ``url`` is a pymavlink connection string for the supervisor (default: PX4 SITL's
     ``udpin:0.0.0.0:14540+i-1``); ``sim_port`` is the UDP port the simulated vehicle sends to.
+    ``local_origin_enu``: where this vehicle's LOCAL_POSITION_NED origin lies in the world ENU
+    frame (m); when set, the supervisor uses LOCAL_POSITION_NED for position and velocity,
+    otherwise GLOBAL_POSITION_INT through the mission origin.
     """
 
     system_id: Annotated[int, Field(ge=1, le=255)] | None = None
     url: str | None = None
     sim_port: Annotated[int, Field(ge=1, le=65535)] | None = None
+    local_origin_enu: FiniteVec3 | None = None
 
 
 class UgvConfig(Strict):
@@ -216,6 +220,53 @@ class ZenohConfig(Strict):
     publish_hz: Annotated[float, Field(ge=1.0, allow_inf_nan=False)] = 20.0
 
 
+class SupervisorConfig(Strict):
+    """The live supervisor (``safeland supervise`` / ``demo``): links, timeouts, failsafes.
+
+    ``link``: ``pymavlink`` (default) or ``mavsdk``. ``ugv_source``: ``zenoh`` (default) or
+    ``mavlink`` (the UGVs' GLOBAL_POSITION_INT). Data older than ``telemetry_timeout_s`` (UAVs)
+    or ``ugv_timeout_s`` (UGVs) is stale. ``hold_height_m``: height above a stale pad's last
+    known position at which its UAV waits. Commands wait ``command_timeout_s`` for their
+    COMMAND_ACK and are sent at most ``command_attempts`` times. ``speed`` runs the supervisor's
+    clock that many times faster than the wall clock (to pair with ``safeland sim --speed``).
+    """
+
+    link: Literal["pymavlink", "mavsdk"] = "pymavlink"
+    ugv_source: Literal["zenoh", "mavlink"] = "zenoh"
+    telemetry_timeout_s: PositiveFloat = 0.5
+    ugv_timeout_s: PositiveFloat = 0.5
+    hold_height_m: PositiveFloat = 1.5
+    stream_before_offboard_s: NonNegFloat = 1.0
+    command_timeout_s: PositiveFloat = 1.0
+    command_attempts: Annotated[int, Field(ge=1, le=10)] = 3
+    resume_hold_s: NonNegFloat = 1.0
+    start_timeout_s: PositiveFloat = 30.0
+    landed_height_m: PositiveFloat = 0.05
+    landed_speed_mps: PositiveFloat = 0.25
+    landed_hold_s: NonNegFloat = 0.5
+    speed: PositiveFloat = 1.0
+
+
+def zenoh_session_config(cfg: ZenohConfig):
+    """A ``zenoh.Config`` in peer mode without multicast or gossip scouting, on ``cfg``'s endpoints.
+
+    Shared by every Zenoh session of SafeLand (the simulator's UGVs and the supervisor), so the
+    two sides always agree on mode, scouting and lease.
+    """
+    import json
+
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("transport/link/tx/lease", str(int(cfg.lease_ms)))
+    return conf
+
+
 class Config(Strict):
     """A whole SafeLand scenario: vehicles, law, simulator."""
 
@@ -224,6 +275,7 @@ class Config(Strict):
     control: ControlConfig = ControlConfig()
     sim: SimConfig = SimConfig()
     zenoh: ZenohConfig = ZenohConfig()
+    supervisor: SupervisorConfig = SupervisorConfig()
     ugvs: list[UgvConfig] = Field(min_length=1)
     uavs: list[UavConfig] = Field(min_length=1)
 

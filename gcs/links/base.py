@@ -1,0 +1,124 @@
+"""What the supervisor knows about each vehicle, and the interface every link implements.
+
+A link turns a vehicle's traffic into a :class:`VehicleState` (world ENU, SI units, every
+field stamped with the supervisor clock's time at which it arrived) and turns setpoints and
+commands into the vehicle's protocol. The supervisor never sees MAVLink, MAVSDK or Zenoh
+types. Links: :mod:`gcs.links.mavlink` (pymavlink), :mod:`gcs.links.mavsdk`,
+:mod:`gcs.links.mock` (in memory, for tests).
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+# PX4 custom_mode words (px4_custom_mode.h): (sub_mode << 24) | (main_mode << 16)
+PX4_MODES = {
+    0x00010000: "MANUAL", 0x00020000: "ALTCTL", 0x00030000: "POSCTL", 0x00060000: "OFFBOARD",
+    0x00070000: "STABILIZED", 0x01040000: "AUTO.READY", 0x02040000: "AUTO.TAKEOFF", 0x03040000: "AUTO.LOITER",
+    0x04040000: "AUTO.MISSION", 0x05040000: "AUTO.RTL", 0x06040000: "AUTO.LAND", 0x09040000: "AUTO.PRECLAND",
+}
+MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
+                    5: "IN_PROGRESS", 6: "CANCELLED"}
+ARMED_FLAG = 128
+CMD_NAV_LAND, CMD_DO_SET_MODE, CMD_ARM_DISARM = 21, 176, 400
+FORCE_DISARM = 21196.0
+LANDED_STATE_ON_GROUND = 1
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    """PX4 mode name of a HEARTBEAT custom_mode word (``"UNKNOWN(0x...)"`` otherwise)."""
+    return PX4_MODES.get(custom_mode, f"UNKNOWN(0x{custom_mode:08x})")
+
+
+@dataclass(frozen=True)
+class CommandAck:
+    """A COMMAND_ACK: the command id, PX4's result code, and when it arrived (supervisor clock, s)."""
+
+    command: int
+    result: int
+    time: float
+
+    @property
+    def result_name(self) -> str:
+        return MAV_RESULT_NAMES.get(self.result, str(self.result))
+
+
+@dataclass
+class VehicleState:
+    """The latest of everything one UAV has said; times on the supervisor clock (s), world ENU."""
+
+    uav_id: int
+    system_id: int
+    position: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+    position_time: float = -np.inf
+    heartbeat_time: float = -np.inf
+    armed: bool = False
+    custom_mode: int = 0
+    system_status: int = 0
+    landed_state: int = 0
+    acks: deque = field(default_factory=lambda: deque(maxlen=32))
+    statustexts: deque = field(default_factory=lambda: deque(maxlen=32))
+    dropped: int = 0
+
+    @property
+    def mode(self) -> str:
+        return px4_mode_name(self.custom_mode)
+
+    def position_age(self, now: float) -> float:
+        return now - self.position_time
+
+    def ack_since(self, command: int, since: float) -> CommandAck | None:
+        """The newest ACK for ``command`` that arrived at or after ``since``."""
+        for ack in reversed(self.acks):
+            if ack.command == command and ack.time >= since:
+                return ack
+        return None
+
+
+class UavLink(Protocol):
+    """A connection to every UAV of the config."""
+
+    def poll(self, now: float) -> None:
+        """Read everything that has arrived (non-blocking) and update the states."""
+
+    def state(self, uav_id: int) -> VehicleState:
+        """The state of UAV ``uav_id``."""
+
+    def send_velocity(self, uav_id: int, velocity_enu: np.ndarray, yaw_enu_rad: float, now: float) -> None:
+        """One velocity + yaw setpoint (world ENU, m/s; yaw from east, counter-clockwise)."""
+
+    def send_command(self, uav_id: int, command: int, params: tuple[float, ...], now: float) -> None:
+        """One COMMAND_LONG (7 params); its COMMAND_ACK lands in the state's ``acks``."""
+
+    def close(self) -> None:
+        """Flush and release everything (idempotent)."""
+
+
+@dataclass(frozen=True)
+class UgvObservation:
+    """One UGV state: pad centre (top surface) and velocity, world ENU; ``time`` on the supervisor clock."""
+
+    ugv_id: int
+    position: np.ndarray
+    velocity: np.ndarray
+    time: float
+
+
+class UgvSource(Protocol):
+    """Where UGV states come from (Zenoh or MAVLink)."""
+
+    def poll(self, now: float) -> None:
+        """Take in what has arrived."""
+
+    def latest(self, ugv_id: int) -> UgvObservation | None:
+        """The newest valid state of UGV ``ugv_id`` (None before the first)."""
+
+    def alive(self, ugv_id: int) -> bool:
+        """False once the UGV is known to be gone (liveliness token lost); True when unknown."""
+
+    def close(self) -> None:
+        """Release everything (idempotent)."""

@@ -1,0 +1,174 @@
+"""The supervisor's MAVLink link to PX4 vehicles (pymavlink), one connection per UAV.
+
+Default connection strings follow PX4 SITL's multi-vehicle convention: UAV ``i`` (1-based, in
+config order) on ``udpin:0.0.0.0:14540+i-1``; ``uavs[k].mavlink.url`` overrides it. The
+supervisor speaks as system 255, component 190 (a ground station), sends a GCS HEARTBEAT at
+1 Hz on every link, and writes every message it sends and receives to the tlog.
+
+Telemetry used: HEARTBEAT (armed, custom_mode, system_status), GLOBAL_POSITION_INT (position and
+velocity in the world ENU frame through the mission origin; ``alt`` AMSL, never
+``relative_alt``), or LOCAL_POSITION_NED when the UAV's config gives ``local_origin_enu``;
+EXTENDED_SYS_STATE (landed_state), COMMAND_ACK, STATUSTEXT. Messages from other system ids,
+and bytes that do not parse, are dropped and counted.
+
+Setpoints: SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with type_mask 2503
+(velocity + yaw, what MAVSDK sends); PX4 reads the velocity in NED regardless of the EKF origin.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import logging
+import math
+import time
+
+import numpy as np
+from pymavlink import mavutil
+
+from gcs.config import Config, UavConfig
+from gcs.frames import enu_to_ned, global_position_int_to_enu, ned_to_enu, yaw_enu_to_ned
+from gcs.links.base import ARMED_FLAG, CommandAck, VehicleState
+
+log = logging.getLogger(__name__)
+
+GCS_SYSTEM_ID, GCS_COMPONENT_ID = 255, 190
+MASK_VELOCITY_YAW = 2503
+FRAME_LOCAL_NED = 1
+MAX_MESSAGES_PER_POLL = 2000
+
+
+def default_url(index: int) -> str:
+    """PX4 SITL's offboard port of the ``index``-th UAV (0-based): ``udpin:0.0.0.0:14540+index``."""
+    return f"udpin:0.0.0.0:{14540 + index}"
+
+
+def uav_system_id(uav: UavConfig) -> int:
+    """The MAVLink system id of a UAV (config's ``mavlink.system_id``, else its UAV id)."""
+    return uav.mavlink.system_id or uav.id
+
+
+class MavlinkUavLink:
+    """pymavlink connections to every configured UAV; see the module docstring."""
+
+    def __init__(self, config: Config, tlog=None, signing_key: bytes | None = None):
+        self.config = config
+        self._tlog = tlog
+        self._states: dict[int, VehicleState] = {}
+        self._connections: dict[int, object] = {}
+        self._local_origin: dict[int, np.ndarray] = {}
+        self._last_heartbeat_sent = -np.inf
+        for k, uav in enumerate(config.uavs):
+            url = uav.mavlink.url or default_url(k)
+            connection = mavutil.mavlink_connection(url, source_system=GCS_SYSTEM_ID,
+                                                    source_component=GCS_COMPONENT_ID, dialect="common")
+            if signing_key is not None:
+                connection.setup_signing(signing_key, sign_outgoing=True)
+            self._connections[uav.id] = connection
+            self._states[uav.id] = VehicleState(uav_id=uav.id, system_id=uav_system_id(uav))
+            if uav.mavlink.local_origin_enu is not None:
+                self._local_origin[uav.id] = np.array(uav.mavlink.local_origin_enu, dtype=float)
+        self.sent = 0
+        self.received = 0
+
+    # ----------------------------------------------------------------- receiving
+    def state(self, uav_id: int) -> VehicleState:
+        return self._states[uav_id]
+
+    def poll(self, now: float) -> None:
+        """Drain every connection (non-blocking), update states; send the 1 Hz GCS heartbeat."""
+        if now - self._last_heartbeat_sent >= 1.0:
+            self._last_heartbeat_sent = now
+            for uav_id in self._connections:
+                self._send(uav_id, lambda mav: mav.heartbeat_encode(mavutil.mavlink.MAV_TYPE_GCS,
+                                                                     mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                                     mavutil.mavlink.MAV_STATE_ACTIVE))
+        for uav_id, connection in self._connections.items():
+            state = self._states[uav_id]
+            for _ in range(MAX_MESSAGES_PER_POLL):
+                try:
+                    msg = connection.recv_msg()
+                except (OSError, ValueError) as error:  # a broken datagram never stops the loop
+                    state.dropped += 1
+                    log.debug("UAV %d: unreadable data dropped: %s", uav_id, error)
+                    continue
+                if msg is None:
+                    break
+                self._take(state, msg, now)
+
+    def _take(self, state: VehicleState, msg, now: float) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA" or msg.get_srcSystem() != state.system_id:
+            state.dropped += 1
+            return
+        self.received += 1
+        if self._tlog is not None:
+            self._tlog.write(msg.get_msgbuf(), time.time())
+        if msg.get_srcComponent() != 1 and kind == "HEARTBEAT":
+            return
+        if kind == "HEARTBEAT":
+            state.heartbeat_time = now
+            state.armed = bool(msg.base_mode & ARMED_FLAG)
+            state.custom_mode = int(msg.custom_mode)
+            state.system_status = int(msg.system_status)
+        elif kind == "GLOBAL_POSITION_INT" and state.uav_id not in self._local_origin:
+            position, velocity = global_position_int_to_enu(msg.lat, msg.lon, msg.alt, msg.vx, msg.vy, msg.vz,
+                                                            self.config.origin)
+            self._set_position(state, position, velocity, now)
+        elif kind == "LOCAL_POSITION_NED" and state.uav_id in self._local_origin:
+            position = self._local_origin[state.uav_id] + ned_to_enu(np.array([msg.x, msg.y, msg.z]))
+            self._set_position(state, position, ned_to_enu(np.array([msg.vx, msg.vy, msg.vz])), now)
+        elif kind == "EXTENDED_SYS_STATE":
+            state.landed_state = int(msg.landed_state)
+        elif kind == "COMMAND_ACK":
+            state.acks.append(CommandAck(command=int(msg.command), result=int(msg.result), time=now))
+        elif kind == "STATUSTEXT":
+            state.statustexts.append((now, int(msg.severity), str(msg.text)))
+
+    @staticmethod
+    def _set_position(state: VehicleState, position: np.ndarray, velocity: np.ndarray, now: float) -> None:
+        if np.isfinite(position).all() and np.isfinite(velocity).all():
+            state.position, state.velocity, state.position_time = position, velocity, now
+        else:
+            state.dropped += 1
+
+    # ----------------------------------------------------------------- sending
+    def _send(self, uav_id: int, build) -> None:
+        connection = self._connections[uav_id]
+        msg = build(connection.mav)
+        try:
+            connection.mav.send(msg)
+        except OSError as error:  # no peer yet (udpin before the first packet) or a dead socket
+            log.debug("UAV %d: send failed: %s", uav_id, error)
+            return
+        self.sent += 1
+        if self._tlog is not None:
+            self._tlog.write(msg.get_msgbuf(), time.time())
+
+    def send_velocity(self, uav_id: int, velocity_enu: np.ndarray, yaw_enu_rad: float, now: float) -> None:
+        state = self._states[uav_id]
+        vn, ve, vd = (float(x) for x in enu_to_ned(velocity_enu))
+        yaw = yaw_enu_to_ned(yaw_enu_rad)
+        boot_ms = int(now * 1000) & 0xFFFFFFFF
+        self._send(uav_id, lambda mav: mav.set_position_target_local_ned_encode(
+            boot_ms, state.system_id, 1, FRAME_LOCAL_NED, MASK_VELOCITY_YAW, 0.0, 0.0, 0.0, vn, ve, vd,
+            0.0, 0.0, 0.0, yaw, 0.0))
+
+    def send_command(self, uav_id: int, command: int, params: tuple[float, ...], now: float) -> None:
+        state = self._states[uav_id]
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        self._send(uav_id, lambda mav: mav.command_long_encode(state.system_id, 1, command, 0, *p[:7]))
+
+    def close(self) -> None:
+        for connection in self._connections.values():
+            try:
+                connection.close()
+            except OSError:
+                pass
+        self._connections.clear()
+
+
+def finite_setpoint(velocity: np.ndarray, sigma: float) -> bool:
+    """True when a setpoint may go on the wire: finite and inside the box ``|v_k| <= sigma``."""
+    return bool(np.isfinite(velocity).all() and np.max(np.abs(velocity)) <= sigma + 1e-9 and not math.isnan(sigma))

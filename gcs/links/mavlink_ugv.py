@@ -1,0 +1,79 @@
+"""UGV states from the UGVs' own MAVLink (``supervisor.ugv_source: mavlink``).
+
+For users whose UGVs speak MAVLink: each UGV is a ground rover (system ``100 + id`` by default,
+``ugvs[k].mavlink.system_id`` otherwise) whose GLOBAL_POSITION_INT gives the pad centre through
+the mission origin (``alt`` AMSL is the pad's top surface). The supervisor listens on
+``ugvs[k].mavlink.url`` (default ``udpin:0.0.0.0:<14540 + sysid - 1>``, PX4's convention).
+There is no liveliness token: a UGV whose messages stop is simply stale.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import logging
+import time
+
+import numpy as np
+from pymavlink import mavutil
+
+from gcs.config import Config
+from gcs.frames import global_position_int_to_enu
+from gcs.links.base import UgvObservation
+from gcs.links.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAX_MESSAGES_PER_POLL
+
+log = logging.getLogger(__name__)
+
+ROVER_SYSID_BASE = 100
+
+
+class MavlinkUgvSource:
+    """The newest GLOBAL_POSITION_INT of every configured UGV, in world ENU."""
+
+    def __init__(self, config: Config, tlog=None):
+        self.config = config
+        self._tlog = tlog
+        self._latest: dict[int, UgvObservation] = {}
+        self._connections: dict[int, tuple[int, object]] = {}
+        self.rejected = 0
+        for ugv in config.ugvs:
+            sysid = ugv.mavlink.system_id or ROVER_SYSID_BASE + ugv.id
+            url = ugv.mavlink.url or f"udpin:0.0.0.0:{14540 + sysid - 1}"
+            self._connections[ugv.id] = (sysid, mavutil.mavlink_connection(
+                url, source_system=GCS_SYSTEM_ID, source_component=GCS_COMPONENT_ID, dialect="common"))
+
+    def poll(self, now: float) -> None:
+        for ugv_id, (sysid, connection) in self._connections.items():
+            for _ in range(MAX_MESSAGES_PER_POLL):
+                try:
+                    msg = connection.recv_msg()
+                except (OSError, ValueError):
+                    self.rejected += 1
+                    continue
+                if msg is None:
+                    break
+                if msg.get_type() == "BAD_DATA" or msg.get_srcSystem() != sysid:
+                    self.rejected += 1
+                    continue
+                if self._tlog is not None:
+                    self._tlog.write(msg.get_msgbuf(), time.time())
+                if msg.get_type() == "GLOBAL_POSITION_INT":
+                    position, velocity = global_position_int_to_enu(msg.lat, msg.lon, msg.alt, msg.vx, msg.vy, msg.vz,
+                                                                    self.config.origin)
+                    if np.isfinite(position).all() and np.isfinite(velocity).all():
+                        self._latest[ugv_id] = UgvObservation(ugv_id, position, velocity, now)
+
+    def latest(self, ugv_id: int) -> UgvObservation | None:
+        return self._latest.get(ugv_id)
+
+    def alive(self, ugv_id: int) -> bool:
+        return True
+
+    def close(self) -> None:
+        for _, connection in self._connections.values():
+            try:
+                connection.close()
+            except OSError:
+                pass
+        self._connections.clear()

@@ -1,0 +1,156 @@
+"""UGV states over Zenoh: subscriber, liveliness watcher and payload validation.
+
+Key space (schema version 1): ``safeland/@v1/ugv/<id>/state`` carries JSON::
+
+    {"schema": "safeland/ugv_state", "version": 1, "id": 2, "seq": 17, "t": 12.34,
+     "position_enu_m": [x, y, z], "velocity_enu_mps": [vx, vy, vz],
+     "pad_radius_m": 0.3, "pad_height_m": 0.1}
+
+(pad centre on the pad's top surface, world ENU, at the sender's time ``t``), and each live UGV
+holds the liveliness token ``safeland/@v1/ugv/<id>/alive``. Unknown keys are ignored. A payload
+that is not valid JSON, has another schema or version, non-finite numbers, an id that does not
+match its key, a sequence number that goes backwards, or a speed beyond the UGV's
+``max_speed_mps`` is rejected and counted; it never reaches the filter.
+
+Zenoh delivers samples on its own threads; they are queued (bounded) and taken in by
+:meth:`ZenohUgvSource.poll` on the supervisor's thread, stamped with the supervisor clock's
+time of arrival.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+from collections import deque
+from typing import Callable
+
+import numpy as np
+
+from gcs.config import Config, zenoh_session_config
+from gcs.links.base import UgvObservation
+
+log = logging.getLogger(__name__)
+
+KEY_PREFIX = "safeland/@v1/ugv"
+SCHEMA, VERSION = "safeland/ugv_state", 1
+QUEUE_LIMIT = 4096
+
+
+class RejectedState(ValueError):
+    """A UGV payload that must not be used."""
+
+
+def decode_ugv_state(payload: bytes, key_id: int | None = None) -> dict:
+    """Validate one state payload; returns ``{"id", "seq", "t", "position", "velocity"}`` or raises."""
+    try:
+        data = json.loads(payload)
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise RejectedState(f"not JSON: {error}") from None
+    if not isinstance(data, dict) or data.get("schema") != SCHEMA or data.get("version") != VERSION:
+        raise RejectedState("unknown schema or version")
+    try:
+        ugv_id, seq, t = int(data["id"]), int(data["seq"]), float(data["t"])
+        position = np.array(data["position_enu_m"], dtype=float)
+        velocity = np.array(data["velocity_enu_mps"], dtype=float)
+    except (KeyError, TypeError, ValueError, OverflowError) as error:
+        raise RejectedState(f"bad field: {error}") from None
+    if position.shape != (3,) or velocity.shape != (3,):
+        raise RejectedState("position and velocity must have 3 components")
+    if not (math.isfinite(t) and np.isfinite(position).all() and np.isfinite(velocity).all()):
+        raise RejectedState("non-finite number")
+    if key_id is not None and ugv_id != key_id:
+        raise RejectedState(f"id {ugv_id} on the key of UGV {key_id}")
+    return {"id": ugv_id, "seq": seq, "t": t, "position": position, "velocity": velocity}
+
+
+def _key_id(key: str) -> int | None:
+    parts = key.split("/")
+    try:
+        return int(parts[3]) if len(parts) >= 5 else None
+    except ValueError:
+        return None
+
+
+class ZenohUgvSource:
+    """The newest valid state of every configured UGV, and whether its liveliness token lives."""
+
+    def __init__(self, config: Config, clock: Callable[[], float]):
+        import zenoh
+
+        self._clock = clock
+        self._max_speed = {g.id: g.max_speed_mps for g in config.ugvs}
+        self._latest: dict[int, UgvObservation] = {}
+        self._seq: dict[int, int] = {}
+        self._gone: set[int] = set()
+        self._queue: deque = deque(maxlen=QUEUE_LIMIT)
+        self._lock = threading.Lock()
+        self.rejected = 0
+        self.received = 0
+        self.log_sink: Callable[[dict], None] | None = None
+        self._session = zenoh.open(zenoh_session_config(config.zenoh))
+        self._subscriber = self._session.declare_subscriber(f"{KEY_PREFIX}/*/state", self._on_sample)
+        self._alive = self._session.liveliness().declare_subscriber(f"{KEY_PREFIX}/*/alive", self._on_token,
+                                                                     history=True)
+
+    # zenoh threads ---------------------------------------------------------------
+    def _on_sample(self, sample) -> None:
+        with self._lock:
+            self._queue.append(("state", str(sample.key_expr), sample.payload.to_bytes(), self._clock()))
+
+    def _on_token(self, sample) -> None:
+        import zenoh
+
+        kind = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
+        with self._lock:
+            self._queue.append((kind, str(sample.key_expr), b"", self._clock()))
+
+    # supervisor thread -------------------------------------------------------------
+    def poll(self, now: float) -> None:
+        with self._lock:
+            items = list(self._queue)
+            self._queue.clear()
+        for kind, key, payload, arrived in items:
+            ugv_id = _key_id(key)
+            if ugv_id is None or ugv_id not in self._max_speed:
+                self.rejected += 1
+                continue
+            if kind == "alive":
+                self._gone.discard(ugv_id)
+            elif kind == "gone":
+                self._gone.add(ugv_id)
+            else:
+                self._take(ugv_id, payload, arrived)
+
+    def _take(self, ugv_id: int, payload: bytes, arrived: float) -> None:
+        try:
+            state = decode_ugv_state(payload, ugv_id)
+            if state["seq"] <= self._seq.get(ugv_id, -1):
+                raise RejectedState("sequence number went backwards")
+            if np.linalg.norm(state["velocity"]) > self._max_speed[ugv_id]:
+                raise RejectedState("faster than the UGV can go")
+        except RejectedState as error:
+            self.rejected += 1
+            log.debug("UGV %d: state rejected: %s", ugv_id, error)
+            return
+        self.received += 1
+        self._seq[ugv_id] = state["seq"]
+        self._latest[ugv_id] = UgvObservation(ugv_id, state["position"], state["velocity"], arrived)
+        if self.log_sink is not None:
+            self.log_sink({"arrived": arrived, "id": ugv_id, "seq": state["seq"], "t": state["t"],
+                           "position": state["position"].tolist(), "velocity": state["velocity"].tolist()})
+
+    def latest(self, ugv_id: int) -> UgvObservation | None:
+        return self._latest.get(ugv_id)
+
+    def alive(self, ugv_id: int) -> bool:
+        return ugv_id not in self._gone
+
+    def close(self) -> None:
+        session, self._session = getattr(self, "_session", None), None
+        if session is None:
+            return
+        try:
+            session.close()
+        except Exception as error:  # zenoh raises its own error type when a peer is frozen
+            log.warning("closing the Zenoh session: %s", error)

@@ -1,0 +1,251 @@
+"""The supervisor's control tick: links -> snapshot -> ``gcs.control`` -> one setpoint per UAV.
+
+:class:`Supervisor` is driven by its caller, one :meth:`Supervisor.tick` per control period on
+a monotonic clock (``gcs.supervisor.main`` runs it live; tests drive it with the mock link). A
+tick:
+
+1. takes in everything the links received (each input stamped with its arrival time);
+2. builds the snapshot: every UAV's last position and velocity; every pad extrapolated to the
+   tick with its velocity. Data older than its timeout is stale and never used as fresh:
+
+   - a UAV with stale telemetry stays in the QP as an obstacle at its last position, its radius
+     grown by ``sigma`` times the age, with no command; when its telemetry returns it holds
+     (zero velocity, OFFBOARD regained if PX4's failsafe took it) for ``resume_hold_s``, then
+     resumes;
+   - a UAV whose UGV state is stale, or whose UGV's liveliness token is gone, stops descending:
+     its landing row is dropped and it tracks a point ``hold_height_m`` above the pad's last
+     known position until fresh state returns;
+3. runs the filter (its fallbacks are counted per status);
+4. sends the setpoints (zero before switch-on and while holding); nothing non-finite or outside
+   the box ever goes out;
+5. advances every UAV's mission (:mod:`gcs.supervisor.mission`) and logs.
+
+The CBF law switches on for all UAVs together once every one is armed in OFFBOARD; ``t = 0``
+of ``ticks.csv`` and the snapshots is that moment.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from gcs.config import Config
+from gcs.control.filter import SafetyFilter
+from gcs.control.snapshot import STATUS_NAMES, STATUS_OK, Command, Snapshot
+from gcs.links.base import CMD_DO_SET_MODE, UavLink, UgvSource
+from gcs.supervisor.mission import AIRBORNE_PHASES, STREAMING_PHASES, Mission, Phase
+
+log = logging.getLogger(__name__)
+
+HOLD_MODE_PARAMS = (129.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0)  # AUTO.LOITER, as MAVSDK's Offboard.stop()
+
+
+@dataclass
+class SupervisorStats:
+    """What the supervisor counts over a run."""
+
+    ticks: int = 0
+    law_ticks: int = 0
+    not_ok_ticks: int = 0
+    max_violation: float = 0.0
+    min_separation_m: float = np.inf
+    fallback_ticks: dict[str, int] = field(default_factory=dict)
+    unsafe_setpoints_blocked: int = 0
+    tick_seconds: list[float] = field(default_factory=list)
+    solve_seconds: list[float] = field(default_factory=list)
+
+    def qp(self, solver: str, order: int) -> dict:
+        """The ``qp`` block of summary.json."""
+        solves = np.array(self.solve_seconds) * 1e6
+        return {"ticks": self.law_ticks, "not_ok": self.not_ok_ticks,
+                "median_solve_us": float(np.median(solves)) if solves.size else None,
+                "max_violation": self.max_violation, "fallback_ticks": dict(self.fallback_ticks),
+                "solver": solver, "order": order}
+
+
+class Supervisor:
+    """Lands every UAV of ``config`` through ``uavs`` with UGV states from ``ugvs``."""
+
+    def __init__(self, config: Config, uavs: UavLink, ugvs: UgvSource, recorder=None):
+        self.config = config
+        self.cfg = config.supervisor
+        self.uavs = uavs
+        self.ugvs = ugvs
+        self.recorder = recorder
+        self.filter = SafetyFilter.from_config(config)
+        self.uav_ids = [u.id for u in config.uavs]
+        self.target_ugv = [u.target_ugv for u in config.uavs]
+        self.radius = np.array([u.radius_m for u in config.uavs])
+        pads = {g.id: g for g in config.ugvs}
+        self.pad_radius = np.array([pads[u.target_ugv].pad_radius_m for u in config.uavs])
+        self.missions = [Mission(u, self.cfg, self._sender(u), self._transition) for u in self.uav_ids]
+        self.switch_on_time: float | None = None
+        self.in_touchdown = np.zeros(len(self.uav_ids), dtype=bool)
+        self._was_fresh = np.zeros(len(self.uav_ids), dtype=bool)
+        self._started_at: float | None = None
+        self.stats = SupervisorStats()
+        self.last_command: Command | None = None
+        self.events: list[tuple[float, int, str, str, str]] = []
+        self.touchdowns: dict[int, tuple[float, float] | None] = {u: None for u in self.uav_ids}
+        self._now = 0.0
+
+    # ----------------------------------------------------------------- helpers
+    def _sender(self, uav_id: int):
+        return lambda command, params: self.uavs.send_command(uav_id, command, params, self._now)
+
+    def _transition(self, uav_id: int, before: Phase, after: Phase, reason: str) -> None:
+        self.events.append((self._now, uav_id, before.value, after.value, reason))
+        log.info("UAV %d: %s -> %s %s", uav_id, before.value, after.value, reason)
+        if self.recorder is not None:
+            self.recorder.event(self._now, uav_id, before.value, after.value, reason)
+        if after is Phase.FAILED and before in AIRBORNE_PHASES:
+            self.uavs.send_command(uav_id, CMD_DO_SET_MODE, HOLD_MODE_PARAMS, self._now)
+
+    @property
+    def done(self) -> bool:
+        """Every UAV landed and disarmed, or failed."""
+        return all(m.phase in (Phase.LANDED, Phase.FAILED) for m in self.missions)
+
+    @property
+    def all_landed(self) -> bool:
+        return all(m.phase is Phase.LANDED for m in self.missions)
+
+    # ----------------------------------------------------------------- the tick
+    def tick(self, now: float) -> Command | None:
+        """One control period at supervisor-clock time ``now`` (s); returns the filter's command."""
+        self._now = now
+        self._started_at = now if self._started_at is None else self._started_at
+        self.uavs.poll(now)
+        self.ugvs.poll(now)
+        start = time.perf_counter()
+        states = [self.uavs.state(u) for u in self.uav_ids]
+        fresh = np.array([s.position is not None and s.position_age(now) < self.cfg.telemetry_timeout_s
+                          for s in states])
+        command = None
+        velocity = np.zeros((len(states), 3))
+        if self.switch_on_time is not None:
+            snapshot = self._snapshot(now, states, fresh)
+            command = self.filter.step(snapshot)
+            self._count(command, snapshot)
+            self.in_touchdown = command.in_touchdown_zone.copy()
+            velocity = np.where(snapshot.controlled[:, None], command.velocity, 0.0)
+            if self.recorder is not None:
+                self.recorder.tick(snapshot, command, velocity)
+        self._send_setpoints(now, velocity)
+        self.stats.tick_seconds.append(time.perf_counter() - start)
+        self._advance_missions(now, states, fresh)
+        self.stats.ticks += 1
+        self.last_command = command
+        return command
+
+    def _pads(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pad positions and velocities extrapolated to ``now``, and which are fresh and alive."""
+        n = len(self.uav_ids)
+        position, velocity, fresh = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, dtype=bool)
+        for k, ugv_id in enumerate(self.target_ugv):
+            obs = self.ugvs.latest(ugv_id)
+            if obs is None:
+                continue
+            age = now - obs.time
+            fresh[k] = age < self.cfg.ugv_timeout_s and self.ugvs.alive(ugv_id)
+            position[k] = obs.position + obs.velocity * age if fresh[k] else obs.position
+            velocity[k] = obs.velocity if fresh[k] else 0.0
+        return position, velocity, fresh
+
+    def _snapshot(self, now: float, states, fresh: np.ndarray) -> Snapshot:
+        pad_position, pad_velocity, pad_fresh = self._pads(now)
+        flying = np.array([m.phase in (Phase.LANDING, Phase.DISARM) for m in self.missions])
+        position = np.array([s.position for s in states], dtype=float)
+        measured = np.array([s.velocity for s in states], dtype=float)
+        age = np.array([s.position_age(now) for s in states])
+        velocity = np.where(fresh[:, None], measured, 0.0)
+        radius = self.radius + np.where(fresh, 0.0, self.config.control.sigma_mps * age)
+        hold = pad_position + np.array([0.0, 0.0, self.cfg.hold_height_m])
+        target_position = np.where(pad_fresh[:, None], pad_position, hold)
+        target_velocity = np.where(pad_fresh[:, None], pad_velocity, 0.0)
+        return Snapshot(
+            t=now - self.switch_on_time, position=position, velocity=velocity, pad_position=pad_position,
+            pad_velocity=pad_velocity, pad_acceleration=np.zeros_like(pad_position), radius=radius,
+            controlled=flying & fresh, landing=pad_fresh, target_position=target_position,
+            target_velocity=target_velocity, touchdown=self.in_touchdown & flying,
+        )
+
+    def _count(self, command: Command, snapshot: Snapshot) -> None:
+        self.stats.law_ticks += 1
+        self.stats.solve_seconds.append(command.solve_time_s)
+        self.stats.max_violation = max(self.stats.max_violation, command.max_violation)
+        active = command.status[snapshot.controlled]
+        self.stats.not_ok_ticks += int(bool(np.any(active != STATUS_OK)))
+        for code in np.unique(active[active != STATUS_OK]):
+            name = STATUS_NAMES[code]
+            self.stats.fallback_ticks[name] = self.stats.fallback_ticks.get(name, 0) + 1
+        p = snapshot.position
+        if p.shape[0] > 1:
+            i, j = np.triu_indices(p.shape[0], 1)
+            self.stats.min_separation_m = min(self.stats.min_separation_m,
+                                              float(np.min(np.linalg.norm(p[i] - p[j], axis=1))))
+
+    def _send_setpoints(self, now: float, velocity: np.ndarray) -> None:
+        sigma = self.config.control.sigma_mps
+        for k, mission in enumerate(self.missions):
+            if mission.phase not in STREAMING_PHASES:
+                continue
+            v = velocity[k] if mission.phase in (Phase.LANDING, Phase.DISARM) else np.zeros(3)
+            if not (np.isfinite(v).all() and np.max(np.abs(v)) <= sigma + 1e-9):
+                self.stats.unsafe_setpoints_blocked += 1
+                log.error("UAV %d: setpoint %s blocked (non-finite or outside the box)", self.uav_ids[k], v)
+                v = np.zeros(3)
+            self.uavs.send_velocity(self.uav_ids[k], v, 0.0, now)
+
+    def _advance_missions(self, now: float, states, fresh: np.ndarray) -> None:
+        pad_position, pad_velocity, _ = self._pads(now)
+        for k, (mission, state) in enumerate(zip(self.missions, states)):
+            if fresh[k] and not self._was_fresh[k] and self.switch_on_time is not None:
+                mission.telemetry_returned(now)
+            over_pad = height = speed = None
+            if state.position is not None:
+                offset = state.position - pad_position[k]
+                over_pad = float(np.hypot(offset[0], offset[1])) <= self.pad_radius[k]
+                height = float(offset[2])
+                speed = float(np.linalg.norm(state.velocity - pad_velocity[k]))
+            before = mission.phase
+            mission.update(state, now, bool(fresh[k]), bool(over_pad), height if height is not None else np.inf,
+                           speed if speed is not None else np.inf)
+            if before is Phase.LANDING and mission.phase is Phase.DISARM and self.switch_on_time is not None:
+                offset = state.position - pad_position[k]
+                self.touchdowns[self.uav_ids[k]] = (now - self.switch_on_time, float(np.hypot(offset[0], offset[1])))
+        self._was_fresh = fresh
+        self._maybe_switch_on(now)
+
+    def _maybe_switch_on(self, now: float) -> None:
+        if self.switch_on_time is not None:
+            return
+        waiting = [m for m in self.missions if m.phase is not Phase.FAILED]
+        if waiting and all(m.phase is Phase.READY for m in waiting):
+            self.switch_on_time = now
+            log.info("all UAVs armed in OFFBOARD: CBF law on")
+            for mission in waiting:
+                mission.switch_on(now)
+        elif now - self._started_at > self.cfg.start_timeout_s:
+            for mission in waiting:
+                if mission.phase is not Phase.READY:
+                    mission.fail(now, f"not armed in OFFBOARD within start_timeout_s = {self.cfg.start_timeout_s} s")
+
+    def close(self, plots: bool = True) -> dict | None:
+        """Close the recorder (summary.json, plots); returns the summary."""
+        if self.recorder is None:
+            return None
+        qp = self.stats.qp(self.filter.backend.name, self.filter.gains.order)
+        return self.recorder.close(self.touchdowns, self.stats.min_separation_m, qp, plots=plots)
+
+    def hold_airborne(self) -> list[int]:
+        """Command every airborne UAV to hold (AUTO.LOITER); returns their ids."""
+        held = []
+        for uav_id, mission in zip(self.uav_ids, self.missions):
+            if mission.phase in AIRBORNE_PHASES:
+                self.uavs.send_command(uav_id, CMD_DO_SET_MODE, HOLD_MODE_PARAMS, self._now)
+                held.append(uav_id)
+        return held

@@ -1,0 +1,148 @@
+"""The supervisor's mission machine and failsafes on the in-memory mocked link (no sockets)."""
+import numpy as np
+import pytest
+
+from gcs.config import load_config
+from gcs.links.base import CMD_ARM_DISARM, CMD_DO_SET_MODE, FORCE_DISARM
+from gcs.links.mock import MockFleet
+from gcs.supervisor.loop import Supervisor
+from gcs.supervisor.mission import Phase
+
+DT = 0.02
+
+
+def _supervisor(scenario="scenario1", *overrides):
+    config = load_config(f"configs/{scenario}.yaml", list(overrides))
+    fleet = MockFleet(config, tau_s=0.5)
+    return config, fleet, Supervisor(config, fleet, fleet)
+
+
+def _run(supervisor, until=None, t0=0.0, t_max=40.0):
+    t = t0
+    while t < t_max and not supervisor.done and not (until and until(t)):
+        supervisor.tick(t)
+        t += DT
+    return t
+
+
+def _phases(supervisor):
+    return [m.phase for m in supervisor.missions]
+
+
+@pytest.mark.parametrize("scenario", ["scenario1", "scenario2"])
+def test_every_uav_lands_and_disarms(scenario):
+    _, fleet, supervisor = _supervisor(scenario)
+    _run(supervisor)
+    assert _phases(supervisor) == [Phase.LANDED] * 3
+    assert supervisor.stats.min_separation_m >= 0.5
+    assert not fleet.armed.any()
+    visited = {(e[1], e[3]) for e in supervisor.events}
+    for uav in (1, 2, 3):
+        for phase in ("stream", "offboard", "arm", "ready", "landing", "disarm", "landed"):
+            assert (uav, phase) in visited, f"UAV {uav} never logged {phase}"
+
+
+def test_law_switches_on_only_when_all_are_armed_in_offboard():
+    _, fleet, supervisor = _supervisor()
+    _run(supervisor, until=lambda t: supervisor.switch_on_time is not None)
+    assert fleet.armed.all() and (fleet.custom_mode == 0x00060000).all()
+
+
+def test_offboard_refusal_is_reported_with_px4_result_code_and_retries_are_bounded():
+    config, fleet, supervisor = _supervisor()
+    fleet.refuse(2, CMD_DO_SET_MODE, 1)
+    _run(supervisor, t_max=30.0)
+    failed = supervisor.missions[1]
+    assert failed.phase is Phase.FAILED
+    assert "TEMPORARILY_REJECTED (1)" in failed.reason
+    attempts = [c for c in fleet.commands if c[1] == 2 and c[2] == CMD_DO_SET_MODE]
+    assert len(attempts) == config.supervisor.command_attempts
+    # UAV 2 stays on UGV 1, UAV 1's pad: UAV 1 must not land on it; UAV 3 lands where UAV 1 took off
+    assert supervisor.missions[2].phase is Phase.LANDED
+    assert supervisor.missions[0].phase is Phase.LANDING
+    assert supervisor.stats.min_separation_m >= 0.5
+
+
+def test_refused_disarm_falls_back_to_forced_disarm():
+    _, fleet, supervisor = _supervisor()
+    t = _run(supervisor, until=lambda t: supervisor.missions[0].phase is Phase.LANDING)
+    fleet.refuse(1, CMD_ARM_DISARM, 4, forced_too=False)
+    _run(supervisor, until=lambda t: supervisor.missions[0].phase in (Phase.LANDED, Phase.FAILED), t0=t, t_max=60)
+    disarms = [c for c in fleet.commands if c[1] == 1 and c[2] == CMD_ARM_DISARM and c[3][0] == 0.0]
+    assert any(c[3][1] == FORCE_DISARM for c in disarms)
+    assert supervisor.missions[0].phase is Phase.LANDED
+
+
+def test_stale_uav_becomes_an_obstacle_with_a_growing_radius_then_holds_and_resumes():
+    config, fleet, supervisor = _supervisor()
+    t = _run(supervisor, until=lambda t: supervisor.switch_on_time is not None and t > supervisor.switch_on_time + 1.0)
+    fleet.pause_telemetry(2)
+    t_stale = t
+    radii = []
+    while t < t_stale + 1.5:
+        supervisor.tick(t)
+        radii.append(supervisor._snapshot(t, [fleet.state(u) for u in (1, 2, 3)],
+                                          np.array([True, False, True])).radius[1])
+        t += DT
+    sigma = config.control.sigma_mps
+    assert radii[-1] > radii[0] and radii[-1] == pytest.approx(0.25 + sigma * (t - DT - fleet.state(2).position_time),
+                                                               rel=1e-6)
+    assert np.all(fleet.setpoint[1] == 0.0), "a stale UAV gets no command"
+    fleet.pause_telemetry(2, False)
+    t = _run(supervisor, until=lambda t: supervisor.missions[1].phase is Phase.RESUME, t0=t)
+    assert supervisor.missions[1].phase is Phase.RESUME
+    _run(supervisor, t0=t, t_max=t + 40)
+    assert _phases(supervisor) == [Phase.LANDED] * 3
+
+
+@pytest.mark.parametrize("fault", ["pause", "token"])
+def test_stale_ugv_makes_its_uav_hold_above_the_last_known_pad(fault):
+    config, fleet, supervisor = _supervisor()
+    t = _run(supervisor, until=lambda t: supervisor.switch_on_time is not None and t > supervisor.switch_on_time + 0.5)
+    (fleet.pause_ugv if fault == "pause" else fleet.drop_ugv_token)(1)  # UAV 1 lands on UGV 1
+    last_pad = fleet.latest(1).position.copy()
+    t_end = t + 6.0
+    while t < t_end:
+        supervisor.tick(t)
+        t += DT
+    snapshot = supervisor._snapshot(t, [fleet.state(u) for u in (1, 2, 3)], np.ones(3, dtype=bool))
+    assert not snapshot.landing[0] and snapshot.landing[1:].all()
+    np.testing.assert_allclose(snapshot.target_position[0], last_pad + [0, 0, config.supervisor.hold_height_m])
+    assert supervisor.missions[0].phase is Phase.LANDING
+    assert fleet.position[0, 2] > last_pad[2] + 0.5, "it does not descend onto a pad it cannot see"
+    (fleet.pause_ugv if fault == "pause" else fleet.drop_ugv_token)(1, False)
+    _run(supervisor, t0=t, t_max=t + 40)
+    assert _phases(supervisor) == [Phase.LANDED] * 3
+
+
+def test_hold_on_shutdown_goes_to_airborne_uavs_only():
+    _, fleet, supervisor = _supervisor()
+    _run(supervisor, until=lambda t: supervisor.missions[1].phase is Phase.LANDED)
+    before = len(fleet.commands)
+    held = supervisor.hold_airborne()
+    sent = fleet.commands[before:]
+    assert 2 not in held and set(held) == {c[1] for c in sent}
+    assert all(c[2] == CMD_DO_SET_MODE and c[3][1:3] == (4.0, 3.0) for c in sent)
+
+
+def test_no_unsafe_setpoint_reaches_the_link_when_telemetry_is_nan():
+    _, fleet, supervisor = _supervisor()
+    t = _run(supervisor, until=lambda t: supervisor.switch_on_time is not None and t > supervisor.switch_on_time + 0.5)
+    fleet.pause_telemetry(3)
+    fleet.state(3).position = np.array([np.nan, 0.0, 1.0])
+    fleet.state(3).position_time = t
+    for _ in range(10):
+        supervisor.tick(t)  # MockFleet.send_velocity raises on a non-finite setpoint
+        t += DT
+    assert np.isfinite(fleet.setpoint).all()
+    assert np.abs(fleet.setpoint).max() <= 2.0
+
+
+def test_start_timeout_fails_a_uav_that_never_arms():
+    _, fleet, supervisor = _supervisor("scenario1", "supervisor.start_timeout_s=5", "supervisor.command_attempts=10",
+                                       "supervisor.command_timeout_s=2")
+    fleet.refuse(3, CMD_ARM_DISARM, 1)
+    _run(supervisor, t_max=30)
+    assert supervisor.missions[2].phase is Phase.FAILED
+    assert "start_timeout_s" in supervisor.missions[2].reason
+    assert supervisor.missions[0].phase is Phase.LANDED
