@@ -212,7 +212,11 @@ class SimConfig(Strict):
 
 
 class ZenohConfig(Strict):
-    """Zenoh session settings: peer mode, no multicast, explicit endpoints."""
+    """Zenoh session settings: peer mode, no multicast, explicit endpoints.
+
+    The UGV side listens on ``listen`` and the supervisor connects there; both also connect to
+    ``connect`` (e.g. a router). ``lease_ms`` bounds how long a silent peer goes unnoticed.
+    """
 
     listen: list[str] = ["tcp/127.0.0.1:7447"]
     connect: list[str] = []
@@ -247,20 +251,24 @@ class SupervisorConfig(Strict):
     speed: PositiveFloat = 1.0
 
 
-def zenoh_session_config(cfg: ZenohConfig):
-    """A ``zenoh.Config`` in peer mode without multicast or gossip scouting, on ``cfg``'s endpoints.
+def zenoh_session_config(cfg: ZenohConfig, role: Literal["ugv", "supervisor"]):
+    """A ``zenoh.Config`` in peer mode without multicast or gossip scouting.
 
-    Shared by every Zenoh session of SafeLand (the simulator's UGVs and the supervisor), so the
-    two sides always agree on mode, scouting and lease.
+    The UGV side (the simulator, or real UGVs) listens on ``cfg.listen``; the supervisor
+    connects to those endpoints. Both also connect to ``cfg.connect`` (for example a zenohd
+    router). Shared by every Zenoh session of SafeLand so both sides agree on mode, scouting
+    and lease.
     """
     import json
 
     import zenoh
 
+    listen = list(cfg.listen) if role == "ugv" else []
+    connect = list(cfg.connect) if role == "ugv" else list(cfg.listen) + list(cfg.connect)
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
-    conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("transport/link/tx/lease", str(int(cfg.lease_ms)))

@@ -88,7 +88,7 @@ class ZenohUgvSource:
         self.rejected = 0
         self.received = 0
         self.log_sink: Callable[[dict], None] | None = None
-        self._session = zenoh.open(zenoh_session_config(config.zenoh))
+        self._session = zenoh.open(zenoh_session_config(config.zenoh, "supervisor"))
         self._subscriber = self._session.declare_subscriber(f"{KEY_PREFIX}/*/state", self._on_sample)
         self._alive = self._session.liveliness().declare_subscriber(f"{KEY_PREFIX}/*/alive", self._on_token,
                                                                      history=True)

@@ -136,6 +136,9 @@ def run(args: argparse.Namespace) -> int:
     overrides = list(args.set) + ([f"supervisor.speed={args.speed}"] if args.speed else [])
     config = load_config(args.config, overrides)
     run_dir = args.run_dir or Path("runs") / f"supervise-{datetime.now():%Y%m%d-%H%M%S}"
+    if run_dir.exists() and any(run_dir.iterdir()):
+        print(f"safeland supervise: {run_dir} already holds a run; choose another --run-dir", file=sys.stderr)
+        return 2
     key = args.signing_key.read_bytes()[:32] if args.signing_key else None
     status, supervisor = supervise(config, run_dir, duration_s=args.duration, signing_key=key)
     if supervisor is not None:
