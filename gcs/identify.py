@@ -9,7 +9,9 @@ the velocity, and fits two models to each step:
 - the law's own model, first order with unit gain and no dead time (``tau`` alone).
 
 It reports both with their RMS fit errors (in units of the step). The vehicle is the simulated
-one of the config (:class:`sim_bridge.world.World`, exactly the dynamics of ``safeland simulate``).
+one of the config (:class:`sim_bridge.world.World`, exactly the dynamics of ``safeland simulate``),
+or with ``--mavlink`` each configured UAV over its MAVLink link (``safeland sim`` or real PX4):
+OFFBOARD, arm, climb to about 1.5 m (PX4's take-off spool-up and ramp included), hover, step east and up, then MAV_CMD_NAV_LAND.
 """
 from __future__ import annotations
 
@@ -82,6 +84,60 @@ def step_response_simulated(config: Config, uav: int, axis: int, step_mps: float
     return np.array(times), np.array(values)
 
 
+def step_responses_mavlink(config: Config, step_mps: float, duration_s: float = 4.0) -> dict[int, list[StepFit]]:
+    """Fly every UAV of the config over MAVLink through the step sequence (see the module docstring)."""
+    import time
+
+    from gcs.links.base import CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_NAV_LAND
+    from gcs.links.mavlink import MavlinkUavLink
+
+    link = MavlinkUavLink(config)
+    ids = [u.id for u in config.uavs]
+    start = time.monotonic()
+    clock = lambda: time.monotonic() - start
+
+    def hold(setpoint: np.ndarray, seconds: float, record_axis: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        t0, times, values = clock(), [], {u: [] for u in ids}
+        while clock() - t0 < seconds:
+            now = clock()
+            link.poll(now)
+            for u in ids:
+                link.send_velocity(u, setpoint, 0.0, now)
+                state = link.state(u)
+                if record_axis is not None and state.velocity is not None:
+                    values[u].append(state.velocity[record_axis] / step_mps)
+            times.append(now - t0)
+            time.sleep(0.02)
+        return np.array(times), {u: np.array(v) for u, v in values.items()}
+
+    try:
+        hold(np.zeros(3), 1.5)
+        for command, params in ((CMD_DO_SET_MODE, (1.0, 6.0, 0.0)), (CMD_ARM_DISARM, (1.0,))):
+            for u in ids:
+                link.send_command(u, command, params, clock())
+            hold(np.zeros(3), 1.0)
+        not_armed = [u for u in ids if not link.state(u).armed]
+        if not_armed:
+            raise RuntimeError(f"UAVs {not_armed} did not arm in OFFBOARD (modes: "
+                               f"{[link.state(u).mode for u in not_armed]})")
+        hold(np.array([0.0, 0.0, 0.5]), 6.0)  # PX4 spools up for 1 s and ramps the take-off over 3 s
+        hold(np.zeros(3), 3.0)
+        fits: dict[int, list[StepFit]] = {u: [] for u in ids}
+        for axis, name in ((0, "horizontal"), (2, "vertical")):
+            step = np.zeros(3)
+            step[axis] = step_mps
+            times, values = hold(step, duration_s, record_axis=axis)
+            for u in ids:
+                fits[u].append(fit_step(times[: values[u].size], values[u], name, step_mps))
+            hold(np.zeros(3), 3.0)
+        for u in ids:
+            link.send_command(u, CMD_NAV_LAND, (0.0,) * 7, clock())
+        hold(np.zeros(3), 0.5)
+        return fits
+    finally:
+        link.close()
+
+
 def identify_simulated(config: Config, step_mps: float = 0.5) -> dict[int, list[StepFit]]:
     """Horizontal (east) and vertical (up) step fits for every UAV of the config."""
     fits: dict[int, list[StepFit]] = {}
@@ -96,6 +152,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--step", type=float, default=0.5, help="velocity step (m/s, default 0.5)")
     parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", help="override a config field")
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the fits as JSON")
+    parser.add_argument("--mavlink", action="store_true",
+                        help="fly the UAVs over their MAVLink links (safeland sim or real PX4) instead of the offline model")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -103,8 +161,9 @@ def run(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     config = load_config(args.config, args.set)
-    fits = identify_simulated(config, args.step)
-    table = Table(title=f"safeland identify {args.config} ({config.sim.dynamics}, {config.sim.velocity_loop} loop)")
+    fits = step_responses_mavlink(config, args.step) if args.mavlink else identify_simulated(config, args.step)
+    source = "over MAVLink" if args.mavlink else f"offline {config.sim.dynamics}, {config.sim.velocity_loop} loop"
+    table = Table(title=f"safeland identify {args.config} ({source})")
     for column in ("UAV", "axis", "tau (s)", "dead time (s)", "gain", "fit rmse", "first-order tau (s)",
                    "first-order rmse", "configured tau_s"):
         table.add_column(column, justify="right")
