@@ -244,6 +244,8 @@ class SupervisorConfig(Strict):
     command_timeout_s: PositiveFloat = 1.0
     command_attempts: Annotated[int, Field(ge=1, le=10)] = 3
     resume_hold_s: NonNegFloat = 1.0
+    takeoff_height_m: PositiveFloat = 0.4
+    takeoff_speed_mps: Annotated[float, Field(gt=0.3, allow_inf_nan=False)] = 0.6
     start_timeout_s: PositiveFloat = 30.0
     landed_height_m: PositiveFloat = 0.05
     landed_speed_mps: PositiveFloat = 0.25

@@ -2,14 +2,16 @@
 
 :class:`MockFleet` is both a :class:`~gcs.links.base.UavLink` and a
 :class:`~gcs.links.base.UgvSource`. Each UAV follows its velocity setpoint through a
-first-order lag ``v' = (u - v) / tau`` (world ENU) and obeys a small subset of PX4's rules,
+first-order lag ``v' = (u - v) / tau`` per axis (world ENU; by default the config's
+``tau_s``, the model the lag-aware law assumes) and obeys a small subset of PX4's rules,
 enough to exercise the mission machine: DO_SET_MODE OFFBOARD is ACCEPTED on the ground or with a
 setpoint stream (newest setpoint younger than 0.5 s), else TEMPORARILY_REJECTED; arming is
 accepted; a plain disarm in the air is DENIED, the forced one (21196) accepted; after
 ``COM_OF_LOSS_T = 1 s`` without setpoints in OFFBOARD it switches to AUTO.RTL and hovers.
 UAVs rest on their start pad until armed in OFFBOARD with a setpoint that is not downward and
 differs from the pad's velocity; a UAV that
-reaches a pad's surface is carried by it. UGVs move at constant velocity.
+reaches a pad's surface is carried by it. UGVs move at constant velocity or along their
+sinusoids.
 
 Faults for failsafe tests: :meth:`pause_telemetry` (UAV positions stop arriving),
 :meth:`pause_ugv` (UGV states stop arriving), :meth:`drop_ugv_token` (liveliness lost),
@@ -20,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from gcs.config import Config
+from gcs.control.filter import uav_tau
 from gcs.links.base import (CMD_ARM_DISARM, CMD_DO_SET_MODE, FORCE_DISARM, CommandAck, UgvObservation,
                             VehicleState)
 
@@ -30,13 +33,14 @@ ON_GROUND, IN_AIR = 1, 2
 class MockFleet:
     """Simulated UAVs and UGVs of ``config`` behind the link interfaces (see the module docstring)."""
 
-    def __init__(self, config: Config, tau_s: float = 0.3, start_time: float = 0.0):
+    def __init__(self, config: Config, tau_s: float | None = None, start_time: float = 0.0):
         self.config = config
-        self.tau = tau_s
+        self.tau = uav_tau(config) if tau_s is None else np.full((len(config.uavs), 3), tau_s)
         ugv_index = config.ugv_index()
         self.ugv_ids = [g.id for g in config.ugvs]
         self.ugv_position = np.array([g.start for g in config.ugvs], dtype=float)
-        self.ugv_velocity = np.array([getattr(g.motion, "velocity", (0.0, 0.0, 0.0)) for g in config.ugvs], float)
+        self._motions = [g.motion for g in config.ugvs]
+        self.ugv_velocity = self._ugv_velocities(start_time)
         self.pad_radius = np.array([g.pad_radius_m for g in config.ugvs])
         self.uav_ids = [u.id for u in config.uavs]
         start = [ugv_index[u.start_on_ugv] if u.start_on_ugv is not None else -1 for u in config.uavs]
@@ -76,11 +80,24 @@ class MockFleet:
         self._refusals[(uav_id, command)] = (result, forced_too)
 
     # ----------------------------------------------------------------- physics
+    def _ugv_velocities(self, t: float) -> np.ndarray:
+        """UGV velocities at mock time ``t``: constant or per-axis sinusoid motions (m/s, ENU)."""
+        out = np.zeros((len(self._motions), 3))
+        for k, motion in enumerate(self._motions):
+            if motion.kind == "constant":
+                out[k] = motion.velocity
+            elif motion.kind == "sinusoid":
+                out[k] = np.array(motion.c) + np.array(motion.a) * np.cos(np.array(motion.w) * t + np.array(motion.phi))
+            else:
+                raise ValueError("MockFleet moves UGVs at constant velocity or along sinusoids only")
+        return out
+
     def _advance(self, now: float) -> None:
         steps = max(0, int(np.ceil((now - self.time) / 0.005)))
         dt = (now - self.time) / steps if steps else 0.0
         for _ in range(steps):
             self.time += dt
+            self.ugv_velocity = self._ugv_velocities(self.time)
             self.ugv_position += self.ugv_velocity * dt
             stale = self.time - self.setpoint_time > 1.0
             lost = (self.custom_mode == OFFBOARD) & self.armed & stale & (self.carrier < 0)

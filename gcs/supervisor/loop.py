@@ -193,12 +193,25 @@ class Supervisor:
         for k, mission in enumerate(self.missions):
             if mission.phase not in STREAMING_PHASES:
                 continue
-            v = velocity[k] if mission.phase in (Phase.LANDING, Phase.DISARM) else np.zeros(3)
+            if mission.phase in (Phase.LANDING, Phase.DISARM):
+                v = velocity[k]
+            elif mission.phase is Phase.TAKEOFF:
+                v = self._carrier_velocity(k) + np.array([0.0, 0.0, self.cfg.takeoff_speed_mps])
+            else:
+                v = np.zeros(3)
             if not (np.isfinite(v).all() and np.max(np.abs(v)) <= sigma + 1e-9):
                 self.stats.unsafe_setpoints_blocked += 1
                 log.error("UAV %d: setpoint %s blocked (non-finite or outside the box)", self.uav_ids[k], v)
                 v = np.zeros(3)
             self.uavs.send_velocity(self.uav_ids[k], v, 0.0, now)
+
+    def _carrier_velocity(self, k: int) -> np.ndarray:
+        """Horizontal velocity of the UGV UAV ``k`` starts on (zero if unknown or stale)."""
+        carrier = self.config.uavs[k].start_on_ugv
+        obs = self.ugvs.latest(carrier) if carrier is not None else None
+        if obs is None or self._now - obs.time >= self.cfg.ugv_timeout_s:
+            return np.zeros(3)
+        return np.array([obs.velocity[0], obs.velocity[1], 0.0])
 
     def _advance_missions(self, now: float, states, fresh: np.ndarray) -> None:
         pad_position, pad_velocity, _ = self._pads(now)

@@ -2,7 +2,7 @@
 
 Phases (``Phase``)::
 
-    WAIT_LINK -> STREAM -> OFFBOARD -> ARM -> READY -> LANDING -> DISARM -> LANDED
+    WAIT_LINK -> STREAM -> OFFBOARD -> ARM -> TAKEOFF -> READY -> LANDING -> DISARM -> LANDED
                                                    \\-> RESUME (after stale telemetry) -/
     any -> FAILED (with a reason: a refusal with PX4's result code, or a timeout)
 
@@ -14,7 +14,11 @@ Phases (``Phase``)::
   twice, first ACCEPTED from its MAVLink receiver, then the commander's real answer). A
   refusal is reported with PX4's result name. Disarm falls back to the forced disarm (21196)
   when the plain one is refused.
-- READY waits for the others: the supervisor switches the CBF law on for every UAV at once.
+- TAKEOFF: PX4 leaves the ground only for a climb setpoint above 0.3 m/s, and ramps it over
+  MPC_TKO_RAMP_T, so a UAV climbs ``takeoff_height_m`` off its carrier at
+  ``takeoff_speed_mps`` (moving with the carrier) before the law takes over.
+- READY hovers and waits for the others: the supervisor switches the CBF law on for every UAV
+  at once.
 - LANDING ends at touchdown: over the pad, lower than ``landed_height_m`` above it and slower
   than ``landed_speed_mps`` relative to it for ``landed_hold_s`` (or PX4's land detector
   reporting ON_GROUND).
@@ -40,6 +44,7 @@ class Phase(enum.Enum):
     STREAM = "stream"
     OFFBOARD = "offboard"
     ARM = "arm"
+    TAKEOFF = "takeoff"
     READY = "ready"
     LANDING = "landing"
     RESUME = "resume"
@@ -48,8 +53,9 @@ class Phase(enum.Enum):
     FAILED = "failed"
 
 
-AIRBORNE_PHASES = {Phase.LANDING, Phase.RESUME, Phase.DISARM}
-STREAMING_PHASES = {Phase.STREAM, Phase.OFFBOARD, Phase.ARM, Phase.READY, Phase.LANDING, Phase.RESUME, Phase.DISARM}
+AIRBORNE_PHASES = {Phase.TAKEOFF, Phase.READY, Phase.LANDING, Phase.RESUME, Phase.DISARM}
+STREAMING_PHASES = {Phase.STREAM, Phase.OFFBOARD, Phase.ARM, Phase.TAKEOFF, Phase.READY, Phase.LANDING, Phase.RESUME,
+                    Phase.DISARM}
 
 SendCommand = Callable[[int, tuple[float, ...]], None]
 
@@ -118,6 +124,7 @@ class Mission:
         self.phase_since = 0.0
         self._step: CommandStep | None = None
         self._low_since: float | None = None
+        self._takeoff_from: float | None = None
 
     def _go(self, phase: Phase, now: float, reason: str = "") -> None:
         before, self.phase, self.phase_since = self.phase, phase, now
@@ -150,7 +157,12 @@ class Mission:
         elif self.phase is Phase.OFFBOARD:
             self._run_step(state, now, Phase.ARM, arm_step(self.cfg))
         elif self.phase is Phase.ARM:
-            self._run_step(state, now, Phase.READY, None)
+            self._run_step(state, now, Phase.TAKEOFF, None)
+        elif self.phase is Phase.TAKEOFF:
+            if self._takeoff_from is None and state.position is not None:
+                self._takeoff_from = float(state.position[2])
+            if self._takeoff_from is not None and state.position[2] - self._takeoff_from >= self.cfg.takeoff_height_m:
+                self._go(Phase.READY, now)
         elif self.phase is Phase.RESUME:
             self._resume(state, now)
         elif self.phase is Phase.LANDING:
