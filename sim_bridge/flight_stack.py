@@ -20,22 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_bridge.physics import GRAVITY_MPS2, PelicanParams
+from sim_bridge.physics import AFTER_NEXT_AXIS, GRAVITY_MPS2, HAT_MAP, NEXT_AXIS, PelicanParams
 
-
-def _cross(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (N, 3) arrays into ``out`` (cheaper than ``np.cross`` for small N)."""
-    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
-    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
-    np.subtract(a1 * b2, a2 * b1, out=out[:, 0])
-    np.subtract(a2 * b0, a0 * b2, out=out[:, 1])
-    np.subtract(a0 * b1, a1 * b0, out=out[:, 2])
-    return out
-
-
-def _row_norm(a: np.ndarray) -> np.ndarray:
-    """Euclidean norm of each row of an (N, 3) array."""
-    return np.sqrt((a * a).sum(axis=1))
+# Flat indices of (2, 1), (0, 2), (1, 0) in a row-major 3x3 matrix: the vee map of a skew matrix.
+_VEE = np.array([7, 2, 3])
 
 
 def heading_vectors(yaw_rad: np.ndarray) -> np.ndarray:
@@ -137,39 +125,58 @@ class Px4VelocityLoop:
         self.integral = np.zeros((count, 3))
         self._previous_velocity = np.zeros((count, 3))
         self._fresh = np.ones(count, dtype=bool)
+        self._any_fresh = True
+        self._dt = math.nan
 
     def reset(self, mask: np.ndarray) -> None:
         """Clear the integrators and the derivative history of the vehicles in ``mask`` (N,) bool."""
         self.integral[mask] = 0.0
-        self._fresh[mask] = True
+        self._fresh |= mask
+        self._any_fresh = bool(self._fresh.any())
 
     def acceleration(self, velocity_sp: np.ndarray, velocity: np.ndarray, dt: float) -> np.ndarray:
         """Acceleration command (N, 3), m/s^2, world ENU, from setpoint and measured velocity (m/s); updates the integrators."""
         g = self.gains
+        if dt != self._dt:
+            self._dt, self._d_per_dt, self._i_dt = dt, self.d / dt, self.i * dt
         sp = velocity_sp.copy()
         speed_xy = np.hypot(sp[:, 0], sp[:, 1])
-        sp[:, :2] *= np.minimum(1.0, g.xy_vel_max_mps / np.maximum(speed_xy, 1e-12))[:, None]
-        np.clip(sp[:, 2], -g.z_vel_max_down_mps, g.z_vel_max_up_mps, out=sp[:, 2])
+        if speed_xy.max() > g.xy_vel_max_mps:
+            sp[:, :2] *= np.minimum(1.0, g.xy_vel_max_mps / speed_xy)[:, None]
+        np.minimum(sp[:, 2], g.z_vel_max_up_mps, out=sp[:, 2])
+        np.maximum(sp[:, 2], -g.z_vel_max_down_mps, out=sp[:, 2])
         error = sp - velocity
 
-        self._previous_velocity[self._fresh] = velocity[self._fresh]
-        self._fresh[:] = False
-        velocity_dot = (velocity - self._previous_velocity) / dt
-        self._previous_velocity[:] = velocity
-        acc = self.p * error + self.integral - self.d * velocity_dot
+        previous = self._previous_velocity
+        if self._any_fresh:
+            previous[self._fresh] = velocity[self._fresh]
+            self._fresh[:] = False
+            self._any_fresh = False
+        change = velocity - previous
+        previous[:] = velocity
+        acc = self.p * error
+        acc += self.integral
+        change *= self._d_per_dt
+        acc -= change
 
         acc_z = acc[:, 2]
-        saturated_z = ((acc_z >= self.acc_z_max) & (error[:, 2] > 0.0)) | ((acc_z <= self.acc_z_min) & (error[:, 2] < 0.0))
-        np.clip(acc_z, self.acc_z_min, self.acc_z_max, out=acc_z)
+        demanded_z = acc_z.copy()
+        np.minimum(acc_z, self.acc_z_max, out=acc_z)
+        np.maximum(acc_z, self.acc_z_min, out=acc_z)
+        demanded_z -= acc_z
+        demanded_z *= error[:, 2]
+        error[:, 2] *= demanded_z <= 0.0
         limit_xy = np.minimum(g.acc_xy_max_mps2, (self.gravity + acc_z) * self.tan_tilt)
-        demanded_xy = acc[:, :2].copy()
-        norm_xy = np.hypot(demanded_xy[:, 0], demanded_xy[:, 1])
-        acc[:, :2] *= np.minimum(1.0, limit_xy / np.maximum(norm_xy, 1e-12))[:, None]
-
-        error[:, :2] -= (2.0 / g.xy_p) * (demanded_xy - acc[:, :2])
-        error[:, 2] = np.where(saturated_z, 0.0, error[:, 2])
-        self.integral += self.i * error * dt
-        np.clip(self.integral[:, 2], -self.gravity, self.gravity, out=self.integral[:, 2])
+        scale = limit_xy / np.maximum(np.hypot(acc[:, 0], acc[:, 1]), 1e-12)
+        if scale.min() < 1.0:
+            demanded_xy = acc[:, :2].copy()
+            acc[:, :2] *= np.minimum(scale, 1.0)[:, None]
+            error[:, :2] -= (2.0 / g.xy_p) * (demanded_xy - acc[:, :2])
+        error *= self._i_dt
+        integral = self.integral
+        integral += error
+        np.minimum(integral[:, 2], self.gravity, out=integral[:, 2])
+        np.maximum(integral[:, 2], -self.gravity, out=integral[:, 2])
         return acc
 
 
@@ -177,21 +184,19 @@ class Px4VelocityLoop:
 class AttitudeGains:
     """Gains of the geometric attitude controller, per body axis (x, y, z).
 
+    The defaults are the RotorS Pelican's (as ``gcs.config.AttitudeGainsConfig``); the paper's
+    are ``K1 = K2 = 0.5 I``.
+
     Attributes
     ----------
     k_r : tuple of float
-        Attitude-error gain, N m / rad (the paper's K1).
+        Attitude-error gain K1, N m / rad.
     k_w : tuple of float
-        Angular-rate-error gain, N m s / rad (the paper's K2).
+        Angular-rate-error gain K2, N m s / rad.
     """
 
-    k_r: tuple[float, float, float] = (0.5, 0.5, 0.5)
-    k_w: tuple[float, float, float] = (0.5, 0.5, 0.5)
-
-    @classmethod
-    def isotropic(cls, k1: float, k2: float) -> "AttitudeGains":
-        """``K1 = k1 I``, ``K2 = k2 I`` (the form of ``sim.attitude_gains``)."""
-        return cls((k1, k1, k1), (k2, k2, k2))
+    k_r: tuple[float, float, float] = (1.0, 1.0, 0.035)
+    k_w: tuple[float, float, float] = (0.22, 0.22, 0.01)
 
 
 class GeometricAttitudeController:
@@ -199,12 +204,17 @@ class GeometricAttitudeController:
 
     ``f_des = m (a_cmd + g e3)`` (its vertical part kept at least ``m * min_vertical_acc``
     so the vehicle never aims its thrust downwards), ``b3d = f_des/|f_des|``,
-    ``b2d = b3d x b1c / |.|`` with ``b1c`` the yaw heading, ``Rd = [b2d x b3d, b2d, b3d]``,
-    ``f = f_des . R e3``, ``e_R = 1/2 (Rd^T R - R^T Rd)^vee``, ``e_W = W`` (setpoint tracking,
-    ``W_d = 0``), ``M = -K1 e_R - K2 e_W + W x J W``.
+    ``b2d = b3d x b1c / |.|`` with ``b1c = [cos psi_d, sin psi_d, 0]``,
+    ``Rd = [b2d x b3d, b2d, b3d]``, ``f = f_des . R e3``,
+    ``e_R = 1/2 (Rd^T R - R^T Rd)^vee``, ``e_W = W`` (setpoint tracking, ``W_d = 0``),
+    ``M = -K1 e_R - K2 e_W + W x J W``.
+
+    The yaw setpoints are held (:meth:`set_yaw`) until changed.
 
     Parameters
     ----------
+    count : int
+        Number of vehicles N.
     params : PelicanParams
         Airframe (mass, inertia, gravity).
     gains : AttitudeGains
@@ -213,70 +223,83 @@ class GeometricAttitudeController:
         Lower bound on the vertical component of ``a_cmd + g e3``, m/s^2.
     """
 
-    def __init__(self, params: PelicanParams | None = None, gains: AttitudeGains | None = None, min_vertical_acc_mps2: float = 0.1 * GRAVITY_MPS2):
+    def __init__(
+        self,
+        count: int,
+        params: PelicanParams | None = None,
+        gains: AttitudeGains | None = None,
+        min_vertical_acc_mps2: float = 0.1 * GRAVITY_MPS2,
+    ):
         self.params = p = params or PelicanParams()
         self.gains = gains or AttitudeGains()
-        self.k_r = np.array(self.gains.k_r, dtype=float)
-        self.k_w = np.array(self.gains.k_w, dtype=float)
         self.min_vertical = min_vertical_acc_mps2
+        self._neg_half_k_r = -0.5 * np.array(self.gains.k_r, dtype=float)
+        self._k_w = np.array(self.gains.k_w, dtype=float)
         jx, jy, jz = p.inertia_kgm2
         self._gyro = np.array([jz - jy, jx - jz, jy - jx])
-        self._count = -1
+        self._gravity = np.array([0.0, 0.0, p.gravity_mps2])
+        self._force = np.zeros((count, 3))
+        self._desired_t = np.zeros((count, 3, 3))
+        self._product = np.zeros((count, 3, 3))
+        self.set_yaw(np.zeros(count))
 
-    def _allocate(self, count: int) -> None:
-        self._count = count
-        self._desired = np.empty((count, 3, 3))
-        self._b2 = np.empty((count, 3))
+    def set_yaw(self, yaw_rad: np.ndarray) -> None:
+        """Hold yaw setpoints (N,), rad, measured in ENU from east (x) towards north (y)."""
+        self.yaw = np.array(yaw_rad, dtype=float)
+        heading = heading_vectors(self.yaw)
+        self._heading_cross = -(heading @ HAT_MAP).reshape(-1, 3, 3)
 
-    def desired_rotation(self, acc_cmd: np.ndarray, heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Desired thrust vector (N, 3), N, world ENU, and desired rotation (N, 3, 3) body-to-world.
+    def desired_rotation(self, acc_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Desired specific thrust vector (N, 3), m/s^2 world ENU, and desired rotations (N, 3, 3) body-to-world.
 
         Parameters
         ----------
         acc_cmd : ndarray, shape (N, 3)
             Acceleration command, world ENU, m/s^2 (gravity not included).
-        heading : ndarray, shape (N, 3)
-            Desired heading ``b1c``, horizontal unit vectors (see :func:`heading_vectors`).
-        """
-        count = acc_cmd.shape[0]
-        if count != self._count:
-            self._allocate(count)
-        p = self.params
-        force = acc_cmd.copy()
-        force[:, 2] += p.gravity_mps2
-        np.maximum(force[:, 2], self.min_vertical, out=force[:, 2])
-        force *= p.mass_kg
-        rd = self._desired
-        b3 = rd[:, :, 2]
-        np.divide(force, _row_norm(force)[:, None], out=b3)
-        b2 = _cross(b3, heading, self._b2)
-        b2 /= _row_norm(b2)[:, None]
-        rd[:, :, 1] = b2
-        _cross(b2, b3, rd[:, :, 0])
-        return force, rd
 
-    def control(self, acc_cmd: np.ndarray, heading: np.ndarray, rotation: np.ndarray, body_rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Collective thrust (N,), N, and body moments (N, 3), N m.
+        Returns
+        -------
+        specific_force : ndarray, shape (N, 3)
+            ``f_des / m``; a buffer overwritten by the next call.
+        desired : ndarray, shape (N, 3, 3)
+            ``Rd``, a transposed view of a buffer overwritten by the next call.
+        """
+        force = np.add(acc_cmd, self._gravity, out=self._force)
+        np.maximum(force[:, 2], self.min_vertical, out=force[:, 2])
+        # Rows of Rd^T before normalization: (f x b1c) x f, f x b1c, f (all non-zero, as f_z > 0).
+        desired_t = self._desired_t
+        desired_t[:, 2, :] = force
+        np.matmul(self._heading_cross, force[:, :, None], out=desired_t[:, 1, :, None])
+        np.matmul((desired_t[:, 1, :] @ HAT_MAP).reshape(-1, 3, 3), force[:, :, None], out=desired_t[:, 0, :, None])
+        norms = np.sqrt((desired_t * desired_t).sum(axis=2))
+        desired_t /= norms[:, :, None]
+        self._force_norm = norms[:, 2]
+        return force, desired_t.transpose(0, 2, 1)
+
+    def control(self, acc_cmd: np.ndarray, rotation: np.ndarray, body_rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Collective thrust (N,), N, and body moments (N, 3), N m, for the held yaw setpoints.
 
         Parameters
         ----------
         acc_cmd : ndarray, shape (N, 3)
             Acceleration command, world ENU, m/s^2.
-        heading : ndarray, shape (N, 3)
-            Desired heading ``b1c`` (see :func:`heading_vectors`).
         rotation : ndarray, shape (N, 3, 3)
             Current body-to-world rotations.
         body_rates : ndarray, shape (N, 3)
             Current body angular velocities, rad/s.
         """
-        force, rd = self.desired_rotation(acc_cmd, heading)
-        thrust = (force * rotation[:, :, 2]).sum(axis=1)
-        q = rd.transpose(0, 2, 1) @ rotation
-        q -= q.transpose(0, 2, 1)
-        e_r = q[:, [2, 0, 1], [1, 2, 0]]
-        e_r *= -0.5 * self.k_r
-        moment = e_r - self.k_w * body_rates
-        moment += body_rates[:, [1, 2, 0]] * body_rates[:, [2, 0, 1]] * self._gyro
+        self.desired_rotation(acc_cmd)
+        product = np.matmul(self._desired_t, rotation, out=self._product)  # Rd^T R
+        # f_des . R e3 = |f_des| (b3d . R e3) = |f_des| (Rd^T R)[2, 2]
+        thrust = product[:, 2, 2] * self._force_norm
+        thrust *= self.params.mass_kg
+        moment = (product - product.transpose(0, 2, 1)).reshape(-1, 9).take(_VEE, axis=1)  # 2 e_R
+        moment *= self._neg_half_k_r
+        moment -= self._k_w * body_rates
+        gyroscopic = body_rates.take(NEXT_AXIS, axis=1)
+        gyroscopic *= body_rates.take(AFTER_NEXT_AXIS, axis=1)
+        gyroscopic *= self._gyro
+        moment += gyroscopic
         return thrust, moment
 
 
@@ -293,6 +316,6 @@ def velocity_for_position(p_sp: np.ndarray, p: np.ndarray, kp: float | np.ndarra
         Speed limit, m/s (applied to the norm of the 3-D velocity).
     """
     velocity = np.asarray(kp, dtype=float)[..., None] * (np.asarray(p_sp, dtype=float) - p)
-    speed = _row_norm(velocity)
+    speed = np.linalg.norm(velocity, axis=1)
     scale = np.minimum(1.0, np.asarray(vmax, dtype=float) / np.maximum(speed, 1e-12))
     return velocity * scale[:, None]

@@ -5,22 +5,26 @@ body +z). ``rotation[i]`` maps body to world vectors. SI units throughout.
 
 Integration is semi-implicit Euler at a fixed step: rotor speeds (exact first-order lag),
 then translational velocity and position, then body rates and the attitude, which is
-advanced with the exact exponential map of the new body rates (Rodrigues), so it stays a
-rotation to rounding; a cheap polar correction every ``orthonormalize_every`` steps removes
-the accumulated rounding.
+advanced by the second-order truncation ``I + S + S^2/2`` of the exponential map of the new
+body rates (``S = hat(W dt)``; orthogonal to ``|W dt|^4 / 4`` per step); a cheap polar
+correction every ``orthonormalize_every`` steps removes the accumulated drift.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 GRAVITY_MPS2 = 9.81
 
-# hat(w).reshape(9) == w @ _HAT for w of shape (3,): the skew matrix as a linear map.
-_HAT = np.zeros((3, 9))
-_HAT[2, 1], _HAT[1, 2], _HAT[0, 5] = -1.0, 1.0, -1.0
-_HAT[2, 3], _HAT[1, 6], _HAT[0, 7] = 1.0, -1.0, 1.0
+# hat(w).reshape(9) == w @ HAT_MAP for w of shape (3,): the skew matrix as a linear map.
+HAT_MAP = np.zeros((3, 9))
+HAT_MAP[2, 1], HAT_MAP[1, 2], HAT_MAP[0, 5] = -1.0, 1.0, -1.0
+HAT_MAP[2, 3], HAT_MAP[1, 6], HAT_MAP[0, 7] = 1.0, -1.0, 1.0
+# Cyclic component orders: (w x J w) for diagonal J pairs components (1, 2), (2, 0), (0, 1).
+NEXT_AXIS = np.array([1, 2, 0])
+AFTER_NEXT_AXIS = np.array([2, 0, 1])
 
 
 @dataclass(frozen=True)
@@ -104,56 +108,81 @@ class QuadrotorBodies:
         Centre of mass (the feet, for contact purposes), world ENU, m.
     velocity : ndarray, shape (N, 3)
         World ENU, m/s.
-    acceleration : ndarray, shape (N, 3)
-        Acceleration of the last step, world ENU, m/s^2 (zero before the first step).
     rotation : ndarray, shape (N, 3, 3)
         Body-to-world rotation matrices.
     body_rates : ndarray, shape (N, 3)
-        Angular velocity in the body frame, rad/s.
+        Angular velocity in the body frame, rad/s (a view: assign into it, do not rebind it).
     rotor_speed : ndarray, shape (N, 4)
         Rotor speeds, rad/s, in the order of ``params.rotor_angles_deg``.
-    thrust : ndarray, shape (N,)
-        Collective thrust the rotors produce now, N.
     """
 
-    def __init__(self, count: int, params: PelicanParams | None = None, orthonormalize_every: int = 200):
+    def __init__(self, count: int, params: PelicanParams | None = None, orthonormalize_every: int = 100):
         self.count = int(count)
-        self.params = params or PelicanParams()
-        p = self.params
+        self.params = p = params or PelicanParams()
         self.position = np.zeros((count, 3))
         self.velocity = np.zeros((count, 3))
-        self.acceleration = np.zeros((count, 3))
         self.rotation = np.tile(np.eye(3), (count, 1, 1))
-        self.body_rates = np.zeros((count, 3))
+        # body rates with a constant 1 appended: one product with _rotation_map gives (I + hat(W dt)) / sqrt(2)
+        self._rates_one = np.zeros((count, 4))
+        self._rates_one[:, 3] = 1.0
+        self.body_rates = self._rates_one[:, :3]
         self.rotor_speed = np.zeros((count, 4))
-        self.thrust = np.zeros(count)
-        self._allocation_t = p.allocation().T.copy()
-        self._mixer_t = (np.linalg.inv(p.allocation()) / p.k_thrust).T.copy()
+        allocation = p.allocation()
+        self._mixer_t = (np.linalg.inv(allocation) / p.k_thrust).T.copy()
+        self._allocation_t = (p.k_thrust * allocation).T.copy()
         self._inertia = np.array(p.inertia_kgm2, dtype=float)
         jx, jy, jz = self._inertia
         self._gyro = np.array([jy - jz, jz - jx, jx - jy]) / self._inertia
         self._max_speed_sq = p.max_rotor_speed_radps**2
         self._orthonormalize_every = int(orthonormalize_every)
         self._steps = 0
-        self._dt = -1.0
-        self._lag_up = self._lag_down = 0.0
+        self._dt = math.nan
         self._wrench = np.zeros((count, 4))
-        self._identity = np.eye(3)
+        self._speed_sq = np.zeros((count, 4))
+        self._output = np.zeros((count, 4))
+        self._velocity_change = np.zeros((count, 3))
+        self._half_identity = 0.5 * np.eye(3)
 
     def _set_dt(self, dt: float) -> None:
+        """Fold the step into the constant matrices.
+
+        Squared rotor speeds map to the velocity change along body z (m/s) and to the body-rate
+        change (rad/s) over one step; rotor speeds to the drag factor over one step.
+        """
+        p = self.params
         self._dt = dt
-        self._lag_up = -np.expm1(-dt / self.params.motor_tau_up_s)
-        self._lag_down = -np.expm1(-dt / self.params.motor_tau_down_s)
+        self._lag_up = -math.expm1(-dt / p.motor_tau_up_s)
+        self._lag_down = -math.expm1(-dt / p.motor_tau_down_s)
+        scale = np.concatenate([[dt / p.mass_kg], dt / self._inertia])
+        self._response = self._allocation_t * scale
+        self._drag_dt = np.full(4, -p.rotor_drag * dt / p.mass_kg)
+        self._gravity_dt = np.array([0.0, 0.0, -p.gravity_mps2 * dt])
+        self._gyro_dt = self._gyro * dt
+        self._rotation_map = np.vstack([HAT_MAP * dt, np.eye(3).reshape(1, 9)]) / math.sqrt(2.0)
+
+    @property
+    def acceleration(self) -> np.ndarray:
+        """Acceleration over the last step (N, 3), world ENU, m/s^2 (zero before the first step)."""
+        if math.isnan(self._dt):
+            return np.zeros((self.count, 3))
+        return self._velocity_change / self._dt
+
+    @property
+    def thrust(self) -> np.ndarray:
+        """Collective thrust the rotors produce now (N,), N."""
+        return (self.rotor_speed * self.rotor_speed) @ self._allocation_t[:, 0]
 
     def rotor_speed_command(self, thrust_N: np.ndarray, moment_Nm: np.ndarray) -> np.ndarray:
         """Mixer: rotor speeds (N, 4), rad/s, that produce thrust (N,) in N and body moments (N, 3) in N m.
 
         Squared speeds are clipped to ``[0, max_rotor_speed^2]``, so saturated demands are not met.
         """
-        self._wrench[:, 0] = thrust_N
-        self._wrench[:, 1:] = moment_Nm
-        speed_sq = self._wrench @ self._mixer_t
-        np.clip(speed_sq, 0.0, self._max_speed_sq, out=speed_sq)
+        wrench = self._wrench
+        wrench[:, 0] = thrust_N
+        wrench[:, 1:] = moment_Nm
+        speed_sq = wrench @ self._mixer_t
+        np.maximum(speed_sq, 0.0, out=speed_sq)
+        np.minimum(speed_sq, self._max_speed_sq, out=speed_sq)
         return np.sqrt(speed_sq, out=speed_sq)
 
     def step(self, dt: float, thrust_N: np.ndarray, moment_Nm: np.ndarray) -> None:
@@ -170,49 +199,41 @@ class QuadrotorBodies:
         """
         if dt != self._dt:
             self._set_dt(dt)
-        p = self.params
-        speed_cmd = self.rotor_speed_command(thrust_N, moment_Nm)
         speed = self.rotor_speed
-        speed_cmd -= speed
-        speed += np.where(speed_cmd > 0.0, self._lag_up, self._lag_down) * speed_cmd
+        change = self.rotor_speed_command(thrust_N, moment_Nm)
+        change -= speed
+        change *= np.where(change > 0.0, self._lag_up, self._lag_down)
+        speed += change
+        np.multiply(speed, speed, out=self._speed_sq)
+        output = np.matmul(self._speed_sq, self._response, out=self._output)
 
-        wrench = (p.k_thrust * speed * speed) @ self._allocation_t
-        self.thrust = wrench[:, 0]
-        b3 = self.rotation[:, :, 2]
-        v = self.velocity
-        along = (v * b3).sum(axis=1)
-        drag = (-p.rotor_drag / p.mass_kg) * speed.sum(axis=1)
-        acc = (self.thrust / p.mass_kg - drag * along)[:, None] * b3 + drag[:, None] * v
-        acc[:, 2] -= p.gravity_mps2
-        self.acceleration = acc
-        v += acc * dt
+        # velocity change: thrust along body z, rotor drag on the body-x/y velocity, gravity
+        rotation, v = self.rotation, self.velocity
+        body = np.matmul(v[:, None, :], rotation).reshape(-1, 3, 1)
+        body *= (speed @ self._drag_dt)[:, None, None]
+        body[:, 2, 0] = output[:, 0]
+        dv = np.matmul(rotation, body, out=self._velocity_change.reshape(-1, 3, 1)).reshape(-1, 3)
+        dv += self._gravity_dt
+        v += dv
         self.position += v * dt
 
         w = self.body_rates
-        gyroscopic = w[:, [1, 2, 0]]
-        gyroscopic *= w[:, [2, 0, 1]]
-        gyroscopic *= self._gyro
-        w += (wrench[:, 1:] / self._inertia + gyroscopic) * dt
+        gyroscopic = w.take(NEXT_AXIS, axis=1)
+        gyroscopic *= w.take(AFTER_NEXT_AXIS, axis=1)
+        gyroscopic *= self._gyro_dt
+        w += output[:, 1:]
+        w += gyroscopic
 
-        self._rotate(w * dt)
+        # exp(S) ~ I + S + S^2/2 = ((I + S)/sqrt 2)^2 + I/2 with S = hat(W dt)
+        half_step = (self._rates_one @ self._rotation_map).reshape(-1, 3, 3)
+        increment = half_step @ half_step
+        increment += self._half_identity
+        self.rotation = rotation @ increment
         self._steps += 1
         if self._steps % self._orthonormalize_every == 0:
             self.orthonormalize()
 
-    def _rotate(self, angle: np.ndarray) -> None:
-        """Right-multiply the rotations by exp(hat(angle)) for body-frame rotation vectors (N, 3), rad."""
-        theta_sq = (angle * angle).sum(axis=1)
-        a = 1.0 - theta_sq * (1.0 / 6.0 - theta_sq / 120.0)
-        b = 0.5 - theta_sq * (1.0 / 24.0 - theta_sq / 720.0)
-        skew = (angle @ _HAT).reshape(-1, 3, 3)
-        increment = skew @ skew
-        increment *= b[:, None, None]
-        skew *= a[:, None, None]
-        increment += skew
-        increment += self._identity
-        self.rotation = self.rotation @ increment
-
     def orthonormalize(self) -> None:
         """One polar (Newton) step R <- R (3 I - R^T R) / 2 on every rotation matrix."""
         r = self.rotation
-        self.rotation = r @ (1.5 * self._identity - 0.5 * (r.transpose(0, 2, 1) @ r))
+        self.rotation = r @ (3.0 * self._half_identity - 0.5 * (r.transpose(0, 2, 1) @ r))

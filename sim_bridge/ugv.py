@@ -45,46 +45,72 @@ class UgvState:
     acceleration: np.ndarray
 
 
+def _index(members: list[int]) -> slice | np.ndarray:
+    """Rows of a group in the fleet arrays: a slice when contiguous (cheaper to assign through)."""
+    if members == list(range(members[0], members[-1] + 1)):
+        return slice(members[0], members[-1] + 1)
+    return np.array(members, dtype=int)
+
+
 class _ConstantGroup:
     """UGVs at constant velocity."""
 
-    def __init__(self, index: np.ndarray, p0: np.ndarray, motions: list[ConstantMotion], t0: float):
+    def __init__(self, index: slice | np.ndarray, p0: np.ndarray, motions: list[ConstantMotion], t0: float):
         self.index, self.p0, self.t0 = index, p0, t0
         self.v = np.array([m.velocity for m in motions], dtype=float)
 
-    def evaluate(self, t: float, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> None:
+    def evaluate(self, t: float, p: np.ndarray, v: np.ndarray, a: np.ndarray, refresh_constant: bool = True) -> None:
         p[self.index] = self.p0 + self.v * (t - self.t0)
-        v[self.index] = self.v
-        a[self.index] = 0.0
+        if refresh_constant:
+            v[self.index] = self.v
+            a[self.index] = 0.0
 
 
 class _SinusoidGroup:
-    """UGVs with per-axis velocity ``c + a cos(w t + phi)``."""
+    """UGVs with per-axis velocity ``c + a cos(w t + phi)``.
 
-    def __init__(self, index: np.ndarray, p0: np.ndarray, motions: list[SinusoidMotion], t0: float):
-        self.index, self.p0, self.t0 = index, p0, t0
-        self.c = np.array([m.c for m in motions], dtype=float)
-        self.a = np.array([m.a for m in motions], dtype=float)
-        self.w = np.array([m.w for m in motions], dtype=float)
-        self.phi = np.array([m.phi for m in motions], dtype=float)
-        self.still = self.w == 0.0
-        self.w_safe = np.where(self.still, 1.0, self.w)
-        self.sin0 = np.sin(self.w * t0 + self.phi)
+    Position, velocity and acceleration are all linear in the features
+    ``[1, t - t0, sin(w t + phi), cos(w t + phi)]``, so one product with a fixed coefficient
+    array evaluates the three at once. An axis with ``w = 0`` drifts at ``c + a cos(phi)``.
+    """
 
-    def evaluate(self, t: float, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> None:
-        dt = t - self.t0
-        arg = self.w * t + self.phi
-        sin_arg, cos_arg = np.sin(arg), np.cos(arg)
-        oscillation = np.where(self.still, self.a * np.cos(self.phi) * dt, self.a / self.w_safe * (sin_arg - self.sin0))
-        p[self.index] = self.p0 + self.c * dt + oscillation
-        v[self.index] = self.c + self.a * cos_arg
-        a[self.index] = -self.a * self.w * sin_arg
+    def __init__(self, index: slice | np.ndarray, p0: np.ndarray, motions: list[SinusoidMotion], t0: float):
+        self.index, self.t0 = index, t0
+        c = np.array([m.c for m in motions], dtype=float)
+        a = np.array([m.a for m in motions], dtype=float)
+        w = np.array([m.w for m in motions], dtype=float)
+        phi = np.array([m.phi for m in motions], dtype=float)
+        still = w == 0.0
+        amplitude = np.where(still, 0.0, a / np.where(still, 1.0, w))
+        drift = c + np.where(still, a * np.cos(phi), 0.0)
+        oscillating_a = np.where(still, 0.0, a)
+        zero = np.zeros_like(c)
+        base = p0 - amplitude * np.sin(w * t0 + phi)
+        # coefficients[feature, quantity (p, v, a), vehicle, axis]
+        self.coefficients = np.array(
+            [
+                [base, drift, zero],
+                [drift, zero, zero],
+                [amplitude, zero, -oscillating_a * w],
+                [zero, oscillating_a, zero],
+            ]
+        )
+        self.omega = np.stack([w, w])
+        self.phase = np.stack([phi, phi + np.pi / 2.0])
+        self.features = np.ones((4, 1) + c.shape)
+
+    def evaluate(self, t: float, p: np.ndarray, v: np.ndarray, a: np.ndarray, refresh_constant: bool = True) -> None:
+        features = self.features
+        features[1] = t - self.t0
+        np.sin(self.omega * t + self.phase, out=features[2:, 0])
+        state = (self.coefficients * features).sum(axis=0)
+        p[self.index], v[self.index], a[self.index] = state
 
 
 class _WaypointGroup:
     """UGVs driving polylines at constant speed, padded to a common number of vertices."""
 
-    def __init__(self, index: np.ndarray, p0: np.ndarray, motions: list[WaypointMotion], t0: float):
+    def __init__(self, index: slice | np.ndarray, p0: np.ndarray, motions: list[WaypointMotion], t0: float):
         self.index, self.t0 = index, t0
         paths = []
         for start, motion in zip(p0, motions):
@@ -100,20 +126,20 @@ class _WaypointGroup:
             self.vertices[k, len(path):] = path[-1]
             lengths = np.linalg.norm(np.diff(path, axis=0), axis=1)
             self.cumulative[k, : len(path)] = np.concatenate([[0.0], np.cumsum(lengths)])
-        self.n_segments = np.array([max(len(path) - 1, 1) for path in paths])
-        self.total = np.array([self.cumulative[k, len(path) - 1] for k, path in enumerate(paths)])
+        self.n_segments = np.array([len(path) - 1 for path in paths])
+        self.total = self.cumulative[np.arange(count), self.n_segments]
         self.speed = np.array([m.speed_mps for m in motions], dtype=float)
-        self.loop = np.array([m.loop for m in motions], dtype=bool)
-        lead_in = np.array([self.cumulative[k, 1] if len(path) > 1 else 0.0 for k, path in enumerate(paths)])
-        self.lead_in = np.where(self.loop, lead_in, 0.0)
-        self.cycle = np.where(self.loop, self.total - self.lead_in, 0.0)
+        loop = np.array([m.loop for m in motions], dtype=bool)
+        self.lead_in = np.where(loop, self.cumulative[:, 1], 0.0)
+        cycle = np.where(loop, self.total - self.lead_in, 0.0)
+        self.cycles = cycle > 0.0
+        self.cycle_safe = np.where(self.cycles, cycle, 1.0)
         self.rows = np.arange(count)
 
-    def evaluate(self, t: float, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> None:
+    def evaluate(self, t: float, p: np.ndarray, v: np.ndarray, a: np.ndarray, refresh_constant: bool = True) -> None:
         s = self.speed * max(t - self.t0, 0.0)
-        cycling = self.loop & (self.cycle > 0.0) & (s > self.lead_in)
-        cycle_safe = np.where(self.cycle > 0.0, self.cycle, 1.0)
-        s = np.where(cycling, self.lead_in + np.mod(s - self.lead_in, cycle_safe), s)
+        cycling = self.cycles & (s > self.lead_in)
+        s = np.where(cycling, self.lead_in + np.mod(s - self.lead_in, self.cycle_safe), s)
         moving = cycling | (s < self.total)
         s = np.minimum(s, self.total)
         segment = np.minimum((self.cumulative[:, 1:] <= s[:, None]).sum(axis=1), self.n_segments - 1)
@@ -154,16 +180,22 @@ class UgvFleet:
         starts = np.array([c.start for c in configs], dtype=float).reshape(-1, 3)
         self._groups: list[_ConstantGroup | _SinusoidGroup | _WaypointGroup] = []
         for kind, group in ((ConstantMotion, _ConstantGroup), (SinusoidMotion, _SinusoidGroup), (WaypointMotion, _WaypointGroup)):
-            index = np.array([k for k, c in enumerate(configs) if isinstance(c.motion, kind)], dtype=int)
-            if index.size == 0:
+            members = [k for k, c in enumerate(configs) if isinstance(c.motion, kind)]
+            if not members:
                 continue
-            motions = [configs[k].motion for k in index]
-            self._groups.append(group(index, starts[index], motions, self.start_time_s))
+            motions = [configs[k].motion for k in members]
+            self._groups.append(group(_index(members), starts[members], motions, self.start_time_s))
 
-    def evaluate_into(self, t: float, position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray) -> None:
-        """Write the pad-centre state at time ``t`` (s) into caller-owned (M, 3) arrays (world ENU)."""
+    def evaluate_into(
+        self, t: float, position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray, refresh_constant: bool = True
+    ) -> None:
+        """Write the pad-centre state at time ``t`` (s) into caller-owned (M, 3) arrays (world ENU).
+
+        With ``refresh_constant=False`` the velocity and acceleration rows of constant-velocity
+        UGVs are left as they are: for a caller that keeps the same arrays between calls.
+        """
         for group in self._groups:
-            group.evaluate(t, position, velocity, acceleration)
+            group.evaluate(t, position, velocity, acceleration, refresh_constant)
 
     def state(self, t: float) -> UgvState:
         """Pad-centre position (m), velocity (m/s) and acceleration (m/s^2) at time ``t`` (s), world ENU."""

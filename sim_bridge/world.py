@@ -11,15 +11,19 @@ Dynamics (``config.sim.dynamics`` unless overridden):
 - ``"quadrotor"``: velocity loop (``config.sim.velocity_loop``: ``"paper"`` or ``"px4"``)
   -> geometric attitude control -> mixer and motors -> rigid body (:mod:`sim_bridge.physics`).
 
-A disarmed UAV has its motors off; in the air it falls.
+A disarmed UAV has its motors off; in the air it falls. The flight-stack controllers run at
+``flight_stack_hz`` (default 250 Hz, PX4's attitude rate) on the physics grid; while a UAV
+rests on a surface its velocity-loop integrators are held at zero, as PX4's land detector
+does.
 
 Contact: the ground is the plane ``z = 0``; each UGV's pad is a horizontal disc of radius
 ``pad_radius_m`` at its pad-centre height. A UAV is a point (its feet) for contact. When it
 crosses a surface from above it stops on it (inelastic) and is then carried kinematically:
 position = surface + fixed horizontal offset, velocity = surface velocity, level attitude,
-no body rates. It lifts off as soon as it can: in ``quadrotor`` mode when armed and its rotor
-thrust exceeds its weight plus the pad's vertical acceleration, in ``kinematic`` mode when
-armed and its vertical setpoint is upward relative to the surface. Pads are only their top
+no body rates. It lifts off as soon as it can: in ``quadrotor`` mode when armed and its
+rotor thrust (along body z, vertical while resting) exceeds its weight plus the pad's
+vertical acceleration by more than 0.5 % (a margin over the rotor-lag ripple of a hover), in
+``kinematic`` mode when armed and its vertical setpoint is upward relative to the surface. Pads are only their top
 surface: a UAV that enters a pad's disc sideways below its top is not stopped by it.
 """
 from __future__ import annotations
@@ -36,7 +40,6 @@ from sim_bridge.flight_stack import (
     PaperVelocityLoop,
     Px4VelocityGains,
     Px4VelocityLoop,
-    heading_vectors,
 )
 from sim_bridge.physics import PelicanParams, QuadrotorBodies
 from sim_bridge.ugv import UgvFleet
@@ -45,8 +48,8 @@ log = logging.getLogger(__name__)
 
 GROUND = -1
 AIRBORNE = -2
-_LIFT_MARGIN = 1e-6  # relative thrust margin over weight needed to leave a surface
-_CROSSING_TOLERANCE_M = 1e-9
+_LIFT_MARGIN = 5e-3  # relative thrust margin over weight needed to leave a surface (rotor-lag ripple)
+_CROSSING_TOLERANCE_M = 1e-6
 
 
 def _yaw_rotations(yaw_rad: np.ndarray) -> np.ndarray:
@@ -58,14 +61,27 @@ def _yaw_rotations(yaw_rad: np.ndarray) -> np.ndarray:
 
 
 def rotation_to_quaternion(rotation: np.ndarray) -> np.ndarray:
-    """Unit quaternions (K, 4) as w, x, y, z with w >= 0 from rotation matrices (K, 3, 3)."""
+    """Unit quaternions (K, 4) as w, x, y, z with w >= 0 from rotation matrices (K, 3, 3).
+
+    Shepperd's method: each row uses the largest of |w|, |x|, |y|, |z| as the pivot.
+    """
     r = rotation
-    r00, r11, r22 = r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]
-    q = 0.5 * np.sqrt(np.maximum(0.0, np.stack([1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22, 1 - r00 - r11 + r22], axis=1)))
-    q[:, 1] = np.copysign(q[:, 1], r[:, 2, 1] - r[:, 1, 2])
-    q[:, 2] = np.copysign(q[:, 2], r[:, 0, 2] - r[:, 2, 0])
-    q[:, 3] = np.copysign(q[:, 3], r[:, 1, 0] - r[:, 0, 1])
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
+    trace = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
+    pivots = np.stack([trace, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], axis=1)
+    choice = np.argmax(pivots, axis=1)
+    d21, d02, d10 = r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]
+    s01, s02, s12 = r[:, 0, 1] + r[:, 1, 0], r[:, 0, 2] + r[:, 2, 0], r[:, 1, 2] + r[:, 2, 1]
+    candidates = np.stack(
+        [
+            np.stack([1.0 + trace, d21, d02, d10], axis=1),
+            np.stack([d21, 1.0 + 2.0 * r[:, 0, 0] - trace, s01, s02], axis=1),
+            np.stack([d02, s01, 1.0 + 2.0 * r[:, 1, 1] - trace, s12], axis=1),
+            np.stack([d10, s02, s12, 1.0 + 2.0 * r[:, 2, 2] - trace], axis=1),
+        ]
+    )
+    q = candidates[choice, np.arange(len(r))]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return q * np.where(q[:, :1] < 0.0, -1.0, 1.0)
 
 
 class World:
@@ -85,11 +101,13 @@ class World:
         Gains of the ``"px4"`` velocity loop.
     attitude_gains : AttitudeGains, optional
         Overrides ``config.sim.attitude_gains`` (K1, K2) with per-axis gains.
+    flight_stack_hz : float
+        Rate of the flight-stack controllers (velocity loop and attitude control), Hz; they
+        run every ``round(physics_hz / flight_stack_hz)``-th substep (at least every one) and
+        their outputs are held in between, as PX4's attitude loop runs at about 250 Hz.
 
     Attributes
     ----------
-    armed : ndarray, shape (N,), bool
-        Which UAVs have their motors on (change it with :meth:`arm` and :meth:`disarm`).
     dt : float
         Physics step, s.
     """
@@ -102,6 +120,7 @@ class World:
         params: PelicanParams | None = None,
         px4_gains: Px4VelocityGains | None = None,
         attitude_gains: AttitudeGains | None = None,
+        flight_stack_hz: float = 250.0,
     ):
         sim = config.sim
         self.config = config
@@ -113,6 +132,8 @@ class World:
             raise ValueError(f"velocity_loop must be 'paper' or 'px4', got {self.velocity_loop!r}")
         self.params = params or PelicanParams()
         self.dt = 1.0 / sim.physics_hz
+        self._decimation = max(1, round(sim.physics_hz / flight_stack_hz))
+        self._control_dt = self._decimation * self.dt
         self.start_time_s = sim.start_time_s
         self.n_uav, self.n_ugv = len(config.uavs), len(config.ugvs)
         n, m = self.n_uav, self.n_ugv
@@ -130,40 +151,45 @@ class World:
             self._velocity_loop: PaperVelocityLoop | Px4VelocityLoop = PaperVelocityLoop(sim.kv, self.params.mass_kg)
         else:
             self._velocity_loop = Px4VelocityLoop(n, px4_gains, self.params.gravity_mps2)
-        gains = attitude_gains or AttitudeGains.isotropic(*sim.attitude_gains)
-        self._attitude = GeometricAttitudeController(self.params, gains)
+        gains = attitude_gains or AttitudeGains(tuple(sim.attitude.k_r), tuple(sim.attitude.k_w))
+        self._attitude = GeometricAttitudeController(n, self.params, gains)
 
-        self.armed = np.zeros(n, dtype=bool)
+        self._armed = np.zeros(n, dtype=bool)
+        self._thrust_cmd = np.zeros(n)
+        self._moment_cmd = np.zeros((n, 3))
         self._armed_gain = np.zeros(n)
+        self._all_armed = False
         self._velocity_sp = np.zeros((n, 3))
         self._yaw_sp = np.zeros(n)
-        self._heading = heading_vectors(self._yaw_sp)
         self._yaw_rotation = _yaw_rotations(self._yaw_sp)
         self._contact = np.full(n, AIRBORNE, dtype=int)
         self._offset = np.zeros((n, 3))
         self._rest_rotation = np.tile(np.eye(3), (n, 1, 1))
         self._impact_speed = np.full(n, np.nan)
+        self._kinematic_acceleration = np.zeros((n, 3))
+        self._thrust_per_speed_sq = np.full(4, self.params.k_thrust)
+        self._lift_weight = self.params.mass_kg * (1.0 + _LIFT_MARGIN)
+        self._resting_changed()
         self._steps = 0
         self._requested_s = 0.0
         self._place_initial(config)
 
     def _place_initial(self, config: Config) -> None:
+        """UAVs on their ``start_on_ugv`` pads, else at ``start``: resting there if on a pad's top or the ground."""
         ugv_index = config.ugv_index()
-        position = self.bodies.position
-        for k, uav in enumerate(config.uavs):
-            if uav.start_on_ugv is not None:
-                position[k] = self._surface_p[ugv_index[uav.start_on_ugv]]
-            else:
-                position[k] = uav.start
         m = self.n_ugv
-        d_sq = ((position[:, None, :2] - self._surface_p[None, :m, :2]) ** 2).sum(axis=2)
-        on_pad = (d_sq <= self._pad_radius_sq) & (np.abs(position[:, None, 2] - self._surface_p[None, :m, 2]) <= 1e-6)
+        pads = self._surface_p[:m]
         for k, uav in enumerate(config.uavs):
             if uav.start_on_ugv is not None:
+                self.bodies.position[k] = pads[ugv_index[uav.start_on_ugv]]
                 self._attach(np.array([k]), np.array([ugv_index[uav.start_on_ugv]]))
-            elif on_pad[k].any():
-                self._attach(np.array([k]), np.array([int(np.argmax(np.where(on_pad[k], self._surface_p[:m, 2], -np.inf)))]))
-            elif position[k, 2] <= 1e-6:
+                continue
+            p = np.array(uav.start, dtype=float)
+            self.bodies.position[k] = p
+            on_pad = (((pads[:, :2] - p[:2]) ** 2).sum(axis=1) <= self._pad_radius_sq) & (np.abs(pads[:, 2] - p[2]) <= 1e-6)
+            if on_pad.any():
+                self._attach(np.array([k]), np.array([int(np.flatnonzero(on_pad)[0])]))
+            elif p[2] <= 1e-6:
                 self._attach(np.array([k]), np.array([GROUND]))
         self._impact_speed[self._contact != AIRBORNE] = 0.0
 
@@ -181,19 +207,33 @@ class World:
 
     def arm(self, mask_or_index: int | np.ndarray | list) -> None:
         """Switch on the motors of the selected UAVs (index, indices or (N,) bool mask)."""
-        mask = self._mask(mask_or_index) & ~self.armed
-        self.armed |= mask
-        self._armed_gain = self.armed.astype(float)
+        mask = self._mask(mask_or_index) & ~self._armed
+        self._armed |= mask
+        self._armed_changed()
         self._velocity_loop.reset(mask)
         if self.dynamics == "kinematic":
             self.bodies.rotation[mask] = self._yaw_rotation[mask]
 
     def disarm(self, mask_or_index: int | np.ndarray | list) -> None:
         """Switch off the motors of the selected UAVs (index, indices or (N,) bool mask)."""
-        mask = self._mask(mask_or_index) & self.armed
-        self.armed &= ~mask
-        self._armed_gain = self.armed.astype(float)
+        mask = self._mask(mask_or_index) & self._armed
+        self._armed &= ~mask
+        self._armed_changed()
         self._velocity_loop.reset(mask)
+        self._thrust_cmd[mask] = 0.0
+        self._moment_cmd[mask] = 0.0
+
+    def _armed_changed(self) -> None:
+        self._armed_gain = self._armed.astype(float)
+        self._all_armed = bool(self._armed.all())
+        self._resting_changed()
+
+    @property
+    def armed(self) -> np.ndarray:
+        """Which UAVs have their motors on (N,), bool; read-only (use :meth:`arm` and :meth:`disarm`)."""
+        view = self._armed.view()
+        view.flags.writeable = False
+        return view
 
     def set_velocity_setpoints(self, velocity_enu: np.ndarray, yaw_rad: np.ndarray) -> None:
         """Hold new velocity (N, 3), m/s world ENU, and yaw (N,), rad from east towards north, setpoints."""
@@ -213,10 +253,10 @@ class World:
 
     def _set_yaw(self, yaw: np.ndarray) -> None:
         self._yaw_sp[:] = yaw
-        self._heading = heading_vectors(yaw)
+        self._attitude.set_yaw(yaw)
         self._yaw_rotation = _yaw_rotations(yaw)
         if self.dynamics == "kinematic":
-            self.bodies.rotation[self.armed] = self._yaw_rotation[self.armed]
+            self.bodies.rotation[self._armed] = self._yaw_rotation[self._armed]
 
     # ------------------------------------------------------------------ time
 
@@ -244,65 +284,80 @@ class World:
 
     def _substep_quadrotor(self) -> None:
         b = self.bodies
-        z_before = b.position[:, 2].copy()
-        pad_z_before = self._surface_p[:, 2].copy()
-        acc_cmd = self._velocity_loop.acceleration(self._velocity_sp, b.velocity, self.dt)
-        thrust, moment = self._attitude.control(acc_cmd, self._heading, b.rotation, b.body_rates)
-        thrust *= self._armed_gain
-        moment *= self._armed_gain[:, None]
-        b.step(self.dt, thrust, moment)
+        if self._steps % self._decimation == 0:
+            if self._rest_armed and self.velocity_loop == "px4":
+                self._velocity_loop.reset(~self._airborne)
+            acc_cmd = self._velocity_loop.acceleration(self._velocity_sp, b.velocity, self._control_dt)
+            thrust, moment = self._attitude.control(acc_cmd, b.rotation, b.body_rates)
+            if not self._all_armed:
+                thrust *= self._armed_gain
+                moment *= self._armed_gain[:, None]
+            self._thrust_cmd, self._moment_cmd = thrust, moment
+        b.step(self.dt, self._thrust_cmd, self._moment_cmd)
         self._steps += 1
         self._advance_surfaces()
-        self._resolve_contact(z_before, pad_z_before)
+        self._resolve_contact()
 
     def _substep_kinematic(self) -> None:
         b = self.bodies
-        z_before = b.position[:, 2].copy()
-        pad_z_before = self._surface_p[:, 2].copy()
         falling = b.velocity.copy()
         falling[:, 2] -= self.params.gravity_mps2 * self.dt
-        velocity = np.where(self.armed[:, None], self._velocity_sp, falling)
-        np.subtract(velocity, b.velocity, out=b.acceleration)
-        b.acceleration /= self.dt
+        velocity = np.where(self._armed[:, None], self._velocity_sp, falling)
+        np.subtract(velocity, b.velocity, out=self._kinematic_acceleration)
+        self._kinematic_acceleration /= self.dt
         b.velocity[:] = velocity
         b.position += velocity * self.dt
         self._steps += 1
         self._advance_surfaces()
-        self._resolve_contact(z_before, pad_z_before)
+        self._resolve_contact()
 
     def _advance_surfaces(self) -> None:
         m = self.n_ugv
-        self.fleet.evaluate_into(self.t, self._surface_p[:m], self._surface_v[:m], self._surface_a[:m])
+        self.fleet.evaluate_into(self.t, self._surface_p[:m], self._surface_v[:m], self._surface_a[:m], refresh_constant=False)
 
     # ------------------------------------------------------------------ contact
 
-    def _lifting(self, index: np.ndarray) -> np.ndarray:
-        """Which resting UAVs (indices) leave their surface this substep."""
-        surface = self._contact[index]
+    def _lifting(self) -> np.ndarray:
+        """Which resting UAVs (positions in the resting index) leave their surface this substep."""
+        index, surface = self._rest_index, self._rest_surface
         if self.dynamics == "kinematic":
-            return self.armed[index] & (self._velocity_sp[index, 2] > self._surface_v[surface, 2])
-        weight = self.params.mass_kg * (self.params.gravity_mps2 + self._surface_a[surface, 2])
-        lift = self.bodies.thrust[index] * self.bodies.rotation[index, 2, 2]
-        return self.armed[index] & (lift > weight * (1.0 + _LIFT_MARGIN))
+            return self._armed[index] & (self._velocity_sp[index, 2] > self._surface_v[surface, 2])
+        speed = self.bodies.rotor_speed[index]
+        thrust = (speed * speed) @ self._thrust_per_speed_sq
+        return self._armed[index] & (thrust > self._lift_weight * (self.params.gravity_mps2 + self._surface_a[surface, 2]))
 
-    def _resolve_contact(self, z_before: np.ndarray, pad_z_before: np.ndarray) -> None:
-        resting = np.flatnonzero(self._contact != AIRBORNE)
-        if resting.size:
-            lifting = self._lifting(resting)
-            self._contact[resting[lifting]] = AIRBORNE
-            self._carry(resting[~lifting])
+    def _resolve_contact(self) -> None:
+        """Carry or release the resting UAVs, then stop the airborne ones that crossed a surface.
+
+        Both integrators advance positions with the new velocity (``p += v dt``), so the
+        height a UAV had before the substep is ``z - v_z dt``; a pad's is ``z - v_z dt`` to
+        second order in ``dt``.
+        """
+        if self._rest_index.size:
+            if self._rest_armed:
+                lifting = self._lifting()
+                if lifting.any():
+                    self._contact[self._rest_index[lifting]] = AIRBORNE
+                    self._resting_changed()
+            self._carry()
         z = self.bodies.position[:, 2]
-        airborne = self._contact == AIRBORNE
-        if not (airborne & (z < max(self._surface_p[:, 2].max(), 0.0))).any():
+        highest = self._surface_p[:, 2].max()
+        if self._rest_index.size:
+            if not (self._airborne & (z < highest)).any():
+                return
+        elif z.min() >= highest:
             return
+        airborne = self._airborne
         m = self.n_ugv
         p = self.bodies.position
         pad_p = self._surface_p[:m]
+        z_before = z - self.bodies.velocity[:, 2] * self.dt
+        pad_z_before = pad_p[:, 2] - self._surface_v[:m, 2] * self.dt
         d_sq = (p[:, None, 0] - pad_p[None, :, 0]) ** 2 + (p[:, None, 1] - pad_p[None, :, 1]) ** 2
         hit = (
             airborne[:, None]
             & (d_sq <= self._pad_radius_sq)
-            & (z_before[:, None] - pad_z_before[None, :m] >= -_CROSSING_TOLERANCE_M)
+            & (z_before[:, None] - pad_z_before[None, :] >= -_CROSSING_TOLERANCE_M)
             & (z[:, None] < pad_p[None, :, 2])
         )
         on_pad = hit.any(axis=1)
@@ -323,21 +378,27 @@ class World:
         self._offset[index, 2] = 0.0
         heading = b.rotation[index, :, 0]
         self._rest_rotation[index] = _yaw_rotations(np.arctan2(heading[:, 1], heading[:, 0]))
-        self._carry(index)
+        self._resting_changed()
+        self._carry()
         for k, s in zip(index, surface):
             log.debug("t=%.3f UAV index %d touched %s", self.t, k, "the ground" if s == GROUND else f"pad of UGV index {s}")
 
-    def _carry(self, index: np.ndarray) -> None:
-        """Move resting UAVs (indices) with their surfaces."""
-        if index.size == 0:
-            return
-        b = self.bodies
-        surface = self._contact[index]
-        b.position[index] = self._surface_p[surface] + self._offset[index]
+    def _resting_changed(self) -> None:
+        """Rebuild the cached index of the resting UAVs after a touchdown, a lift-off or (dis)arming."""
+        self._airborne = self._contact == AIRBORNE
+        self._rest_index = np.flatnonzero(~self._airborne)
+        self._rest_surface = self._contact[self._rest_index]
+        self._rest_offset = self._offset[self._rest_index]
+        self._rest_rotations = self._rest_rotation[self._rest_index]
+        self._rest_armed = bool(self._armed[self._rest_index].any())
+
+    def _carry(self) -> None:
+        """Move the resting UAVs with their surfaces."""
+        b, index, surface = self.bodies, self._rest_index, self._rest_surface
+        b.position[index] = self._surface_p[surface] + self._rest_offset
         b.velocity[index] = self._surface_v[surface]
-        b.acceleration[index] = self._surface_a[surface]
         if self.dynamics == "quadrotor":
-            b.rotation[index] = self._rest_rotation[index]
+            b.rotation[index] = self._rest_rotations
             b.body_rates[index] = 0.0
 
     def touchdowns(self, ugv_index: np.ndarray, max_radius_m: float, max_rel_vz_mps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -385,8 +446,11 @@ class World:
 
     @property
     def uav_acceleration(self) -> np.ndarray:
-        """UAV accelerations over the last substep (N, 3), world ENU, m/s^2 (gravity included)."""
-        return self.bodies.acceleration.copy()
+        """UAV accelerations over the last substep (N, 3), world ENU, m/s^2 (a resting UAV's is its surface's)."""
+        acc = self._kinematic_acceleration.copy() if self.dynamics == "kinematic" else self.bodies.acceleration
+        resting = self._contact != AIRBORNE
+        acc[resting] = self._surface_a[self._contact[resting]]
+        return acc
 
     @property
     def uav_rotation(self) -> np.ndarray:
