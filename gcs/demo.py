@@ -16,15 +16,16 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 
-from gcs.config import load_config
+from gcs.config import dump_config, load_config
 
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "scenario2.yaml"
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "scenario2-px4.yaml"
 SIM_READY_TIMEOUT_S = 15.0
 
 
@@ -121,24 +122,26 @@ def run_demo(config_path: Path, run_dir: Path, speed: float, live: bool, extra: 
     """Simulator + supervisor as two processes; returns the supervisor's exit status."""
     config = load_config(config_path, extra)
     uav_ids = [u.id for u in config.uavs]
-    overrides = [arg for item in extra for arg in ("--set", item)]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     command = [sys.executable, "-m", "gcs.cli"]
     sim = supervisor = None
     view = RunFolderView(run_dir, uav_ids)
-    try:
-        sim = subprocess.Popen(command + ["sim", str(config_path), "--speed", str(speed)] + overrides,
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-        _wait_for_ready(sim, SIM_READY_TIMEOUT_S)
-        supervisor = subprocess.Popen(command + ["supervise", str(config_path), "--run-dir", str(run_dir), "--speed",
-                                                 str(speed), "--duration", str(timeout_s * speed)] + overrides,
-                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-        status = _watch(supervisor, view, live, timeout_s)
-        out, err = supervisor.communicate(timeout=30)
-        view.refresh()
-    finally:
-        _stop(supervisor)
-        _stop(sim)
+    with tempfile.TemporaryDirectory() as scratch:
+        effective = Path(scratch) / "config.yaml"  # both processes read the same, overrides applied
+        effective.write_text(dump_config(config))
+        try:
+            sim = subprocess.Popen(command + ["sim", str(effective), "--speed", str(speed)],
+                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+            _wait_for_ready(sim, SIM_READY_TIMEOUT_S)
+            supervisor = subprocess.Popen(command + ["supervise", str(effective), "--run-dir", str(run_dir), "--speed",
+                                                     str(speed), "--duration", str(timeout_s * speed)],
+                                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+            status = _watch(supervisor, view, live, timeout_s)
+            _, err = supervisor.communicate(timeout=30)
+            view.refresh()
+        finally:
+            _stop(supervisor)
+            _stop(sim)
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     _report(status, view, summary, run_dir, err)
@@ -183,7 +186,7 @@ def _report(status: int, view: RunFolderView, summary: dict, run_dir: Path, stde
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("config", type=Path, nargs="?", default=DEFAULT_CONFIG, help="scenario (default: scenario 2)")
     parser.add_argument("--out", type=Path, metavar="DIR", help="run folder (default: a new runs/demo-<time>)")
-    parser.add_argument("--speed", type=float, default=2.0, help="simulated seconds per wall second (default 2)")
+    parser.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
     parser.add_argument("--timeout", type=float, default=60.0, help="give up after this many wall seconds")
     parser.add_argument("--no-live", action="store_true", help="no live view (for scripts and CI)")
     parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", help="override a config field")

@@ -1,0 +1,33 @@
+# Scenario 2 of the paper (moving UGVs). The UGVs move from t = -3 s carrying the UAVs;
+# the controller switches on at t = 0. p_d1' = [0.2, 0.2 cos(0.5 t), 0],
+# p_d2' = p_d3' = [0.2, -0.2 cos(0.5 t), 0].
+name: scenario2-px4
+control:
+  rate_hz: 50
+  kp: 2.0
+  sigma_mps: 2.0
+  barrier: {order: 2, alpha: 2.0, beta: 1.0, rho_l: 10.0, rho_s: 10.0, k1: 3.0, k2: 3.0}
+sim:
+  dynamics: quadrotor
+  velocity_loop: paper
+  kv: 2.0
+  attitude: {k_r: [4.0, 4.0, 0.2], k_w: [0.4, 0.4, 0.08]}   # 20 rad/s roll/pitch, as a PX4 multicopter
+  start_time_s: -3.0
+  duration_s: 20.0
+ugvs:
+  - id: 1
+    start: [0.0, 2.0, 0.1]
+    motion: {kind: sinusoid, c: [0.2, 0.0, 0.0], a: [0.0, 0.2, 0.0], w: [0.0, 0.5, 0.0]}
+  - id: 2
+    start: [0.0, 0.0, 0.1]
+    motion: {kind: sinusoid, c: [0.2, 0.0, 0.0], a: [0.0, -0.2, 0.0], w: [0.0, 0.5, 0.0]}
+  - id: 3
+    start: [0.0, -2.0, 0.1]
+    motion: {kind: sinusoid, c: [0.2, 0.0, 0.0], a: [0.0, -0.2, 0.0], w: [0.0, 0.5, 0.0]}
+# tau_s [horizontal, vertical] (s): identified against PX4-like vehicles over MAVLink
+# (safeland identify CONFIG --mavlink against safeland sim: unit-gain first-order fits 1.48 s and 0.33 s),
+# the lag the supervisor's order-2 law assumes. Same scenario as scenario2.yaml otherwise.
+uavs:
+  - {id: 1, target_ugv: 1, start_on_ugv: 3, radius_m: 0.25, tau_s: [1.5, 0.35]}
+  - {id: 2, target_ugv: 2, start_on_ugv: 1, radius_m: 0.25, tau_s: [1.5, 0.35]}
+  - {id: 3, target_ugv: 3, start_on_ugv: 2, radius_m: 0.25, tau_s: [1.5, 0.35]}
