@@ -1,10 +1,11 @@
 """``safeland scenario random``: valid fleet configs with N UAV-UGV pairs.
 
 Layout: the UGVs sit on a square grid with ``spacing_m`` between neighbours and all drift
-with one common velocity ``c`` (below ``sigma``) plus a per-UGV sinusoid of displacement
-amplitude at most ``spacing_m / 4`` per axis. Two UGVs therefore stay at least
-``spacing_m / 2`` apart (more than the sum of two UAV radii), and their speed is at most
-``|c| + |a|`` < ``sigma``: the paper's assumptions.
+with one common velocity ``c`` (below ``sigma``) plus a per-UGV sinusoid of amplitude
+``A <= spacing_m / 8`` per axis. A sinusoid starting at an arbitrary phase strays up to ``2 A``
+from its start, so two UGVs' relative offset stays within ``4 A <= spacing_m / 2`` per axis and
+they stay at least ``spacing_m / 2`` apart (more than the sum of two UAV radii); their speed is
+at most ``|c| + |a|`` < ``sigma``: the paper's assumptions.
 
 Assignment: the grid is cut into blocks of three neighbouring UGVs (two or four at the end);
 inside a block each UAV starts on the next UGV's pad and must land on its own, a cyclic
@@ -53,7 +54,7 @@ def random_scenario(n: int, seed: int, spacing_m: float = 3.0, sigma: float = 2.
     drift_speed = rng.uniform(0.0, 0.2 * sigma)
     heading = rng.uniform(0.0, 2 * math.pi)
     drift = (drift_speed * math.cos(heading), drift_speed * math.sin(heading), 0.0)
-    max_amplitude = spacing_m / 4.0
+    max_amplitude = spacing_m / 8.0
     ugvs = []
     for k in range(n):
         w = rng.uniform(0.2, 0.6, 2)
@@ -68,11 +69,14 @@ def random_scenario(n: int, seed: int, spacing_m: float = 3.0, sigma: float = 2.
                        "phi": [float(p) for p in rng.uniform(0, 2 * math.pi, 2)] + [0.0]},
         })
     start = block_derangement(n)
-    uavs = [{"id": k + 1, "target_ugv": k + 1, "start_on_ugv": int(start[k]) + 1, "radius_m": 0.25, "tau_s": 0.5}
+    # the law that fits the dynamics: the paper's for p' = u, the lag-aware one (with the offline
+    # quadrotor's lag, as in configs/scenario*.yaml) for the quadrotor
+    order, tau = (1, 0.5) if dynamics == "kinematic" else (2, [0.8, 0.5])
+    uavs = [{"id": k + 1, "target_ugv": k + 1, "start_on_ugv": int(start[k]) + 1, "radius_m": 0.25, "tau_s": tau}
             for k in range(n)]
     data = {
         "name": f"random-{n}-seed{seed}",
-        "control": {"sigma_mps": sigma},
+        "control": {"sigma_mps": sigma, "barrier": {"order": order}},
         "sim": {"dynamics": dynamics, "start_time_s": 0.0, "duration_s": duration_s},
         "zenoh": {"listen": ["tcp/127.0.0.1:7447"]},
         "ugvs": ugvs,
