@@ -21,11 +21,11 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 
 import logging
-import math
 import time
 
 import numpy as np
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.config import Config, UavConfig
 from gcs.frames import enu_to_ned, global_position_int_to_enu, ned_to_enu, yaw_enu_to_ned
@@ -86,15 +86,7 @@ class MavlinkUavLink:
                                                                      mavutil.mavlink.MAV_STATE_ACTIVE))
         for uav_id, connection in self._connections.items():
             state = self._states[uav_id]
-            for _ in range(MAX_MESSAGES_PER_POLL):
-                try:
-                    msg = connection.recv_msg()
-                except (OSError, ValueError) as error:  # a broken datagram never stops the loop
-                    state.dropped += 1
-                    log.debug("UAV %d: unreadable data dropped: %s", uav_id, error)
-                    continue
-                if msg is None:
-                    break
+            for msg in receive(connection, state):
                 self._take(state, msg, now)
 
     def _take(self, state: VehicleState, msg, now: float) -> None:
@@ -169,6 +161,38 @@ class MavlinkUavLink:
         self._connections.clear()
 
 
-def finite_setpoint(velocity: np.ndarray, sigma: float) -> bool:
-    """True when a setpoint may go on the wire: finite and inside the box ``|v_k| <= sigma``."""
-    return bool(np.isfinite(velocity).all() and np.max(np.abs(velocity)) <= sigma + 1e-9 and not math.isnan(sigma))
+def receive(connection, state: VehicleState) -> list:
+    """Everything that has arrived on ``connection`` (non-blocking), bad data counted in ``state.dropped``.
+
+    On UDP each datagram is parsed on its own, with the parser reset after it: a MAVLink packet
+    never spans datagrams, so a truncated or garbage datagram cannot swallow the good packets
+    that follow it (pymavlink's stream parser would carry its half-read frame over).
+    """
+    messages = []
+    udp = isinstance(connection, mavutil.mavudp)
+    for _ in range(MAX_MESSAGES_PER_POLL):
+        try:
+            if not udp:
+                msg = connection.recv_msg()
+                if msg is None:
+                    break
+                messages.append(msg)
+                continue
+            datagram = connection.recv()
+            if not datagram:
+                break
+            messages.extend(connection.mav.parse_buffer(bytearray(datagram)) or [])
+        except (OSError, ValueError, mavlink.MAVError) as error:  # a broken datagram never stops the loop
+            state.dropped += 1
+            log.debug("UAV %d: unreadable data dropped: %s", state.uav_id, error)
+        finally:
+            if udp:
+                _reset_parser(connection.mav)
+    return messages
+
+
+def _reset_parser(mav) -> None:
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False

@@ -20,8 +20,8 @@ from pymavlink import mavutil
 
 from gcs.config import Config
 from gcs.frames import global_position_int_to_enu
-from gcs.links.base import UgvObservation
-from gcs.links.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MAX_MESSAGES_PER_POLL
+from gcs.links.base import UgvObservation, VehicleState
+from gcs.links.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, receive
 
 log = logging.getLogger(__name__)
 
@@ -45,14 +45,10 @@ class MavlinkUgvSource:
 
     def poll(self, now: float) -> None:
         for ugv_id, (sysid, connection) in self._connections.items():
-            for _ in range(MAX_MESSAGES_PER_POLL):
-                try:
-                    msg = connection.recv_msg()
-                except (OSError, ValueError):
-                    self.rejected += 1
-                    continue
-                if msg is None:
-                    break
+            counter = VehicleState(uav_id=ugv_id, system_id=sysid)
+            messages = receive(connection, counter)
+            self.rejected += counter.dropped
+            for msg in messages:
                 if msg.get_type() == "BAD_DATA" or msg.get_srcSystem() != sysid:
                     self.rejected += 1
                     continue
