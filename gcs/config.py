@@ -224,6 +224,18 @@ class ZenohConfig(Strict):
     publish_hz: Annotated[float, Field(ge=1.0, allow_inf_nan=False)] = 20.0
 
 
+class SigningConfig(Strict):
+    """MAVLink 2 signing: ``key_file`` holds the 32-byte secret (raw or 64 hex characters)."""
+
+    key_file: str | None = None
+
+
+class MavlinkConfig(Strict):
+    """Settings shared by every MAVLink link of SafeLand."""
+
+    signing: SigningConfig = SigningConfig()
+
+
 class SupervisorConfig(Strict):
     """The live supervisor (``safeland supervise`` / ``demo``): links, timeouts, failsafes.
 
@@ -286,6 +298,7 @@ class Config(Strict):
     sim: SimConfig = SimConfig()
     zenoh: ZenohConfig = ZenohConfig()
     supervisor: SupervisorConfig = SupervisorConfig()
+    mavlink: MavlinkConfig = MavlinkConfig()
     ugvs: list[UgvConfig] = Field(min_length=1)
     uavs: list[UavConfig] = Field(min_length=1)
 

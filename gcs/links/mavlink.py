@@ -9,7 +9,8 @@ Telemetry used: HEARTBEAT (armed, custom_mode, system_status), GLOBAL_POSITION_I
 velocity in the world ENU frame through the mission origin; ``alt`` AMSL, never
 ``relative_alt``), or LOCAL_POSITION_NED when the UAV's config gives ``local_origin_enu``;
 EXTENDED_SYS_STATE (landed_state), COMMAND_ACK, STATUSTEXT. Messages from other system ids,
-and bytes that do not parse, are dropped and counted.
+and bytes that do not parse, are dropped and counted. With a signing key (``mavlink.signing``)
+everything sent is signed and unsigned or wrongly signed frames are dropped and counted.
 
 Setpoints: SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with type_mask 2503
 (velocity + yaw, what MAVSDK sends); PX4 reads the velocity in NED regardless of the EKF origin.
@@ -30,6 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.config import Config, UavConfig
 from gcs.frames import enu_to_ned, global_position_int_to_enu, ned_to_enu, yaw_enu_to_ned
 from gcs.links.base import ARMED_FLAG, CommandAck, VehicleState
+from gcs.links.signing import SigningKey
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +54,7 @@ def uav_system_id(uav: UavConfig) -> int:
 class MavlinkUavLink:
     """pymavlink connections to every configured UAV; see the module docstring."""
 
-    def __init__(self, config: Config, tlog=None, signing_key: bytes | None = None):
+    def __init__(self, config: Config, tlog=None, signing: SigningKey | None = None):
         self.config = config
         self._tlog = tlog
         self._states: dict[int, VehicleState] = {}
@@ -63,12 +65,14 @@ class MavlinkUavLink:
             url = uav.mavlink.url or default_url(k)
             connection = mavutil.mavlink_connection(url, source_system=GCS_SYSTEM_ID,
                                                     source_component=GCS_COMPONENT_ID, dialect="common")
-            if signing_key is not None:
-                connection.setup_signing(signing_key, sign_outgoing=True)
+            if signing is not None:  # unsigned or wrongly signed frames then parse as BAD_DATA: dropped
+                connection.setup_signing(signing.secret, sign_outgoing=True, allow_unsigned_callback=None,
+                                         initial_timestamp=signing.initial_timestamp())
             self._connections[uav.id] = connection
             self._states[uav.id] = VehicleState(uav_id=uav.id, system_id=uav_system_id(uav))
             if uav.mavlink.local_origin_enu is not None:
                 self._local_origin[uav.id] = np.array(uav.mavlink.local_origin_enu, dtype=float)
+        self._signing = signing
         self.sent = 0
         self.received = 0
 
@@ -153,6 +157,8 @@ class MavlinkUavLink:
         self._send(uav_id, lambda mav: mav.command_long_encode(state.system_id, 1, command, 0, *p[:7]))
 
     def close(self) -> None:
+        if self._signing is not None and self._connections:
+            self._signing.save_timestamp(max(c.mav.signing.timestamp for c in self._connections.values()))
         for connection in self._connections.values():
             try:
                 connection.close()

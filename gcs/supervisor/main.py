@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Callable
 
 from gcs.config import Config, load_config
+from gcs.links.signing import SigningKey, SigningKeyError
 from gcs.supervisor.loop import Supervisor
 from gcs.supervisor.mission import Phase
 from gcs.supervisor.recorder import RunRecorder
@@ -48,7 +49,7 @@ class Stop(Exception):
     """Raised by the signal handler to leave the loop through its cleanup."""
 
 
-def open_links(config: Config, recorder: RunRecorder, clock: Callable[[], float], signing_key: bytes | None = None):
+def open_links(config: Config, recorder: RunRecorder, clock: Callable[[], float], signing: SigningKey | None = None):
     """The UAV link and the UGV source the config asks for."""
     if config.supervisor.link == "mavsdk":
         from gcs.links.mavsdk import MavsdkUavLink
@@ -57,7 +58,7 @@ def open_links(config: Config, recorder: RunRecorder, clock: Callable[[], float]
     else:
         from gcs.links.mavlink import MavlinkUavLink
 
-        uavs = MavlinkUavLink(config, tlog=recorder.tlog, signing_key=signing_key)
+        uavs = MavlinkUavLink(config, tlog=recorder.tlog, signing=signing)
     try:
         if config.supervisor.ugv_source == "mavlink":
             from gcs.links.mavlink_ugv import MavlinkUgvSource
@@ -74,10 +75,12 @@ def open_links(config: Config, recorder: RunRecorder, clock: Callable[[], float]
     return uavs, ugvs
 
 
-def supervise(config: Config, run_dir: Path, duration_s: float | None = None, on_tick=None,
-              signing_key: bytes | None = None) -> tuple[int, Supervisor]:
+def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
+              on_tick=None) -> tuple[int, Supervisor]:
     """Run the supervisor until every UAV is landed or failed; returns (exit status, supervisor)."""
     clock = PacedClock(config.supervisor.speed)
+    key_file = config.mavlink.signing.key_file
+    signing = SigningKey.load(key_file) if key_file else None
     recorder = RunRecorder(run_dir, config)
     uavs = ugvs = supervisor = None
     status = 1
@@ -87,7 +90,7 @@ def supervise(config: Config, run_dir: Path, duration_s: float | None = None, on
 
     previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        uavs, ugvs = open_links(config, recorder, clock, signing_key)
+        uavs, ugvs = open_links(config, recorder, clock, signing)
         supervisor = Supervisor(config, uavs, ugvs, recorder=recorder)
         period = 1.0 / config.control.rate_hz
         next_tick = clock()
@@ -133,14 +136,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    overrides = list(args.set) + ([f"supervisor.speed={args.speed}"] if args.speed else [])
+    overrides = list(args.set) + ([f"supervisor.speed={args.speed}"] if args.speed else []) + (
+        [f"mavlink.signing.key_file={args.signing_key}"] if args.signing_key else [])
     config = load_config(args.config, overrides)
     run_dir = args.run_dir or Path("runs") / f"supervise-{datetime.now():%Y%m%d-%H%M%S}"
     if run_dir.exists() and any(run_dir.iterdir()):
         print(f"safeland supervise: {run_dir} already holds a run; choose another --run-dir", file=sys.stderr)
         return 2
-    key = args.signing_key.read_bytes()[:32] if args.signing_key else None
-    status, supervisor = supervise(config, run_dir, duration_s=args.duration, signing_key=key)
+    try:
+        SigningKey.load(config.mavlink.signing.key_file) if config.mavlink.signing.key_file else None
+    except SigningKeyError as error:
+        print(f"safeland supervise: {error}", file=sys.stderr)
+        return 2
+    status, supervisor = supervise(config, run_dir, duration_s=args.duration)
     if supervisor is not None:
         for uav_id, mission in zip(supervisor.uav_ids, supervisor.missions):
             line = f"UAV {uav_id}: {mission.phase.value}" + (f" ({mission.reason})" if mission.phase is Phase.FAILED else "")

@@ -1,0 +1,80 @@
+"""MAVLink 2 signing on the supervisor's link: strangers are dropped and counted, timestamps persist."""
+import os
+import socket
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import pytest
+from pymavlink import mavutil
+
+from gcs.config import load_config
+from gcs.links.mavlink import MavlinkUavLink
+from gcs.links.signing import SigningKey, SigningKeyError
+
+SECRET = bytes(range(32))
+
+
+def _port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _link(tmp_path):
+    key_file = tmp_path / "key.hex"
+    key_file.write_text(SECRET.hex())
+    ports = [_port() for _ in range(3)]
+    config = load_config("configs/scenario1.yaml",
+                         [f"uavs.{k}.mavlink.url=udpin:127.0.0.1:{p}" for k, p in enumerate(ports)])
+    return MavlinkUavLink(config, signing=SigningKey.load(key_file)), ports[0], key_file
+
+
+def _vehicle(port, secret=None):
+    vehicle = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    if secret is not None:
+        vehicle.setup_signing(secret, sign_outgoing=True)
+    return vehicle
+
+
+def _poll(link, seconds=1.0):
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        link.poll(time.monotonic())
+        time.sleep(0.01)
+
+
+def test_unsigned_and_wrongly_signed_frames_are_dropped_and_counted(tmp_path):
+    link, port, _ = _link(tmp_path)
+    try:
+        for stranger in (_vehicle(port), _vehicle(port, bytes(32))):
+            for _ in range(5):
+                stranger.mav.heartbeat_send(2, 12, 29 | 128, 0x00060000, 4)
+        _poll(link)
+        state = link.state(1)
+        assert state.heartbeat_time == float("-inf") and not state.armed
+        assert state.dropped >= 10
+        friend = _vehicle(port, SECRET)
+        friend.mav.heartbeat_send(2, 12, 29, 0x03040000, 3)
+        _poll(link)
+        assert state.heartbeat_time > 0 and state.mode == "AUTO.LOITER"
+    finally:
+        link.close()
+
+
+def test_signing_timestamps_persist_across_restarts(tmp_path):
+    link, _, key_file = _link(tmp_path)
+    link.send_velocity(1, [0.0, 0.0, 0.0], 0.0, 0.0)
+    used = max(c.mav.signing.timestamp for c in link._connections.values())
+    link.close()
+    key = SigningKey.load(key_file)
+    assert int(key.timestamp_file.read_text()) >= used
+    key.timestamp_file.write_text(str(used + 10**12))  # as if a clock had run far ahead before
+    assert key.initial_timestamp() == used + 10**12 + 1
+
+
+def test_bad_key_files_are_refused_with_the_file_name(tmp_path):
+    bad = tmp_path / "short.key"
+    bad.write_bytes(b"123")
+    with pytest.raises(SigningKeyError, match="short.key"):
+        SigningKey.load(bad)
