@@ -9,8 +9,16 @@ Key space (schema version 1): ``safeland/@v1/ugv/<id>/state`` carries JSON::
 (pad centre on the pad's top surface, world ENU, at the sender's time ``t``), and each live UGV
 holds the liveliness token ``safeland/@v1/ugv/<id>/alive``. Unknown keys are ignored. A payload
 that is not valid JSON, has another schema or version, non-finite numbers, an id that does not
-match its key, a sequence number that goes backwards, or a speed beyond the UGV's
-``max_speed_mps`` is rejected and counted; it never reaches the filter.
+match its key, a sequence number that goes backwards, a speed beyond the UGV's
+``max_speed_mps``, a position jump the UGV could not have driven since its previous state, or
+a time stamp in the future or too old is rejected and counted; it never reaches the filter,
+and its UAV sees the UGV as stale until a good state arrives.
+
+Time stamps come from the sender's clock. The smallest ``arrival - stamp`` over the last
+``FLOOR_WINDOW_S`` of accepted states is the link's latency floor (a window, so that a sender
+clock that slowly drifts, such as a simulator that cannot keep its pace, is followed); a stamp
+more than ``STAMP_AHEAD_S`` ahead of it is in the future, one more than
+``supervisor.ugv_timeout_s`` behind it is too old.
 
 Zenoh delivers samples on its own threads; they are queued (bounded) and taken in by
 :meth:`ZenohUgvSource.poll` on the supervisor's thread, stamped with the supervisor clock's
@@ -35,6 +43,9 @@ log = logging.getLogger(__name__)
 KEY_PREFIX = "safeland/@v1/ugv"
 SCHEMA, VERSION = "safeland/ugv_state", 1
 QUEUE_LIMIT = 4096
+STAMP_AHEAD_S = 0.25
+FLOOR_WINDOW_S = 2.0
+JUMP_SLACK_M = 0.1
 
 
 class RejectedState(ValueError):
@@ -82,6 +93,9 @@ class ZenohUgvSource:
         self._max_speed = {g.id: g.max_speed_mps for g in config.ugvs}
         self._latest: dict[int, UgvObservation] = {}
         self._seq: dict[int, int] = {}
+        self._previous: dict[int, tuple[float, np.ndarray]] = {}
+        self._offsets: dict[int, deque] = {g.id: deque(maxlen=256) for g in config.ugvs}
+        self._too_old_s = config.supervisor.ugv_timeout_s
         self._gone: set[int] = set()
         self._queue: deque = deque(maxlen=QUEUE_LIMIT)
         self._lock = threading.Lock()
@@ -129,16 +143,39 @@ class ZenohUgvSource:
                 raise RejectedState("sequence number went backwards")
             if np.linalg.norm(state["velocity"]) > self._max_speed[ugv_id]:
                 raise RejectedState("faster than the UGV can go")
+            self._check_stamp(ugv_id, state["t"], arrived)
+            self._check_jump(ugv_id, state["t"], state["position"])
         except RejectedState as error:
             self.rejected += 1
             log.debug("UGV %d: state rejected: %s", ugv_id, error)
             return
         self.received += 1
         self._seq[ugv_id] = state["seq"]
+        self._previous[ugv_id] = (state["t"], state["position"])
         self._latest[ugv_id] = UgvObservation(ugv_id, state["position"], state["velocity"], arrived)
         if self.log_sink is not None:
             self.log_sink({"arrived": arrived, "id": ugv_id, "seq": state["seq"], "t": state["t"],
                            "position": state["position"].tolist(), "velocity": state["velocity"].tolist()})
+
+    def _check_stamp(self, ugv_id: int, stamp: float, arrived: float) -> None:
+        offset, recent = arrived - stamp, self._offsets[ugv_id]
+        while recent and arrived - recent[0][0] > FLOOR_WINDOW_S:
+            recent.popleft()
+        if recent:
+            floor = min(o for _, o in recent)
+            if offset < floor - STAMP_AHEAD_S:
+                raise RejectedState("time stamp in the future")
+            if offset > floor + self._too_old_s:
+                raise RejectedState("time stamp too old")
+        recent.append((arrived, offset))
+
+    def _check_jump(self, ugv_id: int, stamp: float, position: np.ndarray) -> None:
+        previous = self._previous.get(ugv_id)
+        if previous is None:
+            return
+        elapsed = max(stamp - previous[0], 0.0)
+        if np.linalg.norm(position - previous[1]) > self._max_speed[ugv_id] * elapsed + JUMP_SLACK_M:
+            raise RejectedState("position jump beyond the UGV's speed")
 
     def latest(self, ugv_id: int) -> UgvObservation | None:
         return self._latest.get(ugv_id)
