@@ -118,7 +118,7 @@ def _stop(process: subprocess.Popen | None, timeout_s: float = 5.0) -> None:
 
 
 def run_demo(config_path: Path, run_dir: Path, speed: float, live: bool, extra: list[str],
-             timeout_s: float) -> int:
+             timeout_s: float, faults: str | None = None, quiet: bool = False) -> int:
     """Simulator + supervisor as two processes; returns the supervisor's exit status."""
     config = load_config(config_path, extra)
     uav_ids = [u.id for u in config.uavs]
@@ -130,7 +130,8 @@ def run_demo(config_path: Path, run_dir: Path, speed: float, live: bool, extra: 
         effective = Path(scratch) / "config.yaml"  # both processes read the same, overrides applied
         effective.write_text(dump_config(config))
         try:
-            sim = subprocess.Popen(command + ["sim", str(effective), "--speed", str(speed)],
+            sim = subprocess.Popen(command + ["sim", str(effective), "--speed", str(speed)]
+                                   + (["--faults", faults] if faults else []),
                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
             _wait_for_ready(sim, SIM_READY_TIMEOUT_S)
             supervisor = subprocess.Popen(command + ["supervise", str(effective), "--run-dir", str(run_dir), "--speed",
@@ -144,7 +145,8 @@ def run_demo(config_path: Path, run_dir: Path, speed: float, live: bool, extra: 
             _stop(sim)
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
-    _report(status, view, summary, run_dir, err)
+    if not quiet:
+        _report(status, view, summary, run_dir, err)
     return status
 
 

@@ -42,8 +42,13 @@ def block_derangement(n: int) -> np.ndarray:
 
 
 def random_scenario(n: int, seed: int, spacing_m: float = 3.0, sigma: float = 2.0, duration_s: float = 30.0,
-                    dynamics: str = "kinematic") -> Config:
-    """A validated config with ``n`` pairs (see the module docstring for the guarantees)."""
+                    dynamics: str = "kinematic", tau_s: float | list[float] | None = None) -> Config:
+    """A validated config with ``n`` pairs (see the module docstring for the guarantees).
+
+    The law fits the dynamics: the paper's (order 1) for ``kinematic``, the lag-aware one for
+    ``quadrotor`` with ``tau_s`` (default the offline quadrotor's ``[0.8, 0.5]``, as in
+    ``configs/scenario*.yaml``; PX4-like vehicles over MAVLink want ``[1.5, 0.35]``).
+    """
     rng = np.random.default_rng(seed)
     side = math.ceil(math.sqrt(n))
     cells = np.array([(k % side, k // side) for k in range(n)], dtype=float)
@@ -69,9 +74,8 @@ def random_scenario(n: int, seed: int, spacing_m: float = 3.0, sigma: float = 2.
                        "phi": [float(p) for p in rng.uniform(0, 2 * math.pi, 2)] + [0.0]},
         })
     start = block_derangement(n)
-    # the law that fits the dynamics: the paper's for p' = u, the lag-aware one (with the offline
-    # quadrotor's lag, as in configs/scenario*.yaml) for the quadrotor
     order, tau = (1, 0.5) if dynamics == "kinematic" else (2, [0.8, 0.5])
+    tau = tau if tau_s is None else tau_s
     uavs = [{"id": k + 1, "target_ugv": k + 1, "start_on_ugv": int(start[k]) + 1, "radius_m": 0.25, "tau_s": tau}
             for k in range(n)]
     data = {

@@ -1,0 +1,109 @@
+"""``safeland campaign``: Monte Carlo over random scenarios through the full MAVLink and Zenoh loop.
+
+Each trial is a random fleet (:func:`gcs.scenarios.random_scenario`, seed = trial number,
+UGVs ``--spacing`` apart, quadrotor dynamics, the lag identified for PX4-like vehicles) flown by ``safeland demo``: the
+simulator and the supervisor as two processes on loopback, with the link faults of
+``--faults`` (the simulator's fault SPEC: loss, latency, jitter, blackouts, UGV pauses, noise).
+Per trial it records: every UAV landed or not (and why not), the smallest separation, the
+deepest dip below the landing boundary after it first became positive, fallback ticks and
+failsafe events (mission transitions other than the normal sequence). The summary gives the
+landing success rate and the separation distribution.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from gcs.config import dump_config
+from gcs.demo import run_demo
+from gcs.scenarios import random_scenario
+
+PX4_LIKE_TAU = [1.5, 0.35]
+NORMAL = {("wait_link", "stream"), ("stream", "offboard"), ("offboard", "arm"), ("arm", "takeoff"),
+          ("takeoff", "ready"), ("ready", "landing"), ("landing", "disarm"), ("disarm", "landed")}
+
+
+def run_trial(seed: int, n_uavs: int, faults: str | None, speed: float, out_dir: Path, timeout_s: float,
+              spacing_m: float) -> dict:
+    """One trial; returns its record (see the module docstring)."""
+    config = random_scenario(n_uavs, seed, spacing_m=spacing_m, dynamics="quadrotor", tau_s=PX4_LIKE_TAU)
+    config_path = out_dir / f"trial-{seed}.yaml"
+    config_path.write_text(dump_config(config))
+    run_dir = out_dir / f"trial-{seed}"
+    status = run_demo(config_path, run_dir, speed, live=False, extra=[], timeout_s=timeout_s, faults=faults,
+                      quiet=True)
+    summary_path = run_dir / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()] \
+        if (run_dir / "events.jsonl").exists() else []
+    failsafes = [e for e in events if (e["from"], e["to"]) not in NORMAL]
+    dips = [d for d in summary.get("max_landing_dip_m", {}).values() if d is not None]
+    final = {}
+    for e in events:
+        final[e["uav"]] = (e["to"], e["reason"])
+    return {
+        "seed": seed, "exit_status": status,
+        "landed": summary.get("landed", {}),
+        "min_separation_m": summary.get("min_separation_m"),
+        "max_landing_dip_m": max(dips) if dips else None,
+        "fallback_ticks": summary.get("qp", {}).get("fallback_ticks", {}),
+        "failsafe_events": failsafes,
+        "not_landed": {str(u): {"phase": p, "reason": r} for u, (p, r) in final.items() if p != "landed"},
+    }
+
+
+def summarize_campaign(trials: list[dict]) -> dict:
+    """Landing success rate and separation distribution over the trials."""
+    landed = [v for t in trials for v in t["landed"].values()]
+    separations = np.array([t["min_separation_m"] for t in trials if t["min_separation_m"] is not None])
+    return {
+        "trials": len(trials),
+        "uavs": len(landed),
+        "landing_success_rate": float(np.mean(landed)) if landed else None,
+        "trials_all_landed": sum(bool(t["landed"]) and all(t["landed"].values()) for t in trials),
+        "min_separation_m": {
+            "min": float(separations.min()), "p05": float(np.percentile(separations, 5)),
+            "median": float(np.median(separations)), "max": float(separations.max()),
+        } if separations.size else None,
+        "trials_under_0_5_m": int(np.sum(separations < 0.5)),
+        "failsafe_events": sum(len(t["failsafe_events"]) for t in trials),
+    }
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--trials", type=int, default=10, help="number of random scenarios (seeds 0..N-1)")
+    parser.add_argument("--uavs", type=int, default=3, help="UAV-UGV pairs per scenario")
+    parser.add_argument("--spacing", type=float, default=2.0, help="grid spacing between UGVs (m)")
+    parser.add_argument("--faults", default="loss=0.05,latency=0.05,jitter=0.02",
+                        help="the simulator's fault SPEC for every trial (see safeland sim --help)")
+    parser.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
+    parser.add_argument("--timeout", type=float, default=60.0, help="wall seconds per trial")
+    parser.add_argument("--out", type=Path, metavar="DIR", help="keep every trial's run folder here")
+    parser.add_argument("--json", type=Path, metavar="FILE", help="write trials and summary as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    console = Console()
+    trials = []
+    with tempfile.TemporaryDirectory() as scratch:
+        out_dir = args.out or Path(scratch)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for seed in range(args.trials):
+            record = run_trial(seed, args.uavs, args.faults or None, args.speed, out_dir, args.timeout, args.spacing)
+            trials.append(record)
+            landed = sum(record["landed"].values())
+            console.print(f"trial {seed}: landed {landed}/{args.uavs}, smallest separation "
+                          f"{record['min_separation_m'] if record['min_separation_m'] is None else round(record['min_separation_m'], 3)} m, "
+                          f"failsafe events {len(record['failsafe_events'])}"
+                          + (f", not landed {record['not_landed']}" if record["not_landed"] else ""))
+    summary = summarize_campaign(trials)
+    console.print_json(json.dumps(summary))
+    if args.json is not None:
+        args.json.write_text(json.dumps({"faults": args.faults, "trials": trials, "summary": summary}, indent=2))
+    return 0 if summary["trials_under_0_5_m"] == 0 else 1
