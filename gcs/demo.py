@@ -130,7 +130,7 @@ def run_demo(config_path: Path, run_dir: Path, speed: float, live: bool, extra: 
         effective = Path(scratch) / "config.yaml"  # both processes read the same, overrides applied
         effective.write_text(dump_config(config))
         try:
-            sim = subprocess.Popen(command + ["sim", str(effective), "--speed", str(speed)]
+            sim = subprocess.Popen(command + ["sim", str(effective), "--speed", str(speed), "--gcs-port", "0"]
                                    + (["--faults", faults] if faults else []),
                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
             _wait_for_ready(sim, SIM_READY_TIMEOUT_S)

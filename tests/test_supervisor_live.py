@@ -1,5 +1,5 @@
 """The whole system on loopback: ``safeland sim`` and ``safeland supervise`` as two processes (UAVs
-over MAVLink/UDP, UGVs over Zenoh) on the paper's scenario 2 at 2x, with either UAV link
+over MAVLink/UDP, UGVs over Zenoh) on the paper's scenario 2 (configs/scenario2-px4.yaml) at 2x, with either UAV link
 (pymavlink, MAVSDK).
 
 Requirement: the supervisor exits 0 with every UAV landed and disarmed (summary.json ``landed``
@@ -24,7 +24,7 @@ import pytest
 from gcs.config import dump_config, load_config
 from test_sim_support import free_port
 
-SCENARIO2 = Path(__file__).resolve().parent.parent / "configs" / "scenario2.yaml"
+SCENARIO2 = Path(__file__).resolve().parent.parent / "configs" / "scenario2-px4.yaml"
 SPEED = 2.0
 SIM_READY_TIMEOUT_S = 15.0
 SUPERVISOR_TIMEOUT_S = 70.0  # wall seconds
@@ -32,7 +32,7 @@ CLI = [sys.executable, "-m", "gcs.cli"]
 
 
 def loopback_scenario2(folder: Path, link: str = "pymavlink") -> Path:
-    """configs/scenario2.yaml with every port replaced by one free right now and ``supervisor.link``; the file."""
+    """configs/scenario2-px4.yaml (PX4-like lag) on ports free right now, with ``supervisor.link``; the file."""
     config = load_config(SCENARIO2, [f"supervisor.link={link}"])
     uavs = [u.model_copy(update={"mavlink": u.mavlink.model_copy(update={"url": f"udpin:127.0.0.1:{free_port()}"})})
             for u in config.uavs]
