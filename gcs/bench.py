@@ -144,6 +144,20 @@ def _print_filter(results: dict) -> None:
     Console().print(table)
 
 
+def _print_sim(results: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"safeland bench sim: real-time factor, every MAVLink stream on "
+                        f"(physics {results['physics_hz']:.0f} Hz)")
+    for column in ("UAVs", "real-time factor", "simulated s", "wall s", "physics share", "messages / wall s"):
+        table.add_column(column, justify="right")
+    for n, run in results["runs"].items():
+        table.add_row(n, f"{run['rtf']:.1f}x", f"{run['sim_s']:.1f}", f"{run['wall_s']:.2f}",
+                      f"{run['physics_share']:.0%}", f"{run['messages_per_wall_s']:.0f}")
+    Console().print(table)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="target", required=True, metavar="TARGET")
     f = sub.add_parser("filter", help="safety-filter tick time per fleet size")
@@ -174,7 +188,8 @@ def run(args: argparse.Namespace) -> int:
     elif args.target == "sim":
         from sim_bridge.server import bench_sim
 
-        results = bench_sim(_ints(args.uavs), seconds=args.seconds)
+        results = bench_sim(tuple(_ints(args.uavs)), sim_seconds=args.seconds)
+        _print_sim(results)
     else:
         from gcs.supervisor.bench import bench_supervisor
 
