@@ -1,0 +1,952 @@
+"""One PX4-compatible MAVLink 2 system per simulated UAV: streams, commands, parameters.
+
+Each :class:`MavlinkVehicle` owns one non-blocking UDP socket (bound to an ephemeral port
+on the loopback interface), encodes with pymavlink's ``development`` dialect (what PX4 SITL
+is built with), sends every stream at PX4's onboard-link rate to its destinations (the
+configured port, by PX4's convention 14540 + i - 1, the GCS port 14550, and whoever talks
+to it) and answers commands with PX4's results. Like PX4, it packs the frames of one tick
+into one datagram (about 1.2 kB at most). The mode logic is :mod:`sim_bridge.px4_modes`.
+
+Frames: the world is ENU; NED appears only here. ``LOCAL_POSITION_NED`` is relative to the
+vehicle's own boot position (PX4's EKF origin); ``GLOBAL_POSITION_INT`` comes from the
+mission origin through pymap3d. Every time field follows the simulated clock.
+
+Every malformed datagram is dropped and counted (``stats``), never raised; no NaN is sent.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import heapq
+import inspect
+import logging
+import math
+import operator
+import socket
+import struct
+import zlib
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import pymap3d
+from pymavlink.dialects.v20 import development as mavlink
+from pymavlink.generator.mavcrc import mcrf4xx as _mcrf4xx
+
+from sim_bridge.clock import SimClock
+from sim_bridge.faults import FaultyLink, LinkFaults
+from sim_bridge.px4_modes import (
+    ACCEPTED,
+    DENIED,
+    FAILED,
+    UNSUPPORTED,
+    Guidance,
+    Mode,
+    OffboardSetpoint,
+    PARAM_INT32,
+    Px4Commander,
+    SEV_CRITICAL,
+    VehicleState,
+)
+
+log = logging.getLogger(__name__)
+
+NAN = float("nan")
+GCS_PORT = 14550
+#: first offboard-link port of PX4's multi-vehicle convention (UAV i sends to 14540 + i - 1)
+OFFBOARD_PORT_BASE = 14540
+#: frames are batched into datagrams of about this size (bytes; under a 1500-byte MTU)
+DATAGRAM_BYTES = 1200
+#: most datagrams read from one socket per tick (the rest wait for the next tick)
+MAX_DATAGRAMS_PER_TICK = 64
+#: most peers (addresses that talked to the vehicle) it also streams to
+MAX_PEERS = 4
+PEER_TIMEOUT_S = 10.0
+
+# PX4 v1.17's AUTOPILOT_VERSION, as read from the genuine SITL
+CAPABILITIES = 0xE8FF
+FLIGHT_SW_VERSION = 17891392
+OS_SW_VERSION = 101854463
+FORCE_DISARM = 21196
+
+# type_mask bits of SET_POSITION_TARGET_LOCAL_NED
+_IGNORE_POS, _IGNORE_VEL, _IGNORE_ACC = (1, 2, 4), (8, 16, 32), (64, 128, 256)
+_FORCE, _IGNORE_YAW, _IGNORE_YAW_RATE = 512, 1024, 2048
+FRAME_LOCAL_NED, FRAME_BODY_NED = 1, 8
+
+# SYS_STATUS sensor bits PX4 reports (MAV_SYS_STATUS_SENSOR)
+_SENSORS = (1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | 0x200000 | 0x2000000)
+_PREARM_CHECK = 0x10000000
+
+_BATTERY_MAH = 5000.0
+_CELLS = 4
+_EARTH_FIELD_NED = np.array([0.21, 0.01, 0.43])  # gauss, roughly Zurich
+_ZEROS_4, _ZEROS_21 = (0.0,) * 4, (0.0,) * 21
+_ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+_FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
+_STANDARD_MODE = {Mode.POSCTL: 1, Mode.ALTCTL: 4, Mode.AUTO_RTL: 5, Mode.AUTO_MISSION: 6,
+                  Mode.AUTO_LAND: 7, Mode.AUTO_TAKEOFF: 8}
+
+#: streams of PX4's onboard link: name -> rate (Hz). Left out on purpose: LINK_NODE_STATUS,
+#: TIME_ESTIMATE_TO_TARGET, CURRENT_EVENT_SEQUENCE (pymavlink 2.4.50 cannot encode them).
+DEFAULT_RATES_HZ: dict[str, float] = {
+    "HEARTBEAT": 1.0, "ATTITUDE": 100.0, "ATTITUDE_QUATERNION": 50.0, "GLOBAL_POSITION_INT": 50.0,
+    "HIGHRES_IMU": 50.0, "LOCAL_POSITION_NED": 30.0, "ODOMETRY": 30.0, "ALTITUDE": 10.0,
+    "ATTITUDE_TARGET": 10.0, "DISTANCE_SENSOR": 10.0, "POSITION_TARGET_LOCAL_NED": 10.0,
+    "SERVO_OUTPUT_RAW": 10.0, "TIMESYNC": 10.0, "VFR_HUD": 10.0, "GPS_RAW_INT": 8.0,
+    "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 5.0, "ESTIMATOR_STATUS": 1.0, "MISSION_CURRENT": 1.0,
+    "OPEN_DRONE_ID_LOCATION": 1.0, "OPEN_DRONE_ID_SYSTEM": 1.0, "PING": 1.0, "SCALED_PRESSURE": 1.0,
+    "SYSTEM_TIME": 1.0, "BATTERY_STATUS": 0.5, "CURRENT_MODE": 0.5, "HOME_POSITION": 0.5,
+    "VIBRATION": 0.5,
+}
+MSG_IDS: dict[str, int] = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
+MSG_IDS["AUTOPILOT_VERSION"] = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+
+
+def enu_to_ned(v: np.ndarray) -> np.ndarray:
+    """(..., 3) ENU vectors -> NED."""
+    return v[..., [1, 0, 2]] * np.array([1.0, 1.0, -1.0])
+
+
+def _quaternions(r: np.ndarray) -> np.ndarray:
+    """Unit quaternions (K, 4) w, x, y, z, w >= 0, of rotation matrices (K, 3, 3)."""
+    q = 0.5 * np.sqrt(np.maximum(0.0, np.stack([
+        1 + r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2], 1 + r[:, 0, 0] - r[:, 1, 1] - r[:, 2, 2],
+        1 - r[:, 0, 0] + r[:, 1, 1] - r[:, 2, 2], 1 - r[:, 0, 0] - r[:, 1, 1] + r[:, 2, 2]], axis=1)))
+    q[:, 1] = np.copysign(q[:, 1], r[:, 2, 1] - r[:, 1, 2])
+    q[:, 2] = np.copysign(q[:, 2], r[:, 0, 2] - r[:, 2, 0])
+    q[:, 3] = np.copysign(q[:, 3], r[:, 1, 0] - r[:, 0, 1])
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+class GeodeticFrame:
+    """World ENU (m) around the mission origin -> WGS-84 latitude, longitude (deg), altitude (m).
+
+    pymap3d gives the origin's ECEF position; ENU -> ECEF is then a fixed rotation, and ECEF ->
+    geodetic is Bowring's closed form, vectorized: the same numbers as
+    ``pymap3d.enu2geodetic`` (within 1e-9 deg and 1 mm near the origin, checked by the tests)
+    without its ~0.3 ms of per-call overhead, which would dominate the simulator's tick.
+    """
+
+    _A = 6378137.0
+    _F = 1.0 / 298.257223563
+
+    def __init__(self, origin: tuple[float, float, float]):
+        lat, lon = math.radians(origin[0]), math.radians(origin[1])
+        self.origin = origin
+        self._ecef0 = np.array(pymap3d.geodetic2ecef(*origin), dtype=float)
+        sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+        self._enu_to_ecef = np.array([[-so, -sl * co, cl * co], [co, -sl * so, cl * so], [0.0, cl, sl]])
+        self._b = self._A * (1.0 - self._F)
+        self._e2 = self._F * (2.0 - self._F)
+        self._ep2 = self._e2 / (1.0 - self._e2)
+
+    def to_geodetic(self, enu: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Latitudes, longitudes (deg) and altitudes (m) of ENU positions (N, 3)."""
+        ecef = self._ecef0 + enu @ self._enu_to_ecef.T
+        x, y, z = ecef[:, 0], ecef[:, 1], ecef[:, 2]
+        a, b, e2 = self._A, self._b, self._e2
+        p = np.hypot(x, y)
+        theta = np.arctan2(z * a, p * b)
+        lat = np.arctan2(z + self._ep2 * b * np.sin(theta) ** 3, p - e2 * a * np.cos(theta) ** 3)
+        sin_lat = np.sin(lat)
+        alt = p / np.cos(lat) - a / np.sqrt(1.0 - e2 * sin_lat * sin_lat)
+        return np.degrees(lat), np.degrees(np.arctan2(y, x)), alt
+
+
+class FleetTelemetry:
+    """Everything the UAVs report at one instant, computed for all N at once.
+
+    Built from the world's read-outs after each tick: arrays in NED / FRD for the MAVLink
+    endpoints, converted to Python lists so that per-vehicle message building is cheap.
+    ``boot_enu`` (N, 3) holds each UAV's boot position, its local NED origin.
+    """
+
+    def __init__(self, origin: tuple[float, float, float], boot_enu: np.ndarray, noise_m: np.ndarray,
+                 rng: np.random.Generator, max_thrust_N: float):
+        self.origin = origin
+        self.frame = GeodeticFrame(origin)
+        self.boot_enu = boot_enu.copy()
+        self.noise_m = noise_m
+        self.rng = rng
+        self.max_thrust_N = max_thrust_N
+        self.boot_geodetic = np.stack(self.frame.to_geodetic(boot_enu), axis=1)
+
+    def update(self, world, pad_enu: np.ndarray, pad_radius: np.ndarray, ugv_vel_enu: np.ndarray) -> None:
+        """Read the world (positions, attitude, contact) and refresh every list attribute.
+
+        Geodetic positions (:meth:`geodetic`), quaternions (:meth:`quaternions`) and IMU values
+        (:meth:`imu`) are computed on first use after each update: not every tick sends them.
+        """
+        p = world.uav_position
+        v = world.uav_velocity
+        rot = _ENU_TO_NED @ world.uav_rotation @ _FLU_TO_FRD
+        contact = world.contact
+        n = len(p)
+        reported = p
+        if self.noise_m.any():
+            reported = p + self.rng.standard_normal((n, 3)) * self.noise_m[:, None]
+        self._world, self._rot, self._reported = world, rot, reported
+        self._geodetic = self._quaternions = self._imu = None
+        self.pos_ned = enu_to_ned(reported - self.boot_enu).tolist()
+        self.true_pos_ned = enu_to_ned(p - self.boot_enu).tolist()
+        self.vel_ned = enu_to_ned(v).tolist()
+        self.roll = np.arctan2(rot[:, 2, 1], rot[:, 2, 2]).tolist()
+        self.pitch = (-np.arcsin(np.clip(rot[:, 2, 0], -1.0, 1.0))).tolist()
+        self.yaw = np.arctan2(rot[:, 1, 0], rot[:, 0, 0]).tolist()
+        self.rates_frd = (world.uav_body_rates * np.array([1.0, -1.0, -1.0])).tolist()
+        self.thrust = np.clip(world.thrust_N / self.max_thrust_N, 0.0, 1.0).tolist()
+        self.resting = (contact != -2).tolist()
+        surface_vel = np.zeros((n, 3))
+        on_pad = contact >= 0
+        surface_vel[on_pad] = ugv_vel_enu[contact[on_pad]]
+        self.surface_vel_ned = enu_to_ned(surface_vel).tolist()
+        self.clearance = _clearance(p, pad_enu, pad_radius).tolist()
+
+    def geodetic(self) -> tuple[list[int], list[int], list[float]]:
+        """Reported positions as (lat 1e-7 deg, lon 1e-7 deg, alt m AMSL)."""
+        if self._geodetic is None:
+            lat, lon, alt = self.frame.to_geodetic(self._reported)
+            self._geodetic = (np.round(lat * 1e7).astype(np.int64).tolist(),
+                              np.round(lon * 1e7).astype(np.int64).tolist(), alt.tolist())
+        return self._geodetic
+
+    def quaternions(self) -> list[list[float]]:
+        """Attitude quaternions (w, x, y, z), body FRD to NED."""
+        if self._quaternions is None:
+            self._quaternions = _quaternions(self._rot).tolist()
+        return self._quaternions
+
+    def imu(self) -> tuple[list[list[float]], list[list[float]]]:
+        """(specific force m/s^2, magnetic field gauss), body FRD."""
+        if self._imu is None:
+            world, rot = self._world, self._rot
+            specific_enu = world.uav_acceleration + np.array([0.0, 0.0, world.params.gravity_mps2])
+            self._imu = (np.einsum("nji,nj->ni", rot, enu_to_ned(specific_enu)).tolist(),
+                         np.einsum("nji,j->ni", rot, _EARTH_FIELD_NED).tolist())
+        return self._imu
+
+    def state(self, i: int) -> VehicleState:
+        """The commander's (noise-free) view of UAV ``i``."""
+        return VehicleState(tuple(self.true_pos_ned[i]), tuple(self.vel_ned[i]), self.yaw[i],
+                            self.resting[i], tuple(self.surface_vel_ned[i]), self.clearance[i])
+
+
+def _clearance(p: np.ndarray, pad_enu: np.ndarray, pad_radius: np.ndarray) -> np.ndarray:
+    """Height (m) of each UAV above the highest surface below it (pad or ground, z = 0)."""
+    surface = np.zeros(len(p))
+    if len(pad_enu):
+        d_sq = ((p[:, None, :2] - pad_enu[None, :, :2]) ** 2).sum(axis=2)
+        below = (d_sq <= pad_radius[None, :] ** 2) & (pad_enu[None, :, 2] <= p[:, None, 2] + 1e-6)
+        surface = np.maximum(0.0, np.where(below, pad_enu[None, :, 2], 0.0).max(axis=1))
+    return np.maximum(0.0, p[:, 2] - surface)
+
+
+class Framer:
+    """MAVLink 2 frames of one system/component, byte-identical to pymavlink's, without its
+    per-message objects (the simulator's hot path), and with a running sequence number.
+
+    ``encode("ATTITUDE", *fields)`` takes the fields in pymavlink's ``attitude_encode`` order
+    (trailing extension fields may be left out: their defaults are used).
+    """
+
+    _specs: dict[str, tuple] = {}
+    _header = struct.Struct("<BBBBBBBHB")
+    _crc_tail = struct.Struct("<H")
+
+    def __init__(self, sysid: int, compid: int):
+        self.sysid, self.compid = sysid, compid
+        self.seq = 0
+
+    @classmethod
+    def _spec(cls, name: str) -> tuple:
+        klass = getattr(mavlink, f"MAVLink_{name.lower()}_message")
+        params = list(inspect.signature(getattr(mavlink.MAVLink, f"{name.lower()}_encode")).parameters.values())[1:]
+        defaults = tuple(p.default for p in params)
+        wire = [klass.fieldnames.index(f) for f in klass.ordered_fieldnames]
+        arrays = tuple(bool(n) and not klass.fieldtypes[i].startswith("char")
+                       for i, n in zip(wire, klass.array_lengths))
+        pick = operator.itemgetter(*wire)
+        pack = klass.unpacker.pack
+
+        def payload(fields: tuple) -> bytes:
+            if len(fields) < len(defaults):
+                fields = fields + defaults[len(fields):]
+            if not any(arrays):
+                return pack(*pick(fields))
+            flat: list = []
+            for value, is_array in zip(pick(fields), arrays):
+                if is_array:
+                    flat.extend(value)
+                else:
+                    flat.append(value)
+            return pack(*flat)
+
+        spec = cls._specs[name] = (klass.id & 0xFFFF, klass.id >> 16, bytes((klass.crc_extra,)), payload)
+        return spec
+
+    def encode(self, name: str, *fields) -> bytes:
+        """One frame of message ``name`` (e.g. "ATTITUDE")."""
+        lo, hi, crc_extra, payload_of = self._specs.get(name) or self._spec(name)
+        payload = payload_of(fields).rstrip(b"\0") or b"\0"
+        seq = self.seq
+        self.seq = (seq + 1) & 0xFF
+        header = self._header.pack(253, len(payload), 0, 0, seq, self.sysid, self.compid, lo, hi)
+        return header + payload + self._crc_tail.pack(_crc16(header[1:] + payload + crc_extra))
+
+
+def _crc16_python(data: bytes) -> int:
+    return mavlink.x25crc(data).crc
+
+
+#: CRC-16/MCRF4XX of MAVLink: the fastcrc extension when pymavlink found it, else pymavlink's own
+_crc16 = (lambda data: _mcrf4xx(data, 0xFFFF)) if _mcrf4xx is not None else _crc16_python
+
+
+@dataclass(slots=True)
+class _Stream:
+    name: str
+    msgid: int
+    period: float  # s; <= 0: off
+    next_t: float
+    build: Callable[[float, int], bytes | None]
+
+
+@dataclass
+class LinkStats:
+    """Counters of one vehicle's link (packets)."""
+
+    rx_packets: int = 0
+    rx_malformed: int = 0
+    rx_foreign_target: int = 0
+    rx_unsupported: int = 0
+    rx_ignored: int = 0
+    rx_fault_dropped: int = 0
+    tx_frames: int = 0
+    tx_datagrams: int = 0
+    tx_errors: int = 0
+    tx_fault_dropped: int = 0
+
+
+class MavlinkVehicle:
+    """The MAVLink face of one simulated UAV (system id ``sysid``, component 1).
+
+    Parameters
+    ----------
+    index : int
+        Array index of the UAV in the world.
+    sysid : int
+        MAVLink system id.
+    commander : Px4Commander
+        Its mode machine.
+    destinations : list of (host, port)
+        Where streams go (besides peers that talk to it).
+    clock : SimClock
+        For time_boot_ms / time_usec.
+    faults, rng
+        Link faults (both directions) and their random generator.
+    """
+
+    def __init__(self, index: int, sysid: int, commander: Px4Commander, destinations: list[tuple[str, int]],
+                 clock: SimClock, faults: LinkFaults, rng: np.random.Generator, bind_host: str = "127.0.0.1"):
+        self.index = index
+        self.sysid = sysid
+        self.commander = commander
+        self.clock = clock
+        self.destinations = list(dict.fromkeys(destinations))
+        self.peers: dict[tuple[str, int], float] = {}
+        self.stats = LinkStats()
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.sock.bind((bind_host, 0))
+        self.address = self.sock.getsockname()
+        self.frame = Framer(sysid, 1).encode
+        self._rx = mavlink.MAVLink(None)
+        self._rx.robust_parsing = True
+        self._tx_faults = FaultyLink[bytes](faults, rng) if faults.active else None
+        self._rx_faults = FaultyLink[tuple[bytes, tuple[str, int]]](faults, rng) if faults.active else None
+        self._text_id = 0
+        self._ping_seq = 0
+        self._mah_used = 0.0
+        self._t_battery = NAN
+        self._home_cache: tuple[tuple[float, float, float] | None, tuple[float, float, float]] = (None, (0.0, 0.0, 0.0))
+        self.guidance = Guidance((0.0, 0.0, 0.0), 0.0, False)
+        self._out: list[bytes] = []
+        self._out_bytes = 0
+        self._ms = self._us = 0  # time_boot_ms / time_usec of the tick being emitted
+        self.tel: FleetTelemetry | None = None
+        self._streams = self._make_streams(clock.boot_t)
+        self._by_id = {s.msgid: s for s in self._streams}
+        self._reschedule()
+        self._handlers = {
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
+            mavlink.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command,
+            mavlink.MAVLINK_MSG_ID_COMMAND_INT: self._on_command,
+            mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: self._on_setpoint,
+            mavlink.MAVLINK_MSG_ID_SET_MODE: self._on_set_mode,
+            mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_list,
+            mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_read,
+            mavlink.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
+            mavlink.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
+            mavlink.MAVLINK_MSG_ID_PING: self._on_ping,
+            mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._on_mission_list,
+        }
+
+    # ------------------------------------------------------------------ life cycle
+    def close(self) -> None:
+        """Close the socket (idempotent)."""
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+
+    # ------------------------------------------------------------------ sending
+    def send(self, t: float, buf: bytes) -> None:
+        """Queue one frame; :meth:`flush` sends the queue as few datagrams (PX4 batches too)."""
+        self._out.append(buf)
+        self._out_bytes += len(buf)
+        self.stats.tx_frames += 1
+        if self._out_bytes >= DATAGRAM_BYTES:
+            self.flush(t)
+
+    def flush(self, t: float) -> None:
+        """Send the queued frames as one datagram to every destination and live peer, through
+        the link faults (which act per datagram, as on a UDP link), and what they now release."""
+        if self._out:
+            datagram = b"".join(self._out)
+            self._out.clear()
+            self._out_bytes = 0
+            if self._tx_faults is None or self._tx_faults.offer(t, datagram):
+                self._sendto(datagram)
+        if self._tx_faults is not None:
+            for datagram in self._tx_faults.due(t):
+                self._sendto(datagram)
+            self.stats.tx_fault_dropped = self._tx_faults.dropped
+
+    def _sendto(self, datagram: bytes) -> None:
+        for address in self.destinations:
+            self._sendto_one(datagram, address)
+        for address in self.peers:
+            if address not in self.destinations:
+                self._sendto_one(datagram, address)
+
+    def _sendto_one(self, datagram: bytes, address: tuple[str, int]) -> None:
+        try:
+            self.sock.sendto(datagram, address)
+            self.stats.tx_datagrams += 1
+        except OSError:
+            self.stats.tx_errors += 1
+
+    def statustext(self, t: float, severity: int, text: str) -> None:
+        """Send a STATUSTEXT, chunked by MAVLink 2's id/chunk_seq when over 50 characters."""
+        data = text.encode("utf-8", "replace")
+        if len(data) <= 50:
+            self.send(t, self.frame("STATUSTEXT", severity, data.ljust(50, b"\0")[:50]))
+            return
+        self._text_id = self._text_id % 65535 + 1
+        for seq, start in enumerate(range(0, len(data), 50)):
+            self.send(t, self.frame("STATUSTEXT", severity, data[start:start + 50], self._text_id, seq))
+
+    def ack(self, t: float, command: int, result: int, target: tuple[int, int] = (0, 0)) -> None:
+        """COMMAND_ACK for ``command`` with MAV_RESULT ``result``."""
+        self.send(t, self.frame("COMMAND_ACK", command, result, 0, 0, target[0], target[1]))
+
+    # ------------------------------------------------------------------ receiving
+    def poll(self, t: float) -> None:
+        """Read and handle every datagram waiting on the socket (bounded per call)."""
+        for _ in range(MAX_DATAGRAMS_PER_TICK):
+            try:
+                data, address = self.sock.recvfrom(4096)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self.stats.rx_malformed += 1
+                continue
+            if self._rx_faults is not None and not self._rx_faults.offer(t, (data, address)):
+                continue
+            self._datagram(t, data, address)
+        if self._rx_faults is not None:
+            for data, address in self._rx_faults.due(t):
+                self._datagram(t, data, address)
+            self.stats.rx_fault_dropped = self._rx_faults.dropped
+
+    def _datagram(self, t: float, data: bytes, address: tuple[str, int]) -> None:
+        rx = self._rx
+        try:
+            messages = rx.parse_buffer(data) or []
+        except Exception:  # pymavlink raises various errors on hostile bytes
+            messages = []
+            self.stats.rx_malformed += 1
+        if rx.buf_len():
+            self.stats.rx_malformed += 1
+        rx.buf, rx.buf_index, rx.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+        good = False
+        for msg in messages:
+            if msg.get_type() == "BAD_DATA":
+                self.stats.rx_malformed += 1
+                continue
+            good = True
+            self.stats.rx_packets += 1
+            handler = self._handlers.get(msg.get_msgId())
+            if handler is None:
+                self.stats.rx_ignored += 1
+                continue
+            try:
+                handler(t, msg)
+            except (ValueError, TypeError, OverflowError, struct.error):
+                log.debug("sysid %d: dropped malformed %s", self.sysid, msg.get_type(), exc_info=True)
+                self.stats.rx_malformed += 1
+        if good and address not in self.destinations:
+            if address not in self.peers and len(self.peers) >= MAX_PEERS:
+                del self.peers[min(self.peers, key=self.peers.get)]
+            self.peers[address] = t
+
+    def expire_peers(self, t: float) -> None:
+        """Forget peers silent for more than PEER_TIMEOUT_S."""
+        for address in [a for a, seen in self.peers.items() if t - seen > PEER_TIMEOUT_S]:
+            del self.peers[address]
+
+    def _for_me(self, target_system: int, target_component: int | None = None) -> bool:
+        ok = target_system in (0, self.sysid) and (target_component is None or target_component in (0, 1))
+        if not ok:
+            self.stats.rx_foreign_target += 1
+        return ok
+
+    def _on_heartbeat(self, t: float, msg) -> None:
+        """A GCS or companion heartbeat: only marks its sender as a peer."""
+
+    # ------------------------------------------------------------------ commands
+    def _on_command(self, t: float, msg) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        params = [msg.param1, msg.param2, msg.param3, msg.param4]
+        if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_COMMAND_INT:
+            params += [msg.x, msg.y, msg.z]
+        else:
+            params += [msg.param5, msg.param6, msg.param7]
+        target = (msg.get_srcSystem(), msg.get_srcComponent())
+        cmd = msg.command
+        c = self.commander
+        if cmd == mavlink.MAV_CMD_DO_SET_MODE:
+            self.ack(t, cmd, ACCEPTED, target)  # PX4's MAVLink receiver answers at once ...
+            result = self._set_mode(t, params)  # ... and the commander its real result
+        elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = _finite(params[1]) and int(params[1]) == FORCE_DISARM
+            result = c.arm(t, force) if _finite(params[0]) and params[0] > 0.5 else c.disarm(t, force)
+        elif cmd == mavlink.MAV_CMD_NAV_LAND:
+            result = c.land(t)
+        elif cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
+            result = c.takeoff(t, params[6] if _finite(params[6]) else NAN)
+        elif cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            result = c.return_to_launch(t)
+        elif cmd == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
+            result = c.hold(t)
+        elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            result = self._request_message(t, params[0])
+        elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_interval(t, params[0], params[1])
+        elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            result = self._request_message(t, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        elif cmd == mavlink.MAV_CMD_GET_HOME_POSITION:
+            result = self._request_message(t, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        else:
+            self.stats.rx_unsupported += 1
+            result = UNSUPPORTED
+        self.ack(t, cmd, result, target)
+        self._flush_texts(t)
+
+    def _set_mode(self, t: float, params: list[float]) -> int:
+        if not all(_finite(x) for x in params[:3]):
+            return DENIED
+        base, main, sub = (int(x) if 0 <= x < 256 else 0 for x in params[:3])
+        if not base & 1 or main == 0:
+            return ACCEPTED  # PX4 ignores what it cannot read as a custom mode, and says yes
+        return self.commander.set_mode(t, (sub << 24 if main == 4 else 0) | (main << 16))
+
+    def _on_set_mode(self, t: float, msg) -> None:
+        if not self._for_me(msg.target_system):
+            return
+        result = ACCEPTED
+        if msg.base_mode & 1 and msg.custom_mode:
+            custom = msg.custom_mode if (msg.custom_mode >> 16) & 0xFF == 4 else msg.custom_mode & 0x00FF0000
+            result = self.commander.set_mode(t, custom)
+        self.ack(t, mavlink.MAV_CMD_DO_SET_MODE, result, (msg.get_srcSystem(), msg.get_srcComponent()))
+        self._flush_texts(t)
+
+    def _request_message(self, t: float, msgid: float) -> int:
+        if not _finite(msgid):
+            return DENIED
+        msgid = int(msgid)
+        if msgid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self.send(t, self._autopilot_version())
+            return ACCEPTED
+        stream = self._by_id.get(msgid)
+        if stream is None or self.tel is None:
+            return DENIED
+        self._ms, self._us = self.clock.boot_ms(t), self.clock.boot_us(t)
+        msg = stream.build(t, self.index)
+        if msg is None:
+            return FAILED
+        self.send(t, msg)
+        return ACCEPTED
+
+    def _set_interval(self, t: float, msgid: float, interval_us: float) -> int:
+        if not (_finite(msgid) and _finite(interval_us)):
+            return DENIED
+        stream = self._by_id.get(int(msgid))
+        if stream is None:
+            return DENIED
+        if interval_us < 0:
+            stream.period = 0.0
+        elif interval_us == 0:
+            stream.period = 1.0 / DEFAULT_RATES_HZ[stream.name]
+        else:
+            stream.period = max(interval_us * 1e-6, 0.001)
+        stream.next_t = t
+        self._reschedule()
+        return ACCEPTED
+
+    def _autopilot_version(self):
+        uid = 0x4951_0000_0000_0000 | self.sysid
+        return self.frame("AUTOPILOT_VERSION", 
+            CAPABILITIES, FLIGHT_SW_VERSION, FLIGHT_SW_VERSION, OS_SW_VERSION, 1,
+            [0] * 8, [0] * 8, [0] * 8, 0, 0, uid)
+
+    # ------------------------------------------------------------------ setpoints
+    def _on_setpoint(self, t: float, msg) -> None:
+        if not self._for_me(msg.target_system):
+            return
+        frame, mask = msg.coordinate_frame, msg.type_mask
+        if frame not in (FRAME_LOCAL_NED, FRAME_BODY_NED):
+            self.stats.rx_unsupported += 1
+            self.statustext(t, SEV_CRITICAL, f"SET_POSITION_TARGET_LOCAL_NED coordinate frame {frame} unsupported\t")
+            return
+        pos = tuple(NAN if mask & bit else _nan_if_inf(x) for bit, x in zip(_IGNORE_POS, (msg.x, msg.y, msg.z)))
+        vel = [NAN if mask & bit else _nan_if_inf(x) for bit, x in zip(_IGNORE_VEL, (msg.vx, msg.vy, msg.vz))]
+        if mask & _FORCE or all(math.isnan(x) for x in pos + tuple(vel)):
+            self.stats.rx_unsupported += 1  # force or acceleration-only setpoints are not emulated
+            return
+        if frame == FRAME_BODY_NED and self.tel is not None:
+            yaw = self.tel.yaw[self.index]
+            c, s = math.cos(yaw), math.sin(yaw)
+            bx, by = (0.0 if math.isnan(vel[0]) else vel[0]), (0.0 if math.isnan(vel[1]) else vel[1])
+            if not (math.isnan(vel[0]) and math.isnan(vel[1])):
+                vel[0], vel[1] = c * bx - s * by, s * bx + c * by
+        yaw_sp = NAN if mask & _IGNORE_YAW else _nan_if_inf(msg.yaw)
+        rate_sp = NAN if mask & _IGNORE_YAW_RATE else _nan_if_inf(msg.yaw_rate)
+        self.commander.on_setpoint(OffboardSetpoint(t, pos, tuple(vel), yaw_sp, rate_sp))
+
+    # ------------------------------------------------------------------ parameters
+    def _param_value(self, t: float, name: str) -> None:
+        params = self.commander.params
+        value, kind = params[name]
+        index = list(params).index(name)
+        self.send(t, self.frame("PARAM_VALUE", name.encode(), _param_wire(value, kind), kind, len(params), index))
+
+    def _on_param_list(self, t: float, msg) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        params = self.commander.params
+        for name in params:
+            self._param_value(t, name)
+        digest = zlib.crc32(repr(sorted(params.items())).encode())
+        wire = struct.unpack("<f", struct.pack("<I", digest))[0]
+        self.send(t, self.frame("PARAM_VALUE", b"_HASH_CHECK", wire, mavlink.MAV_PARAM_TYPE_UINT32, len(params), 65535))
+
+    def _on_param_read(self, t: float, msg) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        params = self.commander.params
+        name = _param_name(msg.param_id)
+        if msg.param_index >= 0:
+            name = list(params)[msg.param_index] if msg.param_index < len(params) else ""
+        if name in params:
+            self._param_value(t, name)
+        else:
+            self.send(t, self.frame("PARAM_ERROR", msg.get_srcSystem(), msg.get_srcComponent(),
+                                                     _param_name(msg.param_id).encode(), msg.param_index, 1))
+
+    def _on_param_set(self, t: float, msg) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        params = self.commander.params
+        name = _param_name(msg.param_id)
+        if name not in params or not math.isfinite(msg.param_value):
+            self.send(t, self.frame("PARAM_ERROR", msg.get_srcSystem(), msg.get_srcComponent(),
+                                                     name.encode(), -1, 1 if name not in params else 5))
+            return
+        _, kind = params[name]
+        value = msg.param_value
+        if kind == PARAM_INT32:
+            value = float(struct.unpack("<i", struct.pack("<f", value))[0])
+        params[name] = (value, kind)
+        self._param_value(t, name)
+
+    # ------------------------------------------------------------------ small protocols
+    def _on_timesync(self, t: float, msg) -> None:
+        if msg.tc1 == 0:
+            self.send(t, self.frame("TIMESYNC", self.clock.boot_us(t) * 1000, msg.ts1))
+
+    def _on_ping(self, t: float, msg) -> None:
+        if msg.target_system == 0:
+            self.send(t, self.frame("PING", msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _on_mission_list(self, t: float, msg) -> None:
+        if self._for_me(msg.target_system, msg.target_component):
+            self.send(t, self.frame("MISSION_COUNT", msg.get_srcSystem(), msg.get_srcComponent(), 0,
+                                                       getattr(msg, "mission_type", 0)))
+
+    def _flush_texts(self, t: float) -> None:
+        for severity, text in self.commander.pop_statustexts():
+            self.statustext(t, severity, text)
+
+    # ------------------------------------------------------------------ streams
+    def emit(self, t: float, tel: FleetTelemetry) -> None:
+        """Send the STATUSTEXTs the commander produced and every stream due at simulated ``t``."""
+        self.tel = tel
+        self._ms, self._us = self.clock.boot_ms(t), self.clock.boot_us(t)
+        self._drain_battery(t)
+        self._flush_texts(t)
+        i, heap, due = self.index, self._schedule, t + 1e-9
+        while heap and heap[0][0] <= due:
+            _, order, s = heap[0]
+            buf = s.build(t, i)
+            if buf is not None:
+                self.send(t, buf)
+            s.next_t += s.period
+            if s.next_t <= t:
+                s.next_t = t + s.period
+            heapq.heapreplace(heap, (s.next_t, order, s))
+        self.flush(t)
+
+    def _reschedule(self) -> None:
+        """Rebuild the stream schedule: (next time, order, stream) of every stream that is on."""
+        self._schedule = [(s.next_t, k, s) for k, s in enumerate(self._streams) if s.period > 0.0]
+        heapq.heapify(self._schedule)
+
+    def _drain_battery(self, t: float) -> None:
+        if not math.isnan(self._t_battery):
+            amps = 0.5 + 15.0 * self.tel.thrust[self.index] if self.commander.armed else 0.5
+            self._mah_used += amps * (t - self._t_battery) / 3.6
+        self._t_battery = t
+
+    def _battery(self) -> tuple[float, int, int]:
+        """(voltage V, current cA, remaining %)."""
+        remaining = max(0.0, 1.0 - self._mah_used / _BATTERY_MAH)
+        armed = self.commander.armed
+        amps = 0.5 + 15.0 * self.tel.thrust[self.index] if armed else 0.5
+        volts = _CELLS * (3.5 + 0.7 * remaining) - 0.01 * amps
+        return volts, int(amps * 100), int(round(remaining * 100))
+
+    def _make_streams(self, t0: float) -> list[_Stream]:
+        f, clock, c = self.frame, self.clock, self.commander
+
+        def heartbeat(t, i):
+            return f("HEARTBEAT", mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, c.base_mode,
+                                      c.custom_mode, c.system_status(t), 3)
+
+        def attitude(t, i):
+            tel = self.tel
+            r = tel.rates_frd[i]
+            return f("ATTITUDE", self._ms, tel.roll[i], tel.pitch[i], tel.yaw[i], r[0], r[1], r[2])
+
+        def attitude_quaternion(t, i):
+            tel = self.tel
+            r = tel.rates_frd[i]
+            return f("ATTITUDE_QUATERNION", self._ms, *tel.quaternions()[i], r[0], r[1], r[2], _ZEROS_4)
+
+        def global_position_int(t, i):
+            tel = self.tel
+            lat_e7, lon_e7, alt_m = tel.geodetic()
+            v = tel.vel_ned[i]
+            home_alt = self._home_geodetic()[2]
+            return f("GLOBAL_POSITION_INT", 
+                self._ms, lat_e7[i], lon_e7[i], int(alt_m[i] * 1000),
+                int((alt_m[i] - home_alt) * 1000), _cm(v[0]), _cm(v[1]), _cm(v[2]), _cdeg(tel.yaw[i]))
+
+        def highres_imu(t, i):
+            tel = self.tel
+            lat_e7, lon_e7, alt_m = tel.geodetic()
+            accel, mag = tel.imu()
+            a, g, mg = accel[i], tel.rates_frd[i], mag[i]
+            press = _pressure_hpa(alt_m[i])
+            return f("HIGHRES_IMU", self._us, a[0], a[1], a[2], g[0], g[1], g[2], mg[0], mg[1], mg[2],
+                                        press, 0.0, alt_m[i], 25.0, 0x1FFF, 0)
+
+        def local_position_ned(t, i):
+            tel = self.tel
+            p, v = tel.pos_ned[i], tel.vel_ned[i]
+            return f("LOCAL_POSITION_NED", self._ms, p[0], p[1], p[2], v[0], v[1], v[2])
+
+        def odometry(t, i):
+            tel = self.tel
+            p, v, q = tel.pos_ned[i], tel.vel_ned[i], tel.quaternions()[i]
+            yaw = tel.yaw[i]
+            cy, sy = math.cos(yaw), math.sin(yaw)
+            vb = (cy * v[0] + sy * v[1], -sy * v[0] + cy * v[1], v[2])
+            r = tel.rates_frd[i]
+            return f("ODOMETRY", self._us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                                     p[0], p[1], p[2], q, vb[0], vb[1], vb[2], r[0], r[1], r[2],
+                                     _ZEROS_21, _ZEROS_21, 0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
+
+        def altitude(t, i):
+            tel = self.tel
+            lat_e7, lon_e7, alt_m = tel.geodetic()
+            amsl = alt_m[i]
+            local = -tel.pos_ned[i][2]
+            return f("ALTITUDE", self._us, amsl, amsl, local, amsl - self._home_geodetic()[2],
+                                     amsl - tel.clearance[i], tel.clearance[i])
+
+        def attitude_target(t, i):
+            tel = self.tel
+            return f("ATTITUDE_TARGET", self._ms, 0, tel.quaternions()[i], 0.0, 0.0, 0.0, tel.thrust[i])
+
+        def distance_sensor(t, i):
+            cm = int(min(max(self.tel.clearance[i], 0.1), 40.0) * 100)
+            return f("DISTANCE_SENSOR", self._ms, 10, 4000, cm, mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
+                                            mavlink.MAV_SENSOR_ROTATION_PITCH_270, 0)
+
+        def position_target_local_ned(t, i):
+            g = self.guidance
+            return f("POSITION_TARGET_LOCAL_NED", self._ms, FRAME_LOCAL_NED, 0b0000_1100_0000_0111,
+                                                      0.0, 0.0, 0.0, g.vel[0], g.vel[1], g.vel[2],
+                                                      0.0, 0.0, 0.0, _finite_or(g.yaw, 0.0), 0.0)
+
+        def servo_output_raw(t, i):
+            pwm = int(1000 + 1000 * self.tel.thrust[i]) if c.armed else 900
+            return f("SERVO_OUTPUT_RAW", self._us & 0xFFFFFFFF, 0, pwm, pwm, pwm, pwm, 0, 0, 0, 0)
+
+        def timesync(t, i):
+            return f("TIMESYNC", 0, self._us * 1000)
+
+        def vfr_hud(t, i):
+            tel = self.tel
+            lat_e7, lon_e7, alt_m = tel.geodetic()
+            v = tel.vel_ned[i]
+            speed = math.hypot(v[0], v[1])
+            return f("VFR_HUD", speed, speed, int(math.degrees(tel.yaw[i])) % 360, int(100 * tel.thrust[i]),
+                                    alt_m[i], -v[2])
+
+        def gps_raw_int(t, i):
+            tel = self.tel
+            lat_e7, lon_e7, alt_m = tel.geodetic()
+            v = tel.vel_ned[i]
+            speed = math.hypot(v[0], v[1])
+            cog = _cdeg(math.atan2(v[1], v[0])) if speed > 0.1 else 0
+            return f("GPS_RAW_INT", self._us, 3, lat_e7[i], lon_e7[i], int(alt_m[i] * 1000),
+                                        70, 90, _cm(speed) & 0xFFFF, cog, 10, int(alt_m[i] * 1000), 300, 500, 100, 0, 0)
+
+        def extended_sys_state(t, i):
+            return f("EXTENDED_SYS_STATE", 0, c.landed_state)
+
+        def sys_status(t, i):
+            volts, centiamps, remaining = self._battery()
+            health = _SENSORS | (_PREARM_CHECK if c.system_status(t) != 0 or c.armed else 0)
+            return f("SYS_STATUS", _SENSORS | _PREARM_CHECK, _SENSORS | _PREARM_CHECK, health, 250,
+                                       int(volts * 1000), centiamps, remaining, 0, 0, 0, 0, 0, 0)
+
+        def estimator_status(t, i):
+            return f("ESTIMATOR_STATUS", self._us, 0x3FF, 0.01, 0.01, 0.01, 0.01, 0.01, 0.0, 0.3, 0.5)
+
+        def mission_current(t, i):
+            return f("MISSION_CURRENT", 0, 0, mavlink.MISSION_STATE_NO_MISSION, 0)
+
+        def open_drone_id_location(t, i):
+            tel = self.tel
+            lat_e7, lon_e7, alt_m = tel.geodetic()
+            v = tel.vel_ned[i]
+            speed = math.hypot(v[0], v[1])
+            airborne = 1 if c.landed else 2
+            direction = _cdeg(math.atan2(v[1], v[0])) // 100 if speed > 0.1 else 361
+            height = alt_m[i] - self._home_geodetic()[2]
+            stamp = ((clock.unix_us(t) / 1e6) % 3600.0)
+            return f("OPEN_DRONE_ID_LOCATION", 0, 0, [0] * 20, airborne, direction, _cm(speed) & 0xFFFF,
+                                                   _cm(-v[2]), lat_e7[i], lon_e7[i], alt_m[i], alt_m[i],
+                                                   0, height, 10, 4, 3, 3, stamp, 1)
+
+        def open_drone_id_system(t, i):
+            home = self._home_geodetic()
+            return f("OPEN_DRONE_ID_SYSTEM", 0, 0, [0] * 20, 1, 0, int(home[0] * 1e7), int(home[1] * 1e7), 1, 0,
+                                                 -1000.0, -1000.0, 0, 0, home[2], int(clock.unix_us(t) / 1e6) - 1546300800)
+
+        def ping(t, i):
+            self._ping_seq = (self._ping_seq + 1) & 0xFFFFFFFF
+            return f("PING", self._us, self._ping_seq, 0, 0)
+
+        def scaled_pressure(t, i):
+            return f("SCALED_PRESSURE", self._ms, _pressure_hpa(self.tel.geodetic()[2][i]), 0.0, 2500)
+
+        def system_time(t, i):
+            return f("SYSTEM_TIME", clock.unix_us(t), self._ms)
+
+        def battery_status(t, i):
+            volts, centiamps, remaining = self._battery()
+            cell = int(volts * 1000 / _CELLS)
+            return f("BATTERY_STATUS", 0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767,
+                                           [cell] * _CELLS + [65535] * 6, centiamps, int(self._mah_used), -1, remaining)
+
+        def current_mode(t, i):
+            mode = Mode(c.custom_mode)
+            return f("CURRENT_MODE", _STANDARD_MODE.get(mode, 0), c.custom_mode, c.custom_mode)
+
+        def home_position(t, i):
+            lat, lon, alt = self._home_geodetic()
+            h = c.home
+            return f("HOME_POSITION", int(round(lat * 1e7)), int(round(lon * 1e7)), int(alt * 1000),
+                                          h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._us)
+
+        def vibration(t, i):
+            return f("VIBRATION", self._us, 0.01, 0.01, 0.01, 0, 0, 0)
+
+        builders = locals()
+        return [_Stream(name, MSG_IDS[name], 1.0 / hz, t0, builders[name.lower()])
+                for name, hz in DEFAULT_RATES_HZ.items()]
+
+    def _home_geodetic(self) -> tuple[float, float, float]:
+        """Home (lat deg, lon deg, alt m AMSL), recomputed only when the commander moves home."""
+        h = self.commander.home
+        if self._home_cache[0] != h:
+            tel = self.tel
+            boot = tel.boot_enu[self.index]
+            lat, lon, alt = tel.frame.to_geodetic(np.array([[boot[0] + h[1], boot[1] + h[0], boot[2] - h[2]]]))
+            self._home_cache = (h, (float(lat[0]), float(lon[0]), float(alt[0])))
+        return self._home_cache[1]
+
+
+def _param_name(raw) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return raw.split("\0")[0]
+
+
+def _param_wire(value: float, kind: int) -> float:
+    """PX4's byte-wise encoding: integer parameters travel as their int32 bits in the float."""
+    if kind == PARAM_INT32:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return value
+
+
+def _finite(x: float) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def _finite_or(x: float, default: float) -> float:
+    return x if math.isfinite(x) else default
+
+
+def _nan_if_inf(x: float) -> float:
+    return x if math.isfinite(x) else NAN
+
+
+def _cm(x: float) -> int:
+    return int(max(-32767.0, min(32767.0, x * 100.0)))
+
+
+def _cdeg(yaw: float) -> int:
+    return int(math.degrees(yaw) * 100.0) % 36000
+
+
+def _pressure_hpa(alt_m: float) -> float:
+    return 1013.25 * (1.0 - 2.25577e-5 * alt_m) ** 5.25588
