@@ -211,17 +211,32 @@ class SimConfig(Strict):
     command_latency_s: NonNegFloat = 0.0
 
 
+class ZenohAuthConfig(Strict):
+    """Zenoh user/password authentication (``transport/auth/usrpwd``).
+
+    Every SafeLand session presents ``user`` with the password stored in ``password_file`` and
+    accepts peers listed in ``dictionary_file`` (lines ``user:password``); a session without
+    valid credentials cannot connect, so it can neither read nor inject UGV states.
+    """
+
+    user: str = Field(min_length=1)
+    password_file: str
+    dictionary_file: str
+
+
 class ZenohConfig(Strict):
     """Zenoh session settings: peer mode, no multicast, explicit endpoints.
 
     The UGV side listens on ``listen`` and the supervisor connects there; both also connect to
     ``connect`` (e.g. a router). ``lease_ms`` bounds how long a silent peer goes unnoticed.
+    ``auth`` (optional) requires user/password authentication of every peer.
     """
 
     listen: list[str] = ["tcp/127.0.0.1:7447"]
     connect: list[str] = []
     lease_ms: Annotated[int, Field(ge=100)] = 1000
     publish_hz: Annotated[float, Field(ge=1.0, allow_inf_nan=False)] = 20.0
+    auth: ZenohAuthConfig | None = None
 
 
 class SigningConfig(Strict):
@@ -286,6 +301,14 @@ def zenoh_session_config(cfg: ZenohConfig, role: Literal["ugv", "supervisor"]):
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("transport/link/tx/lease", str(int(cfg.lease_ms)))
+    if cfg.auth is not None:
+        try:
+            password = Path(cfg.auth.password_file).read_text().strip()
+        except OSError as error:
+            raise ConfigError(f"zenoh.auth.password_file: cannot read {cfg.auth.password_file}: {error.strerror}")
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(cfg.auth.user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(cfg.auth.dictionary_file))
     return conf
 
 

@@ -72,3 +72,27 @@ def test_liveliness_token_loss_is_seen(pair):
     assert _wait(source, start, lambda: source.alive(2))
     token.undeclare()
     assert _wait(source, start, lambda: not source.alive(2))
+
+
+def test_a_publisher_without_credentials_cannot_inject_states(tmp_path):
+    (tmp_path / "users.txt").write_text("safeland:s3cret\n")
+    (tmp_path / "password").write_text("s3cret\n")
+    auth = {"user": "safeland", "password_file": str(tmp_path / "password"),
+            "dictionary_file": str(tmp_path / "users.txt")}
+    endpoint = f"tcp/127.0.0.1:{_port()}"
+    config = load_config("configs/scenario2.yaml", [f"zenoh.listen=[{endpoint}]", f"zenoh.auth={json.dumps(auth)}"])
+    ugv_side = zenoh.open(zenoh_session_config(config.zenoh, "ugv"))
+    rogue = zenoh.open(zenoh_session_config(config.zenoh.model_copy(update={"auth": None}), "supervisor"))
+    start = time.monotonic()
+    source = ZenohUgvSource(config, clock=lambda: time.monotonic() - start)
+    try:
+        time.sleep(0.5)
+        rogue.put("safeland/@v1/ugv/1/state", _state(1, 0, 0.0, (5.0, 5.0, 0.1)))
+        assert not _wait(source, start, lambda: source.latest(1) is not None, seconds=1.0)
+        ugv_side.put("safeland/@v1/ugv/1/state", _state(1, 1, time.monotonic() - start, (1.0, 2.0, 0.1)))
+        assert _wait(source, start, lambda: source.latest(1) is not None)
+        np.testing.assert_allclose(source.latest(1).position, [1.0, 2.0, 0.1])
+    finally:
+        source.close()
+        rogue.close()
+        ugv_side.close()
