@@ -1,7 +1,8 @@
 """The ``safeland`` command: one entry point, one subcommand per job.
 
 Each subcommand lives in its own module that exposes ``add_arguments(parser)`` and
-``run(args) -> int``; this file only wires them. A :class:`~gcs.config.ConfigError` from any
+``run(args) -> int``; this file only wires them, importing just the module of the subcommand
+that runs. A :class:`~gcs.config.ConfigError` from any
 subcommand is printed (file and field) and exits with status 2.
 """
 from __future__ import annotations
@@ -28,37 +29,35 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def build_parser(available: dict[str, object]) -> argparse.ArgumentParser:
-    """The top-level parser with one subparser per importable subcommand module."""
+def build_parser(command: str | None) -> argparse.ArgumentParser:
+    """The top-level parser; only the module of ``command`` is imported (start-up stays fast)."""
     parser = argparse.ArgumentParser(
         prog="safeland",
         description="SafeLand: land several PX4 multicopters on their moving UGVs with a CBF-QP safety filter.",
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name, module in available.items():
-        _, help_text = SUBCOMMANDS[name]
-        doc = (module.__doc__ or help_text).strip()
-        subparser = sub.add_parser(name, help=help_text, description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    for name, (module_name, help_text) in SUBCOMMANDS.items():
+        if name != command:
+            sub.add_parser(name, help=help_text)
+            continue
+        module = importlib.import_module(module_name)
+        subparser = sub.add_parser(name, help=help_text, description=(module.__doc__ or help_text).strip(),
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
         module.add_arguments(subparser)
         subparser.set_defaults(_run=module.run)
     return parser
 
 
-def _available_subcommands() -> dict[str, object]:
-    modules: dict[str, object] = {}
-    for name, (module_name, _) in SUBCOMMANDS.items():
-        try:
-            modules[name] = importlib.import_module(module_name)
-        except ModuleNotFoundError as error:
-            if error.name != module_name:
-                raise
-    return modules
+def _command(argv: list[str]) -> str | None:
+    """The subcommand named on the command line (the first word that is one), if any."""
+    return next((word for word in argv if word in SUBCOMMANDS), None)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Parse the command line and run one subcommand; returns the exit status."""
-    parser = build_parser(_available_subcommands())
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(_command(argv))
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")

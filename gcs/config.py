@@ -198,6 +198,38 @@ class AttitudeGainsConfig(Strict):
     k_w: PositiveVec3 = (0.4, 0.4, 0.08)
 
 
+Window = tuple[Finite, Finite]
+
+
+class LinkFaultsConfig(Strict):
+    """Faults of one simulator link (simulated seconds, metres); see ``sim_bridge.faults``."""
+
+    loss: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.0
+    latency_s: NonNegFloat = 0.0
+    jitter_s: NonNegFloat = 0.0
+    blackouts: list[Window] = []
+    noise_m: NonNegFloat = 0.0
+    pauses: list[Window] = []
+
+    @field_validator("blackouts", "pauses")
+    @classmethod
+    def _ordered(cls, windows: list[Window]) -> list[Window]:
+        for a, b in windows:
+            if not a < b:
+                raise ValueError(f"window {a}-{b}: the start must come before the end")
+        return windows
+
+
+class FaultsConfig(LinkFaultsConfig):
+    """Defaults for every simulator link; ``links`` overrides by kind (``uav``, ``ugv``) or vehicle
+    (``uav2``); ``ugv_pauses`` pauses a UGV's Zenoh publication (stale state); ``seed`` makes
+    runs repeatable. ``safeland sim --faults SPEC`` applies on top."""
+
+    links: dict[Annotated[str, Field(pattern=r"^(uav|ugv)\d*$")], LinkFaultsConfig] = {}
+    ugv_pauses: dict[int, list[Window]] = {}
+    seed: int = 0
+
+
 class SimConfig(Strict):
     """The bundled simulator and the offline harness."""
 
@@ -209,6 +241,8 @@ class SimConfig(Strict):
     start_time_s: Annotated[float, Field(le=0.0, allow_inf_nan=False)] = 0.0
     duration_s: PositiveFloat = 20.0
     command_latency_s: NonNegFloat = 0.0
+    faults: FaultsConfig = FaultsConfig()
+    gcs_port: Annotated[int, Field(ge=1, le=65535)] | None = 14550
 
 
 class ZenohAuthConfig(Strict):

@@ -201,7 +201,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="link faults, e.g. loss=0.05,latency=0.05,jitter=0.02,blackout=10-12,ugv_pause=2:5-8,noise=0.02")
     parser.add_argument("--only", choices=("uavs", "ugvs"), help="serve only the UAVs or only the UGVs")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds (default: run until stopped)")
-    parser.add_argument("--gcs-port", type=int, default=GCS_PORT, help="second UDP destination of every vehicle (0: none; default 14550)")
+    parser.add_argument("--gcs-port", type=int, help="second UDP destination of every vehicle (0: none; default sim.gcs_port, 14550)")
 
 
 def _speed_arg(text: str) -> float:
@@ -215,7 +215,7 @@ def run(args: argparse.Namespace) -> int:
     """``safeland sim``: serve until --duration, Ctrl-C or SIGTERM; returns the exit status."""
     config = load_config(args.config)
     try:
-        faults = FaultPlan.from_spec(args.faults)
+        faults = FaultPlan.from_mapping(config.sim.faults.model_dump(exclude_defaults=True), args.faults)
     except FaultSpecError as error:
         print(f"safeland sim: --faults: {error}", file=sys.stderr)
         return 2
@@ -228,7 +228,8 @@ def run(args: argparse.Namespace) -> int:
     server = None
     try:
         try:
-            server = SimServer(config, speed=args.speed, faults=faults, only=args.only, gcs_port=args.gcs_port or None)
+            gcs_port = config.sim.gcs_port if args.gcs_port is None else args.gcs_port
+            server = SimServer(config, speed=args.speed, faults=faults, only=args.only, gcs_port=gcs_port or None)
         except (RuntimeError, OSError) as error:
             print(f"safeland sim: {error}", file=sys.stderr)
             return 1

@@ -35,7 +35,7 @@ import socket
 import numpy as np
 from pymavlink.dialects.v20 import development as mavlink
 
-from gcs.config import UgvConfig, ZenohConfig
+from gcs.config import UgvConfig, ZenohConfig, zenoh_session_config
 from sim_bridge.clock import SimClock
 from sim_bridge.faults import FaultPlan, FaultyLink
 from sim_bridge.mavlink_vehicle import Framer, GeodeticFrame
@@ -68,20 +68,6 @@ def encode_state(ugv_id: int, seq: int, t: float, position: list[float], velocit
     }, separators=(",", ":")).encode()
 
 
-def zenoh_config(cfg: ZenohConfig):
-    """A ``zenoh.Config`` in peer mode, without multicast or gossip scouting, on ``cfg``'s endpoints."""
-    import zenoh
-
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
-    conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    conf.insert_json5("transport/link/tx/lease", str(int(cfg.lease_ms)))
-    return conf
-
-
 class UgvZenohPublisher:
     """Publishes every UGV's state and holds its liveliness token (one Zenoh session)."""
 
@@ -100,7 +86,7 @@ class UgvZenohPublisher:
         self.published = 0
         self.paused = 0
         try:
-            self.session = zenoh.open(zenoh_config(cfg))
+            self.session = zenoh.open(zenoh_session_config(cfg, "ugv"))
         except zenoh.ZError as error:
             raise RuntimeError(f"zenoh: cannot open a session listening on {list(cfg.listen)}: {error}") from None
         try:
