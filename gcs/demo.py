@@ -191,6 +191,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
     parser.add_argument("--timeout", type=float, default=60.0, help="give up after this many wall seconds")
     parser.add_argument("--no-live", action="store_true", help="no live view (for scripts and CI)")
+    parser.add_argument("--signing-key", type=Path, metavar="FILE", help="MAVLink 2 signing key for both processes")
     parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", help="override a config field")
 
 
@@ -201,5 +202,6 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.out is None:
         print(f"run folder: {run_dir}")
+    extra = list(args.set) + ([f"mavlink.signing.key_file={args.signing_key.resolve()}"] if args.signing_key else [])
     return run_demo(args.config, run_dir, args.speed, live=not args.no_live and sys.stdout.isatty(),
-                    extra=args.set, timeout_s=args.timeout)
+                    extra=extra, timeout_s=args.timeout)

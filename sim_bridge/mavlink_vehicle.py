@@ -19,6 +19,7 @@ import os
 
 os.environ.setdefault("MAVLINK20", "1")
 
+import hashlib
 import heapq
 import inspect
 import logging
@@ -35,6 +36,7 @@ import pymap3d
 from pymavlink.dialects.v20 import development as mavlink
 from pymavlink.generator.mavcrc import mcrf4xx as _mcrf4xx
 
+from gcs.config import SigningKey
 from sim_bridge.clock import SimClock
 from sim_bridge.faults import FaultyLink, LinkFaults
 from sim_bridge.px4_modes import (
@@ -244,9 +246,26 @@ def _clearance(p: np.ndarray, pad_enu: np.ndarray, pad_radius: np.ndarray) -> np
     return np.maximum(0.0, p[:, 2] - surface)
 
 
+class Signer:
+    """MAVLink 2 signatures: link id, 48-bit timestamp (10 us units since 2015, strictly
+    increasing) and the first 6 bytes of SHA-256(secret + frame + link id + timestamp)."""
+
+    def __init__(self, secret: bytes, initial_timestamp: int, link_id: int = 0):
+        self.secret = secret
+        self.timestamp = initial_timestamp
+        self.link_id = link_id
+
+    def sign(self, frame: bytes) -> bytes:
+        """``frame`` (header with the signed flag, payload, CRC) followed by its signature."""
+        self.timestamp += 1
+        tail = struct.pack("<BQ", self.link_id, self.timestamp)[:7]
+        return frame + tail + hashlib.sha256(self.secret + frame + tail).digest()[:6]
+
+
 class Framer:
     """MAVLink 2 frames of one system/component, byte-identical to pymavlink's, without its
-    per-message objects (the simulator's hot path), and with a running sequence number.
+    per-message objects (the simulator's hot path), and with a running sequence number;
+    signed when it has a :class:`Signer`.
 
     ``encode("ATTITUDE", *fields)`` takes the fields in pymavlink's ``attitude_encode`` order
     (trailing extension fields may be left out: their defaults are used).
@@ -256,9 +275,10 @@ class Framer:
     _header = struct.Struct("<BBBBBBBHB")
     _crc_tail = struct.Struct("<H")
 
-    def __init__(self, sysid: int, compid: int):
+    def __init__(self, sysid: int, compid: int, signer: Signer | None = None):
         self.sysid, self.compid = sysid, compid
         self.seq = 0
+        self.signer = signer
 
     @classmethod
     def _spec(cls, name: str) -> tuple:
@@ -293,8 +313,10 @@ class Framer:
         payload = payload_of(fields).rstrip(b"\0") or b"\0"
         seq = self.seq
         self.seq = (seq + 1) & 0xFF
-        header = self._header.pack(253, len(payload), 0, 0, seq, self.sysid, self.compid, lo, hi)
-        return header + payload + self._crc_tail.pack(_crc16(header[1:] + payload + crc_extra))
+        flags = 0x01 if self.signer is not None else 0
+        header = self._header.pack(253, len(payload), flags, 0, seq, self.sysid, self.compid, lo, hi)
+        frame = header + payload + self._crc_tail.pack(_crc16(header[1:] + payload + crc_extra))
+        return frame if self.signer is None else self.signer.sign(frame)
 
 
 def _crc16_python(data: bytes) -> int:
@@ -320,6 +342,7 @@ class LinkStats:
 
     rx_packets: int = 0
     rx_malformed: int = 0
+    rx_bad_signature: int = 0
     rx_foreign_target: int = 0
     rx_unsupported: int = 0
     rx_ignored: int = 0
@@ -347,10 +370,14 @@ class MavlinkVehicle:
         For time_boot_ms / time_usec.
     faults, rng
         Link faults (both directions) and their random generator.
+    signing : SigningKey, optional
+        With a key, every frame sent is signed and unsigned or wrongly signed frames received
+        are dropped and counted (``stats.rx_bad_signature``).
     """
 
     def __init__(self, index: int, sysid: int, commander: Px4Commander, destinations: list[tuple[str, int]],
-                 clock: SimClock, faults: LinkFaults, rng: np.random.Generator, bind_host: str = "127.0.0.1"):
+                 clock: SimClock, faults: LinkFaults, rng: np.random.Generator, bind_host: str = "127.0.0.1",
+                 signing: SigningKey | None = None):
         self.index = index
         self.sysid = sysid
         self.commander = commander
@@ -362,9 +389,13 @@ class MavlinkVehicle:
         self.sock.setblocking(False)
         self.sock.bind((bind_host, 0))
         self.address = self.sock.getsockname()
-        self.frame = Framer(sysid, 1).encode
+        self.signer = Signer(signing.secret, signing.initial_timestamp()) if signing is not None else None
+        self.frame = Framer(sysid, 1, self.signer).encode
         self._rx = mavlink.MAVLink(None)
         self._rx.robust_parsing = True
+        if signing is not None:
+            self._rx.signing.secret_key = signing.secret
+            self._rx.signing.allow_unsigned_callback = None
         self._tx_faults = FaultyLink[bytes](faults, rng) if faults.active else None
         self._rx_faults = FaultyLink[tuple[bytes, tuple[str, int]]](faults, rng) if faults.active else None
         self._text_id = 0
@@ -485,7 +516,10 @@ class MavlinkVehicle:
         good = False
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
-                self.stats.rx_malformed += 1
+                if self.signer is not None and "signature" in str(getattr(msg, "reason", "")).lower():
+                    self.stats.rx_bad_signature += 1
+                else:
+                    self.stats.rx_malformed += 1
                 continue
             good = True
             self.stats.rx_packets += 1

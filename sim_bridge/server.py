@@ -25,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from gcs.config import Config, load_config, parse_config
+from gcs.config import Config, SigningKey, SigningKeyError, load_config, parse_config
 from sim_bridge.clock import SimClock, parse_speed
 from sim_bridge.faults import FaultPlan, FaultSpecError
 from sim_bridge.flight_stack import AttitudeGains, Px4VelocityGains
@@ -81,6 +81,8 @@ class SimServer:
 
     def __init__(self, config: Config, speed: float = 1.0, faults: FaultPlan | None = None, only: str | None = None,
                  gcs_port: int | None = GCS_PORT, port_base: int = OFFBOARD_PORT_BASE):
+        key_file = config.mavlink.signing.key_file
+        self.signing = SigningKey.load(key_file) if key_file else None
         faults = faults or FaultPlan()
         self.config = config
         self.world = w = World(config, velocity_loop="px4", px4_gains=SIM_VELOCITY_GAINS,
@@ -106,7 +108,7 @@ class SimServer:
                                              home_amsl_m=float(self.telemetry.boot_geodetic[k, 2]))
                     self.vehicles.append(MavlinkVehicle(
                         k, sysid, commander, [("127.0.0.1", uav_port(uav, port_base))] + gcs, self.clock,
-                        faults.for_link("uav", uav.id), faults.rng("uav", uav.id)))
+                        faults.for_link("uav", uav.id), faults.rng("uav", uav.id), signing=self.signing))
             if only != "uavs":
                 self.zenoh = UgvZenohPublisher(config.zenoh, config.ugvs, faults, np.random.default_rng([faults.seed, 11]),
                                                start_t=w.t)
@@ -183,7 +185,13 @@ class SimServer:
         return {v.sysid: dict(vars(v.stats)) for v in self.vehicles}
 
     def close(self) -> None:
-        """Close every socket and the Zenoh session (never raises)."""
+        """Close every socket and the Zenoh session, keep the signing timestamp (never raises)."""
+        signers = [v.signer.timestamp for v in self.vehicles if v.signer is not None]
+        if self.signing is not None and signers:
+            try:
+                self.signing.save_timestamp(max(signers))
+            except OSError as error:
+                log.error("cannot keep the signing timestamp: %s", error)
         for endpoint in self.vehicles + self.rovers:
             endpoint.close()
         if self.zenoh is not None:
@@ -201,6 +209,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="link faults, e.g. loss=0.05,latency=0.05,jitter=0.02,blackout=10-12,ugv_pause=2:5-8,noise=0.02")
     parser.add_argument("--only", choices=("uavs", "ugvs"), help="serve only the UAVs or only the UGVs")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds (default: run until stopped)")
+    parser.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (overrides mavlink.signing.key_file)")
     parser.add_argument("--gcs-port", type=int, help="second UDP destination of every vehicle (0: none; default sim.gcs_port, 14550)")
 
 
@@ -213,7 +222,7 @@ def _speed_arg(text: str) -> float:
 
 def run(args: argparse.Namespace) -> int:
     """``safeland sim``: serve until --duration, Ctrl-C or SIGTERM; returns the exit status."""
-    config = load_config(args.config)
+    config = load_config(args.config, [f"mavlink.signing.key_file={args.signing_key}"] if args.signing_key else None)
     try:
         faults = FaultPlan.from_mapping(config.sim.faults.model_dump(exclude_defaults=True), args.faults)
     except FaultSpecError as error:
@@ -230,6 +239,9 @@ def run(args: argparse.Namespace) -> int:
         try:
             gcs_port = config.sim.gcs_port if args.gcs_port is None else args.gcs_port
             server = SimServer(config, speed=args.speed, faults=faults, only=args.only, gcs_port=gcs_port or None)
+        except SigningKeyError as error:
+            print(f"safeland sim: {error}", file=sys.stderr)
+            return 2
         except (RuntimeError, OSError) as error:
             print(f"safeland sim: {error}", file=sys.stderr)
             return 1
@@ -245,6 +257,9 @@ def run(args: argparse.Namespace) -> int:
         server.run(args.duration, should_stop=lambda: stop["signal"] is not None)
         for sysid, stats in server.link_stats().items():
             log.info("UAV sysid %d link: %s", sysid, stats)
+            if server.signing is not None:
+                print(f"UAV sysid {sysid}: dropped {stats['rx_bad_signature']} unsigned or wrongly signed frames",
+                      flush=True)
         print(f"stopped at t={server.t:.2f} s", flush=True)
         return 0
     finally:

@@ -10,7 +10,7 @@ from pymavlink import mavutil
 
 from gcs.config import load_config
 from gcs.links.mavlink import MavlinkUavLink
-from gcs.links.signing import SigningKey, SigningKeyError
+from gcs.config import SigningKey, SigningKeyError
 
 SECRET = bytes(range(32))
 
@@ -78,3 +78,40 @@ def test_bad_key_files_are_refused_with_the_file_name(tmp_path):
     bad.write_bytes(b"123")
     with pytest.raises(SigningKeyError, match="short.key"):
         SigningKey.load(bad)
+
+
+@pytest.mark.slow
+def test_a_rogue_sender_without_the_key_cannot_command_a_signed_simulator(tmp_path):
+    from test_supervisor_live import CLI, _start_sim, _stop, loopback_scenario2
+    import subprocess
+    key_file = tmp_path / "key.hex"
+    key_file.write_text(SECRET.hex())
+    config_path = loopback_scenario2(tmp_path)
+    config = load_config(config_path)
+    config_path.write_text(config_path.read_text() + f"mavlink:\n  signing:\n    key_file: {key_file}\n")
+    port = int(config.uavs[0].mavlink.url.rsplit(":", 1)[1])
+    sim = _start_sim(config_path, tmp_path / "sim.out", tmp_path / "sim.err")
+    try:
+        rogue = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=66, source_component=1)
+        rogue.wait_heartbeat(timeout=5)  # it hears the vehicle (signed frames still parse without a key)
+        for _ in range(10):
+            rogue.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # arm
+            rogue.mav.command_long_send(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)  # OFFBOARD
+            rogue.mav.set_position_target_local_ned_send(0, 1, 1, 1, 3527, 0, 0, 0, 0, 0, -1.0, 0, 0, 0, 0, 0)
+            time.sleep(0.05)
+        deadline, acks = time.monotonic() + 1.0, []
+        while time.monotonic() < deadline:
+            msg = rogue.recv_match(type=["COMMAND_ACK"], blocking=True, timeout=0.2)
+            if msg is not None:
+                acks.append(msg)
+        assert not acks, "the simulator answered a stranger"
+        heartbeat = rogue.recv_match(type="HEARTBEAT", blocking=True, timeout=3)
+        assert heartbeat is not None and not heartbeat.base_mode & 128
+        assert heartbeat.custom_mode == 0x03040000, "mode changed by a stranger"
+        rogue.close()
+    finally:
+        _stop(sim)
+    out = (tmp_path / "sim.out").read_text()
+    dropped = [int(line.split("dropped ")[1].split()[0]) for line in out.splitlines() if line.startswith("UAV sysid 1:")
+               and "dropped" in line]
+    assert dropped and dropped[0] >= 30

@@ -31,7 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.config import Config, UavConfig
 from gcs.frames import enu_to_ned, global_position_int_to_enu, ned_to_enu, yaw_enu_to_ned
 from gcs.links.base import ARMED_FLAG, CommandAck, VehicleState
-from gcs.links.signing import SigningKey
+from gcs.config import SigningKey
 
 log = logging.getLogger(__name__)
 

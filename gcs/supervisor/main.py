@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Callable
 
 from gcs.config import Config, load_config
-from gcs.links.signing import SigningKey, SigningKeyError
+from gcs.config import SigningKey, SigningKeyError
 from gcs.supervisor.loop import Supervisor
 from gcs.supervisor.mission import Phase
 from gcs.supervisor.recorder import RunRecorder
