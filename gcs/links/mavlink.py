@@ -14,6 +14,12 @@ everything sent is signed and unsigned or wrongly signed frames are dropped and 
 
 Setpoints: SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with type_mask 2503
 (velocity + yaw, what MAVSDK sends); PX4 reads the velocity in NED regardless of the EKF origin.
+
+PX4 streams some 30 message types on its offboard link (ATTITUDE alone at 100 Hz); parsing what
+the supervisor never reads is most of its CPU. On a vehicle's first heartbeat (and once more a
+second later, in case of loss) the link asks it with SET_MESSAGE_INTERVAL (interval -1) to stop
+the streams in :data:`UNUSED_STREAMS`; PX4 honours it, and a vehicle that does not simply keeps
+streaming.
 """
 from __future__ import annotations
 
@@ -39,6 +45,9 @@ GCS_SYSTEM_ID, GCS_COMPONENT_ID = 255, 190
 MASK_VELOCITY_YAW = 2503
 FRAME_LOCAL_NED = 1
 MAX_MESSAGES_PER_POLL = 2000
+CMD_SET_MESSAGE_INTERVAL = 511
+#: PX4 onboard-link streams the supervisor does not read (message ids)
+UNUSED_STREAMS = (30, 31, 105, 331, 83, 36, 132, 74, 24, 141, 85, 29, 230, 12901, 12904, 4, 2, 42, 436, 147)
 
 
 def default_url(index: int) -> str:
@@ -73,6 +82,7 @@ class MavlinkUavLink:
             if uav.mavlink.local_origin_enu is not None:
                 self._local_origin[uav.id] = np.array(uav.mavlink.local_origin_enu, dtype=float)
         self._signing = signing
+        self._trim_due: dict[int, list[float]] = {}
         self.sent = 0
         self.received = 0
 
@@ -92,6 +102,10 @@ class MavlinkUavLink:
             state = self._states[uav_id]
             for msg in receive(connection, state):
                 self._take(state, msg, now)
+        for uav_id, due in self._trim_due.items():
+            if due and now >= due[0]:
+                due.pop(0)
+                self._trim_streams(uav_id, now)
 
     def _take(self, state: VehicleState, msg, now: float) -> None:
         kind = msg.get_type()
@@ -104,6 +118,8 @@ class MavlinkUavLink:
         if msg.get_srcComponent() != 1 and kind == "HEARTBEAT":
             return
         if kind == "HEARTBEAT":
+            if state.heartbeat_time == -np.inf:
+                self._trim_due[state.uav_id] = [now, now + 1.0]
             state.heartbeat_time = now
             state.armed = bool(msg.base_mode & ARMED_FLAG)
             state.custom_mode = int(msg.custom_mode)
@@ -150,6 +166,16 @@ class MavlinkUavLink:
         self._send(uav_id, lambda mav: mav.set_position_target_local_ned_encode(
             boot_ms, state.system_id, 1, FRAME_LOCAL_NED, MASK_VELOCITY_YAW, 0.0, 0.0, 0.0, vn, ve, vd,
             0.0, 0.0, 0.0, yaw, 0.0))
+
+    def _trim_streams(self, uav_id: int, now: float) -> None:
+        """Ask the vehicle to stop the streams the supervisor does not read (see the module docstring)."""
+        uav = self.config.uavs[[u.id for u in self.config.uavs].index(uav_id)]
+        keep = {32} if uav.mavlink.local_origin_enu is not None else set()
+        for message_id in UNUSED_STREAMS:
+            if message_id not in keep:
+                self.send_command(uav_id, CMD_SET_MESSAGE_INTERVAL, (float(message_id), -1.0), now)
+        if uav.mavlink.local_origin_enu is None:
+            self.send_command(uav_id, CMD_SET_MESSAGE_INTERVAL, (32.0, -1.0), now)
 
     def send_command(self, uav_id: int, command: int, params: tuple[float, ...], now: float) -> None:
         state = self._states[uav_id]
