@@ -26,18 +26,30 @@ STARVED = ("\nThis pattern (a failsafe in the unsupported-frame phase, steps wit
 @pytest.mark.slow
 @pytest.mark.skipif(not PROBE.exists() or not REFERENCE.exists(), reason="shared/ (probe and PX4 reference) not beside the repo")
 def test_px4_profile_matches_genuine_px4(tmp_path):
+    for attempt in range(2):  # a second run only when the first shows the probe starved of CPU
+        out = _probe(tmp_path / f"attempt{attempt}")
+        summary = re.search(r"summary: (\d+) matched, (\d+) categorical mismatches, (\d+) numbers out of tolerance",
+                            out.stdout)
+        assert summary, out.stdout + out.stderr
+        starved = "unsupported_frame.reacted" in out.stdout or "(missing)" in out.stdout
+        conforming = out.returncode == 0 and summary.group(2) == "0" and summary.group(3) == "0"
+        if conforming or not starved:
+            break
+    hint = STARVED if starved else ""
+    assert out.returncode == 0 and summary.group(2) == "0", out.stdout + hint
+    assert summary.group(3) == "0", out.stdout + hint
+
+
+def _probe(folder: Path) -> subprocess.CompletedProcess:
+    """One probe run against a fresh simulated UAV."""
+    folder.mkdir()
     port = free_port()
     data = scenario(1, [port])
     data["ugvs"][0]["start"] = [10.0, 10.0, 0.1]
-    proc = start_sim(write_config(tmp_path, data), "--only", "uavs")
+    proc = start_sim(write_config(folder, data), "--only", "uavs")
     try:
-        out = subprocess.run([sys.executable, str(PROBE), "--url", f"udpin:127.0.0.1:{port}", "--out", str(tmp_path / "profile.json"),
-                              "--compare", str(REFERENCE), "--ignore-msgs", IGNORED, "--quiet"],
-                             capture_output=True, text=True, timeout=180)
+        return subprocess.run([sys.executable, str(PROBE), "--url", f"udpin:127.0.0.1:{port}", "--out",
+                               str(folder / "profile.json"), "--compare", str(REFERENCE), "--ignore-msgs", IGNORED,
+                               "--quiet"], capture_output=True, text=True, timeout=180)
     finally:
         assert stop_sim(proc) == 0
-    summary = re.search(r"summary: (\d+) matched, (\d+) categorical mismatches, (\d+) numbers out of tolerance", out.stdout)
-    assert summary, out.stdout + out.stderr
-    hint = STARVED if "unsupported_frame.reacted" in out.stdout or "(missing)" in out.stdout else ""
-    assert out.returncode == 0 and summary.group(2) == "0", out.stdout + hint
-    assert summary.group(3) == "0", out.stdout + hint
