@@ -90,8 +90,18 @@ def _time_cvxpy(states: list[Snapshot], control: ControlConfig) -> dict | None:
     return {"median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)), "ticks": len(ticks)}
 
 
+ALL_PAIRS_TIMED_UP_TO = {"daqp": 300, "osqp": 100}
+"""Largest fleet whose all-pairs filter is timed, per backend: its dense QP has N (N + 1) / 2 rows,
+and one tick takes about 20 s with DAQP at N = 300 and 12 s with OSQP at N = 100."""
+
+
+def _all_pairs_sample(n: int, states: list[Snapshot]) -> tuple[list[Snapshot], int]:
+    """The ticks on which the (slow) all-pairs filter is timed, and how many of them warm it up."""
+    return (states[:20], 20) if n <= 30 else (states[:3], 1)
+
+
 def bench_filter(sizes: list[int], orders: list[int], solvers: list[str], ticks: int = 200,
-                 all_pairs_up_to: int = 300, cvxpy_up_to: int = 30) -> dict:
+                 cvxpy_up_to: int = 30) -> dict:
     """Filter tick times per fleet size; see the module docstring."""
     results: dict = {"sizes": {}}
     for n in sizes:
@@ -104,8 +114,9 @@ def bench_filter(sizes: list[int], orders: list[int], solvers: list[str], ticks:
                     "solver": solver, "barrier": ControlConfig().barrier.model_copy(update={"order": order})})
                 key = f"order{order}_{solver}"
                 entry[key] = {"pruned": _time_filter(SafetyFilter(control, np.full(n, 0.5), pruning=True), states)}
-                if n <= all_pairs_up_to:
-                    full = _time_filter(SafetyFilter(control, np.full(n, 0.5), pruning=False), states[: max(20, reps // 4)])
+                if n <= ALL_PAIRS_TIMED_UP_TO.get(solver, 0):
+                    sample, warmup = _all_pairs_sample(n, states)
+                    full = _time_filter(SafetyFilter(control, np.full(n, 0.5), pruning=False), sample, warmup)
                     entry[key]["all_pairs"] = full
                     entry[key]["all_pairs_over_pruned"] = full["median_us"] / entry[key]["pruned"]["median_us"]
         if n <= cvxpy_up_to:

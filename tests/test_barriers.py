@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs.control.barriers import (landing_barrier, landing_hessian, landing_quadratic_form, landing_time_derivative,
-                                  pair_barrier)
+                                  pair_barrier, row_dot, row_l1)
 from gcs.control.filter import per_axis_tau
 from gcs.control.rows import LawGains, landing_rows, pair_rows
 
@@ -144,3 +144,14 @@ def test_order2_pair_row_is_the_second_derivative_of_h_under_the_lag_model(pi, p
     h_dot = 2 * (p[0] - p[1]) @ (v[0] - v[1])
     analytic = rows.ci[0] @ u[0] + rows.cj[0] @ u[1] - rows.lb[0] - 6.0 * h_dot - 9.0 * rows.h[0]
     assert analytic == pytest.approx(numeric, rel=1e-3, abs=2e-3)
+
+
+@pytest.mark.parametrize("rows", [3, 500])
+def test_row_dot_and_row_l1_match_their_definitions(rows):
+    """Both code paths of the row-wise helpers (few rows, many rows) compute the plain formulas."""
+    rng = np.random.default_rng(rows)
+    a, b = rng.standard_normal((rows, 3)), rng.standard_normal((rows, 3))
+    np.testing.assert_allclose(row_dot(a, b), np.einsum("ij,ij->i", a, b), rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(row_dot(a[:, :2], b[:, :2]), np.einsum("ij,ij->i", a[:, :2], b[:, :2]),
+                               rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(row_l1(a), np.abs(a).sum(axis=1), rtol=1e-14)

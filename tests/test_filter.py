@@ -217,3 +217,26 @@ def test_obstacle_is_avoided_but_not_commanded():
 def test_connected_labels_finds_components():
     labels = connected_labels(7, np.array([0, 1, 4, 6]), np.array([1, 2, 5, 5]))
     assert labels.tolist() == [0, 0, 0, 3, 4, 4, 4]
+
+
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+def test_batched_block_solve_equals_one_solve_per_block(solver):
+    """``solve_blocks`` (the split path's batch) answers each block as ``solve`` alone would."""
+    from gcs.control.solvers import make_backend
+
+    rng = np.random.default_rng(7)
+    sizes, heights = [3, 6, 9, 3], [1, 3, 4, 2]
+    A = [rng.standard_normal((m, n)) for n, m in zip(sizes, heights)]
+    x_at, row_at = np.concatenate(([0], np.cumsum(sizes))).tolist(), np.concatenate(([0], np.cumsum(heights))).tolist()
+    target = rng.uniform(-3, 3, x_at[-1])
+    lb = rng.uniform(-1, 1, row_at[-1])
+    half_width = np.full(x_at[-1], SIGMA)
+    x, solved = make_backend(solver).solve_blocks(target, A, lb, half_width, x_at, row_at)
+    single = make_backend(solver)
+    for k, block in enumerate(A):
+        x0, x1, r0, r1 = x_at[k], x_at[k + 1], row_at[k], row_at[k + 1]
+        alone, ok = single.solve(target[x0:x1], np.ones(x1 - x0), block, lb[r0:r1], -half_width[x0:x1],
+                                 half_width[x0:x1])
+        assert solved[k] == ok
+        if ok:
+            np.testing.assert_allclose(x[x0:x1], alone, atol=1e-9)

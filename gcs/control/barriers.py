@@ -29,6 +29,53 @@ from __future__ import annotations
 import numpy as np
 
 _D_FLOOR = 1e-12
+_ONES = np.ones(3)
+_FEW_ROWS = 64
+
+
+def row_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot product of (K, 2) or (K, 3) arrays, (K,).
+
+    ``np.vecdot`` has the least call overhead for a few rows; for many, an elementwise product
+    followed by a BLAS matrix-vector product is several times faster.
+    """
+    if a.shape[0] <= _FEW_ROWS:
+        return np.vecdot(a, b)
+    return (a * b) @ _ONES[:a.shape[1]]
+
+
+def row_l1(a: np.ndarray) -> np.ndarray:
+    """Row-wise L1 norm of a (K, 3) array, (K,) (``abs(a).sum(axis=1)``, much faster for many rows)."""
+    return np.abs(a) @ _ONES
+
+
+def landing_profile(e: np.ndarray, alpha: float, beta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The scalars every landing-barrier quantity is built from, per UAV.
+
+    Parameters
+    ----------
+    e : (N, 3) position relative to the landing spot, world ENU, m.
+    alpha : 1/m, shape of the boundary (peak at ``d = 1/alpha``).
+    beta : m, height scale of the boundary (peak height ``beta / e``).
+
+    Returns
+    -------
+    d : (N,) horizontal distance to the pad axis, m.
+    scaled_decay : (N,) ``alpha beta exp(-alpha d)``, dimensionless (``f(d) = d scaled_decay``).
+    c : (N,) the gradient's horizontal factor (module docstring), 1/m; finite on the axis.
+    """
+    d = np.hypot(e[:, 0], e[:, 1])
+    scaled_decay = (alpha * beta) * np.exp(-alpha * d)
+    c = (alpha * d - 1.0) * scaled_decay / np.maximum(d, _D_FLOOR)
+    return d, scaled_decay, c
+
+
+def landing_value_and_gradient(e: np.ndarray, d: np.ndarray, scaled_decay: np.ndarray,
+                               c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``h_l`` (N,) in m and ``grad h_l`` (N, 3), dimensionless, from :func:`landing_profile`."""
+    grad = e * c[:, None]
+    grad[:, 2] = 1.0
+    return e[:, 2] - d * scaled_decay, grad
 
 
 def landing_barrier(e: np.ndarray, alpha: float, beta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -46,14 +93,8 @@ def landing_barrier(e: np.ndarray, alpha: float, beta: float) -> tuple[np.ndarra
     grad : (N, 3) gradient with respect to the UAV position, dimensionless.
     d : (N,) horizontal distance to the pad axis, m.
     """
-    d = np.hypot(e[:, 0], e[:, 1])
-    decay = np.exp(-alpha * d)
-    h = e[:, 2] - alpha * beta * d * decay
-    c = alpha * beta * (alpha * d - 1.0) * decay / np.maximum(d, _D_FLOOR)
-    grad = np.empty_like(e)
-    grad[:, 0] = c * e[:, 0]
-    grad[:, 1] = c * e[:, 1]
-    grad[:, 2] = 1.0
+    d, scaled_decay, c = landing_profile(e, alpha, beta)
+    h, grad = landing_value_and_gradient(e, d, scaled_decay, c)
     return h, grad, d
 
 
@@ -64,13 +105,14 @@ def landing_curvature_terms(e: np.ndarray, alpha: float, beta: float) -> tuple[n
     ``radial = -f''(d)`` and ``tangential = c`` (both 1/m), ``n`` (N, 2) the horizontal unit
     vector away from the axis (``[1, 0]`` on the axis).
     """
-    d = np.hypot(e[:, 0], e[:, 1])
-    safe_d = np.maximum(d, _D_FLOOR)
-    decay = np.exp(-alpha * d)
-    radial = -(alpha * alpha * beta * (alpha * d - 2.0) * decay)
-    tangential = alpha * beta * (alpha * d - 1.0) * decay / safe_d
-    n = np.where(d[:, None] > _D_FLOOR, e[:, :2] / safe_d[:, None], np.array([1.0, 0.0]))
-    return radial, tangential, n
+    d, scaled_decay, c = landing_profile(e, alpha, beta)
+    n = np.where(d[:, None] > _D_FLOOR, e[:, :2] / np.maximum(d, _D_FLOOR)[:, None], np.array([1.0, 0.0]))
+    return _radial_curvature(d, scaled_decay, alpha), c, n
+
+
+def _radial_curvature(d: np.ndarray, scaled_decay: np.ndarray, alpha: float) -> np.ndarray:
+    """``-f''(d) = -alpha (alpha d - 2) alpha beta exp(-alpha d)`` (N,), 1/m."""
+    return (alpha * (2.0 - alpha * d)) * scaled_decay
 
 
 def landing_hessian(e: np.ndarray, alpha: float, beta: float) -> np.ndarray:
@@ -82,17 +124,26 @@ def landing_hessian(e: np.ndarray, alpha: float, beta: float) -> np.ndarray:
     return hessian
 
 
+def landing_quadratic_form_from_profile(e: np.ndarray, w: np.ndarray, d: np.ndarray, scaled_decay: np.ndarray,
+                                        c: np.ndarray, alpha: float) -> np.ndarray:
+    """``w^T Hess(h_l) w`` (N,) from :func:`landing_profile`; ``w`` (N, 3) in m/s gives m/s^2.
+
+    ``radial along^2 + c (|w_xy|^2 - along^2)`` with ``along = n . w_xy`` (``w_x`` on the axis).
+    """
+    w_xy = w[:, :2]
+    along = np.where(d > _D_FLOOR, row_dot(e[:, :2], w_xy) / np.maximum(d, _D_FLOOR), w[:, 0])
+    along_sq = along * along
+    return (_radial_curvature(d, scaled_decay, alpha) - c) * along_sq + c * row_dot(w_xy, w_xy)
+
+
 def landing_quadratic_form(e: np.ndarray, w: np.ndarray, alpha: float, beta: float) -> np.ndarray:
     """``w^T Hess(h_l) w`` per UAV without forming the Hessian; ``w`` (N, 3) in m/s gives m/s^2."""
-    radial, tangential, n = landing_curvature_terms(e, alpha, beta)
-    along = n[:, 0] * w[:, 0] + n[:, 1] * w[:, 1]
-    horizontal_sq = w[:, 0] ** 2 + w[:, 1] ** 2
-    return radial * along * along + tangential * (horizontal_sq - along * along)
+    return landing_quadratic_form_from_profile(e, w, *landing_profile(e, alpha, beta), alpha)
 
 
 def landing_time_derivative(grad: np.ndarray, pad_velocity: np.ndarray) -> np.ndarray:
     """Partial time derivative ``dh_l/dt = -grad h_l . p_d'`` (N,), m/s."""
-    return -np.einsum("ij,ij->i", grad, pad_velocity)
+    return -row_dot(grad, pad_velocity)
 
 
 def pair_barrier(position: np.ndarray, radius: np.ndarray, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -100,6 +151,11 @@ def pair_barrier(position: np.ndarray, radius: np.ndarray, i: np.ndarray, j: np.
 
     Returns ``h`` (P,) in m^2 and ``r = p_i - p_j`` (P, 3) in m; ``grad_i h = 2 r``.
     """
-    r = position[i] - position[j]
-    reach = radius[i] + radius[j]
-    return np.einsum("ij,ij->i", r, r) - reach * reach, r
+    r = pair_difference(position, i, j)
+    reach = radius.take(i) + radius.take(j)
+    return row_dot(r, r) - reach * reach, r
+
+
+def pair_difference(x: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """``x[i] - x[j]`` (P, 3) for per-UAV rows ``x`` (N, 3) and the pairs ``(i[k], j[k])``."""
+    return x.take(i, axis=0) - x.take(j, axis=0)

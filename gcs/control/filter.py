@@ -20,8 +20,10 @@ pair row): rows that are dropped or cannot bind get no lower bound, UAVs that ar
 controlled get the bounds ``[0, 0]`` and zero coefficients. For three UAVs the split costs more
 than it saves; the answer is the same.
 
-Every command is checked before it is returned: each kept row holds to 1e-6 and the box to
-1e-9. When a component's QP fails or its answer fails the check, the fallback is:
+Every command is checked before it is returned: the box to 1e-9 on the solver's answer, then
+each kept row to 1e-6 on the command as returned (clipped to the box). Larger components are
+solved one backend call each and their answers checked all at once. When a component's QP fails
+or its answer fails the check, the fallback is:
 
 - ``landing_relaxed``: the landing rows get a slack with weight 1e6 (collision rows and the
   box stay hard);
@@ -31,24 +33,67 @@ The status of each UAV is reported per tick; nothing non-finite is ever returned
 """
 from __future__ import annotations
 
+import functools
 import time
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from gcs.config import Config, ControlConfig
+from gcs.control.barriers import row_dot
 from gcs.control.nominal import apply_touchdown_descent, nominal_command, touchdown_zone
-from gcs.control.rows import LandingRows, LawGains, PairRows, candidate_radius, landing_rows, pair_rows, rows_that_can_bind
-from gcs.control.snapshot import (STATUS_BRAKING, STATUS_IDLE, STATUS_LANDING_RELAXED, STATUS_OK, Command,
-                                  Snapshot)
+from gcs.control.rows import (LandingRows, LawGains, PairRows, candidate_radius, landing_rows_relative, pair_rows,
+                              rows_that_can_bind)
+from gcs.control.snapshot import (STATUS_BRAKING, STATUS_IDLE, STATUS_LANDING_RELAXED, STATUS_NAMES, STATUS_OK,
+                                  Command, Snapshot)
 from gcs.control.solvers import QpBackend, make_backend, project_halfspace_box
 
 ROW_TOLERANCE = 1e-6
 BOX_TOLERANCE = 1e-9
+ACTIVE_TOLERANCE = 1e-7
 SLACK_WEIGHT = 1e6
 ALL_PAIRS_UP_TO = 40
 ONE_QP_UP_TO = 8
 _NO_BOUND = -1e30
+_INNER = 1.0 - 1e-12  # the solver sees the box shrunk by this factor, so its answer is inside the true box
+
+
+class _Box(NamedTuple):
+    """``lower <= x <= upper`` (m/s), and the box the solver is given: shrunk by ``_INNER``."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    inner_lower: np.ndarray
+    inner_upper: np.ndarray
+
+    @classmethod
+    def around(cls, half_width: np.ndarray) -> "_Box":
+        """The box ``|x| <= half_width``."""
+        inner = half_width * _INNER
+        return cls(lower=-half_width, upper=half_width, inner_lower=-inner, inner_upper=inner)
+
+
+class _TickRows(NamedTuple):
+    """What a tick's QP is made of, before pruning (world ENU, SI units)."""
+
+    nominal: np.ndarray
+    landing: LandingRows
+    landing_on: np.ndarray
+    zone: np.ndarray
+    pairs: PairRows
+
+
+class _Solution(NamedTuple):
+    """A tick's commands with their statuses and check results, and the kept pair rows."""
+
+    velocity: np.ndarray
+    status: np.ndarray
+    max_violation: float
+    active_rows: int
+    kept: np.ndarray  # indices of the kept pair rows
+    pairs: np.ndarray  # (K, 2) their UAV pairs
 
 
 class SafetyFilter:
@@ -64,8 +109,13 @@ class SafetyFilter:
         self.n_uavs = int(self.gains.tau.shape[0])
         self.backend = backend if backend is not None else make_backend(control.solver)
         self.pruning = control.pruning if pruning is None else pruning
-        self._all_i, self._all_j = np.triu_indices(self.n_uavs, k=1)
-        self._one_qp = _OneQpLayout(self.n_uavs, self._all_i, self._all_j)
+        self._one_qp_fleet = not self.pruning or self.n_uavs <= ONE_QP_UP_TO
+        if not self.pruning or self.n_uavs <= ALL_PAIRS_UP_TO:
+            self._all_i, self._all_j = np.triu_indices(self.n_uavs, k=1)
+        if self._one_qp_fleet:
+            self._one_qp = _OneQpLayout(self.n_uavs, self._all_i, self._all_j, self.gains.sigma)
+        self._box = _Box.around(np.full(3 * self.n_uavs, self.gains.sigma))
+        self._unit_weights = np.ones(3 * self.n_uavs)
 
     @classmethod
     def from_config(cls, config: Config, **overrides) -> "SafetyFilter":
@@ -76,195 +126,206 @@ class SafetyFilter:
     def step(self, snap: Snapshot) -> Command:
         """The safe velocity setpoints for ``snap`` (world ENU, m/s)."""
         solve_before = self.backend.solve_time_s
-        sigma = self.gains.sigma
-        touchdown = self.control.touchdown
-        n = snap.n_uavs
         if not snap.is_finite():
             return self._braking_everyone(snap)
-
-        nominal = nominal_command(self.control.kp, snap.position, snap.target_position, snap.target_velocity)
-        landing = landing_rows(self.gains, snap.position, snap.velocity, snap.pad_position, snap.pad_velocity,
-                               snap.pad_acceleration)
-        zone = touchdown_zone(touchdown, snap.position - snap.pad_position, landing.axis_distance,
-                              snap.velocity - snap.pad_velocity, snap.touchdown)
-        nominal = apply_touchdown_descent(nominal, zone, snap.pad_velocity, touchdown.descent_speed_mps)
-        controlled = snap.controlled
-        landing_on = controlled & snap.landing & ~zone & (landing.axis_distance >= self.control.barrier.axis_epsilon_m)
-        radius = snap.radius + self.control.barrier.radius_margin_m
-        pairs = pair_rows(self.gains, snap.position, snap.velocity, radius, controlled, *self._candidates(snap, radius))
-
-        one_qp = not self.pruning or n <= ONE_QP_UP_TO
-        if one_qp:
-            pair_on = controlled[pairs.i] | controlled[pairs.j]
+        rows = self._tick_rows(snap)
+        if self._one_qp_fleet:
+            solution = self._solve_one_qp(rows, snap.controlled)
         else:
-            landing_on &= rows_that_can_bind(landing.lb, sigma, landing.a)
-            pair_on = rows_that_can_bind(pairs.lb, sigma, pairs.ci, pairs.cj) & (controlled[pairs.i] | controlled[pairs.j])
-
-        velocity = np.zeros((n, 3))
-        status = np.full(n, STATUS_IDLE, dtype=np.int8)
-        if one_qp:
-            violation, active = self._solve_one_qp(nominal, landing, landing_on, pairs, pair_on, controlled,
-                                                   velocity, status)
-        else:
-            velocity[controlled] = np.clip(nominal[controlled], -sigma, sigma)
-            status[controlled] = STATUS_OK
-            self._solve_split(nominal, landing, landing_on, pairs, pair_on, controlled, velocity, status)
-            np.clip(velocity, -sigma, sigma, out=velocity)
-            violation, active = self._check(velocity, status, landing, landing_on, pairs, pair_on)
-        kept = np.flatnonzero(pair_on)
+            solution = self._solve_pruned(rows, snap.controlled)
         return Command(
-            velocity=velocity, nominal=nominal, status=status, h_landing=landing.h, in_touchdown_zone=zone,
-            pairs=np.stack((pairs.i[kept], pairs.j[kept]), axis=1), h_pairs=pairs.h[kept], active_rows=active,
-            max_violation=violation, solve_time_s=self.backend.solve_time_s - solve_before,
+            velocity=solution.velocity, nominal=rows.nominal, status=solution.status, h_landing=rows.landing.h,
+            in_touchdown_zone=rows.zone, pairs=solution.pairs, h_pairs=rows.pairs.h[solution.kept],
+            active_rows=solution.active_rows, max_violation=solution.max_violation,
+            solve_time_s=self.backend.solve_time_s - solve_before,
         )
 
-    def _solve_one_qp(self, nominal: np.ndarray, landing: LandingRows, landing_on: np.ndarray, pairs: PairRows,
-                      pair_on: np.ndarray, controlled: np.ndarray, velocity: np.ndarray,
-                      status: np.ndarray) -> tuple[float, int]:
-        """Every UAV and row in one fixed-shape QP; returns (max violation, active rows)."""
-        if not controlled.any():
-            return 0.0, 0
+    def _tick_rows(self, snap: Snapshot) -> _TickRows:
+        """Nominal command, touchdown zone, landing rows and candidate pair rows of ``snap``."""
+        touchdown = self.control.touchdown
+        barrier = self.control.barrier
+        relative_position = snap.position - snap.pad_position
+        relative_velocity = snap.velocity - snap.pad_velocity
+        landing = landing_rows_relative(self.gains, relative_position, relative_velocity, snap.velocity,
+                                        snap.pad_velocity, snap.pad_acceleration)
+        zone = touchdown_zone(touchdown, relative_position, landing.axis_distance, relative_velocity, snap.touchdown)
+        nominal = apply_touchdown_descent(
+            nominal_command(self.control.kp, snap.position, snap.target_position, snap.target_velocity),
+            zone, snap.pad_velocity, touchdown.descent_speed_mps)
+        landing_on = landing.axis_distance >= barrier.axis_epsilon_m
+        landing_on &= snap.controlled
+        landing_on &= snap.landing
+        if np.count_nonzero(zone):
+            landing_on &= ~zone
+        radius = snap.radius + barrier.radius_margin_m if barrier.radius_margin_m else snap.radius
+        pairs = pair_rows(self.gains, snap.position, snap.velocity, radius, snap.controlled,
+                          *self._candidates(snap, radius))
+        return _TickRows(nominal=nominal, landing=landing, landing_on=landing_on, zone=zone, pairs=pairs)
+
+    def _solve_one_qp(self, rows: _TickRows, controlled: np.ndarray) -> _Solution:
+        """Every UAV and row in one fixed-shape QP (rows that are off get no lower bound)."""
+        fleet = self._one_qp.masked(controlled.tobytes())
         n = controlled.shape[0]
-        A, lb = self._one_qp.assemble(landing.a, np.where(landing_on, landing.lb, _NO_BOUND), pairs.ci, pairs.cj,
-                                      np.where(pair_on, pairs.lb, _NO_BOUND))
-        bound = np.repeat(np.where(controlled, self.gains.sigma, 0.0), 3)
-        target = np.where(controlled[:, None], nominal, 0.0).ravel()
-        x, code = self._solve_with_fallback(target, A, lb, bound, n)
-        velocity[:] = x.reshape(n, 3)
-        status[controlled] = code
-        gaps = A @ x - lb
-        held = gaps[lb > _NO_BOUND]
-        violation = float(max(0.0, -held.min())) if held.size and code == STATUS_OK else 0.0
-        return violation, int(np.count_nonzero(np.abs(held) < 1e-7))
+        if not fleet.any_controlled:
+            return _Solution(velocity=np.zeros((n, 3)), status=fleet.status[STATUS_IDLE].copy(),
+                             max_violation=0.0, active_rows=0, kept=fleet.kept, pairs=fleet.kept_pairs)
+        landing, pairs = rows.landing, rows.pairs
+        A = self._one_qp.assemble(landing.a, pairs.ci, pairs.cj)
+        held = np.concatenate((rows.landing_on, fleet.pair_on))
+        lb = np.where(held, np.concatenate((landing.lb, pairs.lb)), _NO_BOUND)
+        target = np.where(fleet.controlled_axes, rows.nominal.ravel(), 0.0)
+        x, code, gaps = self._solve_with_fallback(target, A, lb, fleet.box, n)
+        gaps = gaps[held]
+        return _Solution(
+            velocity=x.reshape(n, 3), status=fleet.status[code].copy(),
+            max_violation=_worst_violation(gaps) if code == STATUS_OK else 0.0,
+            active_rows=int(np.count_nonzero(np.abs(gaps) < ACTIVE_TOLERANCE)), kept=fleet.kept,
+            pairs=fleet.kept_pairs)
+
+    def _solve_pruned(self, rows: _TickRows, controlled: np.ndarray) -> _Solution:
+        """Leave out the rows that cannot bind, solve the rest split into components, check everything."""
+        sigma = self.gains.sigma
+        landing, pairs = rows.landing, rows.pairs
+        landing_on = rows.landing_on & rows_that_can_bind(landing.lb, sigma, landing.a)
+        pair_on = rows_that_can_bind(pairs.lb, sigma, pairs.ci, pairs.cj)
+        pair_on &= controlled[pairs.i] | controlled[pairs.j]
+        velocity = np.where(controlled[:, None], np.clip(rows.nominal, -sigma, sigma), 0.0)
+        status = np.where(controlled, np.int8(STATUS_OK), np.int8(STATUS_IDLE))
+        self._solve_split(rows.nominal, _KeptRows.gather(landing, landing_on, pairs, pair_on, controlled),
+                          velocity, status)
+        np.clip(velocity, -sigma, sigma, out=velocity)
+        kept = np.flatnonzero(pair_on)
+        violation, active = self._check(velocity, status, landing, landing_on, pairs, kept)
+        return _Solution(velocity=velocity, status=status, max_violation=violation, active_rows=active, kept=kept,
+                         pairs=np.stack((pairs.i[kept], pairs.j[kept]), axis=1))
 
     # ------------------------------------------------------------------ pieces
     def _candidates(self, snap: Snapshot, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pairs that might bind: all pairs for small fleets, a k-d tree query otherwise."""
         if not self.pruning or self.n_uavs <= ALL_PAIRS_UP_TO:
             return self._all_i, self._all_j
-        speed = float(np.sqrt(np.max(np.einsum("ij,ij->i", snap.velocity, snap.velocity)))) if self.n_uavs else 0.0
+        speed = float(np.sqrt(np.max(row_dot(snap.velocity, snap.velocity))))
         reach = candidate_radius(self.gains, float(np.max(radius)), max(speed, self.gains.sigma))
         found = cKDTree(snap.position).query_pairs(reach, output_type="ndarray")
         if found.shape[0] == 0:
             return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
         return found[:, 0], found[:, 1]
 
-    def _solve_split(self, nominal: np.ndarray, landing: LandingRows, landing_on: np.ndarray, pairs: PairRows,
-                     pair_on: np.ndarray, controlled: np.ndarray, velocity: np.ndarray, status: np.ndarray) -> None:
-        """Solve the connected components of the kept rows independently (exactly equivalent)."""
-        n = controlled.shape[0]
-        kept = np.flatnonzero(pair_on)
-        both = kept[controlled[pairs.i[kept]] & controlled[pairs.j[kept]]]
-        label = connected_labels(n, pairs.i[both], pairs.j[both])
-        rows_per_uav = landing_on.astype(int)
-        ends = np.concatenate((pairs.i[kept], pairs.j[kept]))
-        ends = ends[controlled[ends]]
-        np.add.at(rows_per_uav, ends, 1)
-        size = np.bincount(label, minlength=n)
-        alone = controlled & (size[label] == 1)
+    def _solve_split(self, nominal: np.ndarray, kept: _KeptRows, velocity: np.ndarray, status: np.ndarray) -> None:
+        """Solve the connected components of the kept rows independently (exactly equivalent).
 
-        single = np.flatnonzero(alone & (rows_per_uav == 1))
-        if single.size:
-            a, lb = self._single_rows(single, landing, landing_on, pairs, kept)
-            u, feasible = project_halfspace_box(nominal[single], a, lb, self.gains.sigma)
-            velocity[single[feasible]] = u[feasible]
-            alone[single[~feasible]] = False  # infeasible: solved below, with the fallback
-            rows_per_uav[single[~feasible]] = 2
-
-        busy = controlled & (rows_per_uav > 0) & ~(alone & (rows_per_uav <= 1))
-        if not busy.any():
-            return
-        for component in np.unique(label[busy]):
-            members = np.flatnonzero(label == component)
-            self._solve_component(members, nominal, landing, landing_on, pairs, pair_on, velocity, status)
-
-    @staticmethod
-    def _single_rows(single: np.ndarray, landing: LandingRows, landing_on: np.ndarray, pairs: PairRows,
-                     kept: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The one row of each UAV in ``single``: its landing row or its one obstacle row."""
-        a = landing.a[single].copy()
-        lb = landing.lb[single].copy()
-        pair_single = ~landing_on[single]
-        if pair_single.any():
-            where = np.full(landing.a.shape[0], -1)
-            where[single] = np.arange(single.size)
-            for ends, coeff in ((pairs.i, pairs.ci), (pairs.j, pairs.cj)):
-                slot = where[ends[kept]]
-                hit = (slot >= 0) & np.isin(ends[kept], single[pair_single]) & np.any(coeff[kept] != 0.0, axis=1)
-                a[slot[hit]] = coeff[kept[hit]]
-                lb[slot[hit]] = pairs.lb[kept[hit]]
-        return a, lb
-
-    def _solve_component(self, members: np.ndarray, nominal: np.ndarray, landing: LandingRows,
-                         landing_on: np.ndarray, pairs: PairRows, pair_on: np.ndarray, velocity: np.ndarray,
-                         status: np.ndarray) -> None:
-        """One QP over the UAVs of one component; writes their commands and status."""
-        A, lb, n_landing = component_matrix(members, landing, landing_on, pairs, pair_on)
-        bound = np.full(3 * members.size, self.gains.sigma)
-        x, code = self._solve_with_fallback(nominal[members].ravel(), A, lb, bound, n_landing)
-        velocity[members] = x.reshape(members.size, 3)
-        status[members] = code
-
-    def _solve_with_fallback(self, target: np.ndarray, A: np.ndarray, lb: np.ndarray, bound: np.ndarray,
-                             n_landing: int) -> tuple[np.ndarray, int]:
-        """``argmin ||x - target||^2 s.t. A x >= lb, |x| <= bound``, checked, with the fallback chain.
-
-        The first ``n_landing`` rows of ``A`` are landing rows (relaxed first). Returns the command
-        (clipped to the box) and its status code.
+        A component of one UAV with one row gets the closed form; the others go to the backend.
+        Writes the commands and statuses of the UAVs that have rows.
         """
-        sigma = self.gains.sigma
+        n = velocity.shape[0]
+        label = connected_labels(n, *kept.links())
+        row_label = kept.row_labels(label)
+        row_count = np.bincount(row_label, minlength=n)
+        needs_qp = row_count > 0
+        single = np.flatnonzero((np.bincount(label, minlength=n)[row_label] == 1) & (row_count[row_label] == 1))
+        if single.size:
+            end = kept.an_end[single]
+            uav = kept.end_uav[end]
+            u, feasible = project_halfspace_box(nominal[uav], kept.end_coefficient[end], kept.lb[single],
+                                                self.gains.sigma)
+            velocity[uav[feasible]] = u[feasible]
+            needs_qp[label[uav[feasible]]] = False  # infeasible ones go to the backend, with the fallback
+        if np.count_nonzero(needs_qp):
+            self._solve_blocks(nominal, kept.blocks(label, row_label, needs_qp), velocity, status)
+
+    def _solve_blocks(self, nominal: np.ndarray, blocks: _Blocks, velocity: np.ndarray, status: np.ndarray) -> None:
+        """One backend call per block, every answer checked at once, the fallback where a check fails."""
+        target = nominal[blocks.members].ravel()
+        box = self._box
+        x, solved = self.backend.solve_blocks(target, blocks.A, blocks.lb + self.backend.margin,
+                                              box.inner_upper[:target.size], blocks.x_at, blocks.row_at)
+        solved &= np.maximum.reduceat(np.abs(x), blocks.x_at[:-1]) <= self.gains.sigma + BOX_TOLERANCE
+        np.minimum(np.maximum(x, box.lower[:x.size]), box.upper[:x.size], out=x)
+        solved &= np.minimum.reduceat(blocks.gaps(x), blocks.row_at[:-1]) >= -ROW_TOLERANCE
+        velocity[blocks.members] = x.reshape(-1, 3)
+        for k in np.flatnonzero(~solved).tolist():
+            members, A, lb = blocks.block(k)
+            fallback, code, _ = self._fallback(nominal[members].ravel(), A, lb, box, blocks.n_landing[k])
+            velocity[members] = fallback.reshape(-1, 3)
+            status[members] = code
+
+    def _solve_with_fallback(self, target: np.ndarray, A: np.ndarray, lb: np.ndarray, box: _Box,
+                             n_landing: int) -> tuple[np.ndarray, int, np.ndarray]:
+        """``argmin ||x - target||^2 s.t. A x >= lb`` in ``box``, checked, with the fallback chain.
+
+        The first ``n_landing`` rows of ``A`` are landing rows (relaxed first); ``box`` may be
+        longer than ``x`` (its head is used). Returns the command (clipped to the box), its status
+        code and its row gaps ``A x - lb``.
+        """
         size = target.size
-        inner = bound * (1.0 - 1e-12)
-        weights = np.ones(size)
-        x, solved = self.backend.solve(target, weights, A, lb + self.backend.margin, -inner, inner)
-        if solved and _holds(x, A, lb, sigma):
-            return np.clip(x, -bound, bound), STATUS_OK
+        x, solved = self.backend.solve(target, self._unit_weights[:size], A, lb + self.backend.margin,
+                                       box.inner_lower[:size], box.inner_upper[:size])
+        if solved and self._in_box(x):
+            x = np.minimum(np.maximum(x, box.lower[:size]), box.upper[:size])
+            gaps = A @ x - lb
+            if _rows_hold(gaps):
+                return x, STATUS_OK, gaps
+        return self._fallback(target, A, lb, box, n_landing)
+
+    def _fallback(self, target: np.ndarray, A: np.ndarray, lb: np.ndarray, box: _Box,
+                  n_landing: int) -> tuple[np.ndarray, int, np.ndarray]:
+        """After a failed solve: the landing rows relaxed (slack weight 1e6), else braking.
+
+        Arguments and result as for :meth:`_solve_with_fallback`.
+        """
+        size = target.size
+        lower, upper = box.lower[:size], box.upper[:size]
+        inner_lower, inner_upper = box.inner_lower[:size], box.inner_upper[:size]
+        weights = self._unit_weights[:size]
+        tight = lb + self.backend.margin
         if n_landing:
             slack = np.zeros((A.shape[0], n_landing))
             slack[np.arange(n_landing), np.arange(n_landing)] = 1.0
             x, solved = self.backend.solve(
                 np.concatenate((target, np.zeros(n_landing))), np.concatenate((weights, np.full(n_landing, SLACK_WEIGHT))),
-                np.hstack((A, slack)), lb + self.backend.margin, np.concatenate((-inner, np.zeros(n_landing))),
-                np.concatenate((inner, np.full(n_landing, 1e6))))
-            if solved and _holds(x[:size], A[n_landing:], lb[n_landing:], sigma):
-                return np.clip(x[:size], -bound, bound), STATUS_LANDING_RELAXED
-        return np.zeros(size), STATUS_BRAKING
+                np.hstack((A, slack)), tight, np.concatenate((inner_lower, np.zeros(n_landing))),
+                np.concatenate((inner_upper, np.full(n_landing, 1e6))))
+            if solved and self._in_box(x[:size]):
+                x = np.minimum(np.maximum(x[:size], lower), upper)
+                gaps = A @ x - lb
+                if _rows_hold(gaps[n_landing:]):
+                    return x, STATUS_LANDING_RELAXED, gaps
+        return np.zeros(size), STATUS_BRAKING, -lb
+
+    def _in_box(self, x: np.ndarray) -> bool:
+        """True when ``x`` (not empty) is finite and inside ``|x| <= sigma`` to 1e-9 (NaN fails the comparison)."""
+        return bool(np.maximum.reduce(np.abs(x)) <= self.gains.sigma + BOX_TOLERANCE)
 
     def _check(self, velocity: np.ndarray, status: np.ndarray, landing: LandingRows, landing_on: np.ndarray,
-               pairs: PairRows, pair_on: np.ndarray) -> tuple[float, int]:
-        """Verify the commands of every UAV reported ``ok``; brake any that fail.
+               pairs: PairRows, kept: np.ndarray) -> tuple[float, int]:
+        """Verify the commands of every UAV reported ``ok`` on the kept rows; brake any that fail.
 
         Returns the largest row or box violation among ``ok`` UAVs (after braking the failures)
-        and the number of rows active at the solution.
+        and the number of kept rows active at the solution.
         """
         ok = status == STATUS_OK
-        landing_gap = np.einsum("ij,ij->i", landing.a, velocity) - landing.lb
-        pair_gap = (np.einsum("ij,ij->i", pairs.ci, velocity[pairs.i])
-                    + np.einsum("ij,ij->i", pairs.cj, velocity[pairs.j]) - pairs.lb)
+        trusted = ok | (status == STATUS_IDLE)  # a pair row is checked where no end fell back
+        i, j = pairs.i[kept], pairs.j[kept]
+        landing_gap = row_dot(landing.a, velocity) - landing.lb
+        pair_gap = row_dot(pairs.ci[kept], velocity[i]) + row_dot(pairs.cj[kept], velocity[j]) - pairs.lb[kept]
         landing_checked = landing_on & ok
-        pair_checked = pair_on & (ok[pairs.i] | ~self._controlled_mask(status)[pairs.i]) & (
-            ok[pairs.j] | ~self._controlled_mask(status)[pairs.j])
-        failed = np.zeros(status.shape[0], dtype=bool)
-        failed[landing_checked & (landing_gap < -ROW_TOLERANCE)] = True
+        pair_checked = trusted[i] & trusted[j]
+        failed = landing_checked & (landing_gap < -ROW_TOLERANCE)
         bad_pairs = pair_checked & (pair_gap < -ROW_TOLERANCE)
-        failed[pairs.i[bad_pairs]] = True
-        failed[pairs.j[bad_pairs]] = True
+        failed[i[bad_pairs]] = True
+        failed[j[bad_pairs]] = True
         failed &= ok
         worst = 0.0
-        if failed.any():
+        if np.count_nonzero(failed):
             velocity[failed] = 0.0
             status[failed] = STATUS_BRAKING
         else:
             gaps = np.concatenate((landing_gap[landing_checked], pair_gap[pair_checked]))
-            worst = float(max(0.0, -gaps.min())) if gaps.size else 0.0
+            worst = _worst_violation(gaps)
         box = float(max(0.0, np.abs(velocity).max() - self.gains.sigma)) if velocity.size else 0.0
-        active = int(np.count_nonzero(np.abs(landing_gap[landing_on]) < 1e-7)
-                     + np.count_nonzero(np.abs(pair_gap[pair_on]) < 1e-7))
+        active = int(np.count_nonzero(np.abs(landing_gap[landing_on]) < ACTIVE_TOLERANCE)
+                     + np.count_nonzero(np.abs(pair_gap) < ACTIVE_TOLERANCE))
         return max(worst, box), active
-
-    @staticmethod
-    def _controlled_mask(status: np.ndarray) -> np.ndarray:
-        return status != STATUS_IDLE
 
     def _braking_everyone(self, snap: Snapshot) -> Command:
         n = snap.n_uavs
@@ -290,42 +351,163 @@ def uav_tau(config: Config) -> np.ndarray:
                                   for u in config.uavs]))
 
 
-def _holds(x: np.ndarray, A: np.ndarray, lb: np.ndarray, sigma: float) -> bool:
-    """True when ``x`` is finite, in the box to 1e-9 and every row of ``A x >= lb`` holds to 1e-6."""
-    if not np.isfinite(x).all() or np.abs(x).max(initial=0.0) > sigma + BOX_TOLERANCE:
-        return False
-    return bool(A.shape[0] == 0 or np.min(A @ x - lb) >= -ROW_TOLERANCE)
+def _offsets(counts: np.ndarray) -> np.ndarray:
+    """``[0, c0, c0 + c1, ...]``: where each of consecutive runs of ``counts`` starts, and the total."""
+    at = np.zeros(counts.size + 1, dtype=int)
+    np.cumsum(counts, out=at[1:])
+    return at
 
 
-def component_matrix(members: np.ndarray, landing: LandingRows, landing_on: np.ndarray, pairs: PairRows,
-                     pair_on: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """Dense rows ``A x >= lb`` of one component; landing rows first. Returns ``(A, lb, n_landing)``."""
-    n = landing.a.shape[0]
-    local = np.full(n, -1)
-    local[members] = np.arange(members.size)
-    l_rows = members[landing_on[members]]
-    p_rows = np.flatnonzero(((local[pairs.i] >= 0) | (local[pairs.j] >= 0)) & pair_on)
-    n_landing, m = l_rows.size, l_rows.size + p_rows.size
-    A = np.zeros((m, 3 * members.size))
-    lb = np.empty(m)
-    span = np.arange(3)
-    if n_landing:
-        A[np.arange(n_landing)[:, None], 3 * local[l_rows][:, None] + span] = landing.a[l_rows]
-        lb[:n_landing] = landing.lb[l_rows]
-    if p_rows.size:
-        rows = n_landing + np.arange(p_rows.size)
-        for ends, coeff in ((pairs.i, pairs.ci), (pairs.j, pairs.cj)):
-            slot = local[ends[p_rows]]
-            has = slot >= 0
-            A[rows[has][:, None], 3 * slot[has][:, None] + span] = coeff[p_rows[has]]
-        lb[n_landing:] = pairs.lb[p_rows]
-    return A, lb, n_landing
+def _rows_hold(gaps: np.ndarray) -> bool:
+    """True when every row gap ``A x - lb`` is at least ``-1e-6``."""
+    return gaps.size == 0 or bool(np.minimum.reduce(gaps) >= -ROW_TOLERANCE)
+
+
+def _worst_violation(gaps: np.ndarray) -> float:
+    """``max(0, -min(gaps))``: how far the worst row is violated (0 when all hold or there are none)."""
+    return float(max(0.0, -np.minimum.reduce(gaps))) if gaps.size else 0.0
+
+
+@dataclass(frozen=True)
+class _Blocks:
+    """The dense QPs of several components, back to back; landing rows first in each block.
+
+    Block ``k`` is ``A[k] x >= lb[row_at[k]:row_at[k+1]]`` over the commands
+    ``x[x_at[k]:x_at[k+1]]`` of ``members[x_at[k] // 3:x_at[k+1] // 3]``, its first
+    ``n_landing[k]`` rows landing rows. End ``e`` of a row puts ``end_coefficient[e]`` on member
+    ``end_member[e]`` in row ``end_row[e]`` (indices into ``members`` and ``lb``).
+    """
+
+    members: np.ndarray
+    A: list[np.ndarray]
+    lb: np.ndarray
+    x_at: list[int]
+    row_at: list[int]
+    n_landing: list[int]
+    end_row: np.ndarray
+    end_member: np.ndarray
+    end_coefficient: np.ndarray
+
+    def block(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(members, A, lb)`` of block ``k``."""
+        return (self.members[self.x_at[k] // 3:self.x_at[k + 1] // 3], self.A[k],
+                self.lb[self.row_at[k]:self.row_at[k + 1]])
+
+    def gaps(self, x: np.ndarray) -> np.ndarray:
+        """``A x - lb`` of every row of every block for the stacked commands ``x``."""
+        values = row_dot(self.end_coefficient, x.reshape(-1, 3)[self.end_member])
+        return np.bincount(self.end_row, weights=values, minlength=self.lb.size) - self.lb
+
+
+@dataclass(frozen=True)
+class _KeptRows:
+    """The kept rows of a pruned tick as one table: landing rows ``[0, n_landing)``, then pair rows.
+
+    A row has one or two *ends*: a controlled UAV and its 3 coefficients in the row (an obstacle
+    has no decision variable and so no end). ``an_end[r]`` is one end of row ``r``.
+    """
+
+    lb: np.ndarray
+    n_landing: int
+    end_row: np.ndarray
+    end_uav: np.ndarray
+    end_coefficient: np.ndarray
+    an_end: np.ndarray
+    link_i: np.ndarray
+    link_j: np.ndarray
+
+    @classmethod
+    def gather(cls, landing: LandingRows, landing_on: np.ndarray, pairs: PairRows, pair_on: np.ndarray,
+               controlled: np.ndarray) -> "_KeptRows":
+        """The table of the landing rows where ``landing_on`` and the pair rows where ``pair_on``."""
+        l_rows = np.flatnonzero(landing_on)
+        p_rows = np.flatnonzero(pair_on)
+        i, j = pairs.i[p_rows], pairs.j[p_rows]
+        i_on, j_on = controlled[i], controlled[j]
+        pair_row = l_rows.size + np.arange(p_rows.size)
+        end_row = np.concatenate((np.arange(l_rows.size), pair_row[i_on], pair_row[j_on]))
+        an_end = np.empty(l_rows.size + p_rows.size, dtype=int)
+        an_end[end_row] = np.arange(end_row.size)
+        both = i_on & j_on
+        return cls(
+            lb=np.concatenate((landing.lb[l_rows], pairs.lb[p_rows])), n_landing=l_rows.size, end_row=end_row,
+            end_uav=np.concatenate((l_rows, i[i_on], j[j_on])),
+            end_coefficient=np.concatenate((landing.a[l_rows], pairs.ci[p_rows[i_on]], pairs.cj[p_rows[j_on]])),
+            an_end=an_end, link_i=i[both], link_j=j[both])
+
+    def row_labels(self, label: np.ndarray) -> np.ndarray:
+        """The component label of each row (the one of its ends, which agree)."""
+        row_label = np.empty(self.lb.size, dtype=label.dtype)
+        row_label[self.end_row] = label[self.end_uav]
+        return row_label
+
+    def blocks(self, label: np.ndarray, row_label: np.ndarray, chosen: np.ndarray) -> _Blocks:
+        """The dense QPs of the components whose label is ``chosen``, in label order.
+
+        All blocks are filled by one scatter into one buffer; members and rows keep their
+        ascending order inside a block (so landing rows come first).
+        """
+        n = label.size
+        # members and rows of the chosen components, grouped by component
+        members = np.flatnonzero(chosen[label])
+        members = members[np.argsort(label[members], kind="stable")]
+        rows = np.flatnonzero(chosen[row_label])
+        rows = rows[np.argsort(row_label[rows], kind="stable")]
+        components = np.flatnonzero(chosen)
+        size = np.bincount(label[members], minlength=n)[components]
+        height = np.bincount(row_label[rows], minlength=n)[components]
+        member_at = _offsets(size)
+        row_at = _offsets(height)
+        entry_at = _offsets(3 * size * height)
+        # where each end's 3 coefficients go: its block, its row in the block, its member's columns
+        block_of = np.empty(n, dtype=int)
+        block_of[components] = np.arange(components.size)
+        position = np.empty(n, dtype=int)  # of each member in `members`
+        position[members] = np.arange(members.size)
+        row_position = np.empty(self.lb.size, dtype=int)
+        row_position[rows] = np.arange(rows.size)
+        ends = np.flatnonzero(chosen[row_label[self.end_row]])
+        end_row = row_position[self.end_row[ends]]
+        end_member = position[self.end_uav[ends]]
+        block = block_of[row_label[self.end_row[ends]]]
+        start = (entry_at[block] + (end_row - row_at[block]) * (3 * size[block])
+                 + 3 * (end_member - member_at[block]))
+        coefficient = self.end_coefficient[ends]
+        entries = np.zeros(entry_at[-1])
+        entries[start[:, None] + np.arange(3)] = coefficient
+        return _Blocks(
+            members=members, A=[entries[e0:e1].reshape(-1, 3 * m) for e0, e1, m in
+                                zip(entry_at[:-1].tolist(), entry_at[1:].tolist(), size.tolist())],
+            lb=self.lb[rows], x_at=(3 * member_at).tolist(), row_at=row_at.tolist(),
+            n_landing=np.bincount(row_label[:self.n_landing], minlength=n)[components].tolist(),
+            end_row=end_row, end_member=end_member, end_coefficient=coefficient)
+
+    def links(self) -> tuple[np.ndarray, np.ndarray]:
+        """The UAV pairs joined by a row with two controlled ends (what couples the QP)."""
+        return self.link_i, self.link_j
+
+
+@dataclass(frozen=True)
+class _MaskedFleet:
+    """What the fixed-shape QP needs from one pattern of controlled UAVs."""
+
+    any_controlled: bool
+    pair_on: np.ndarray  # (P,) pair rows that constrain a command
+    kept: np.ndarray  # their indices
+    kept_pairs: np.ndarray  # (K, 2) their UAV pairs
+    controlled_axes: np.ndarray  # (3N,) command entries that are decision variables
+    box: _Box  # |x| <= sigma, or x = 0 for an obstacle
+    status: tuple[np.ndarray, ...]  # status[code]: (N,) int8, code for the controlled UAVs, idle for the others
 
 
 class _OneQpLayout:
-    """Where each coefficient of the fixed-shape QP goes: N landing rows, then every pair row."""
+    """The fixed-shape QP of small fleets (and of ``pruning: false``): N landing rows, then every pair row.
 
-    def __init__(self, n: int, i: np.ndarray, j: np.ndarray):
+    Knows where each coefficient goes and, per pattern of controlled UAVs (cached: it changes
+    only when a UAV lands or its data goes stale), the box and the usable pair rows.
+    """
+
+    def __init__(self, n: int, i: np.ndarray, j: np.ndarray, sigma: float):
         cols = 3 * n
         span = np.arange(3)
         self.shape = (n + i.size, cols)
@@ -333,15 +515,29 @@ class _OneQpLayout:
         pair_rows_at = ((n + np.arange(i.size)) * cols)[:, None]
         self.pair_i_at = (pair_rows_at + 3 * i[:, None] + span).ravel()
         self.pair_j_at = (pair_rows_at + 3 * j[:, None] + span).ravel()
+        self._i, self._j, self._sigma = i, j, sigma
+        self.masked = functools.lru_cache(maxsize=16)(self._masked)
 
-    def assemble(self, a: np.ndarray, landing_lb: np.ndarray, ci: np.ndarray, cj: np.ndarray,
-                 pair_lb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def assemble(self, a: np.ndarray, ci: np.ndarray, cj: np.ndarray) -> np.ndarray:
+        """The dense ``A`` from the landing coefficients ``a`` (N, 3) and pair coefficients (P, 3)."""
         A = np.zeros(self.shape)
         flat = A.reshape(-1)
         flat[self.landing_at] = a.ravel()
         flat[self.pair_i_at] = ci.ravel()
         flat[self.pair_j_at] = cj.ravel()
-        return A, np.concatenate((landing_lb, pair_lb))
+        return A
+
+    def _masked(self, controlled_bytes: bytes) -> _MaskedFleet:
+        """The constants for ``controlled`` given as ``controlled.tobytes()`` (hashable, for the cache)."""
+        controlled = np.frombuffer(controlled_bytes, dtype=bool)
+        pair_on = controlled[self._i] | controlled[self._j]
+        kept = np.flatnonzero(pair_on)
+        return _MaskedFleet(any_controlled=bool(controlled.any()), pair_on=pair_on, kept=kept,
+                            kept_pairs=np.stack((self._i[kept], self._j[kept]), axis=1),
+                            controlled_axes=np.repeat(controlled, 3),
+                            box=_Box.around(np.repeat(np.where(controlled, self._sigma, 0.0), 3)),
+                            status=tuple(np.where(controlled, code, STATUS_IDLE).astype(np.int8)
+                                         for code in range(len(STATUS_NAMES))))
 
 
 def connected_labels(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from gcs.config import TouchdownConfig
+from gcs.control.barriers import row_dot
 
 
 def nominal_command(kp: float, position: np.ndarray, target_position: np.ndarray, target_velocity: np.ndarray) -> np.ndarray:
@@ -34,22 +35,28 @@ def touchdown_zone(
     relative_velocity: np.ndarray,
     was_in_zone: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(N,) bool: UAVs in their touchdown zone this tick (entry test, or stay test if ``was_in_zone``)."""
-    speed_sq = np.einsum("ij,ij->i", relative_velocity, relative_velocity)
-    enters = (
-        (axis_distance < touchdown.radius_m)
-        & (relative_position[:, 2] < touchdown.height_m)
-        & (speed_sq < touchdown.max_relative_speed_mps**2)
-    )
-    if was_in_zone is None:
-        return enters
-    stays = was_in_zone & (axis_distance < touchdown.exit_radius_m) & (relative_position[:, 2] < touchdown.exit_height_m)
-    return enters | stays
+    """(N,) bool: UAVs in their touchdown zone this tick (entry test, or stay test if ``was_in_zone``).
+
+    Both tests start with the distance to the axis, so a fleet that is nowhere near its pads (most
+    ticks) costs one comparison.
+    """
+    height = relative_position[:, 2]
+    zone = axis_distance < touchdown.radius_m
+    if np.count_nonzero(zone):
+        zone &= height < touchdown.height_m
+        zone &= row_dot(relative_velocity, relative_velocity) < touchdown.max_relative_speed_mps**2
+    if was_in_zone is not None and np.count_nonzero(was_in_zone):
+        stays = axis_distance < touchdown.exit_radius_m
+        stays &= height < touchdown.exit_height_m
+        stays &= was_in_zone
+        zone |= stays
+    return zone
 
 
 def apply_touchdown_descent(nominal: np.ndarray, in_zone: np.ndarray, pad_velocity: np.ndarray, descent_speed: float) -> np.ndarray:
     """Nominal command with the vertical part capped at ``pad_vz - descent_speed`` inside the zone."""
-    capped = np.minimum(nominal[:, 2], pad_velocity[:, 2] - descent_speed)
+    if not np.count_nonzero(in_zone):
+        return nominal
     out = nominal.copy()
-    out[:, 2] = np.where(in_zone, capped, nominal[:, 2])
+    out[in_zone, 2] = np.minimum(nominal[in_zone, 2], pad_velocity[in_zone, 2] - descent_speed)
     return out

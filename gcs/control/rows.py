@@ -28,10 +28,12 @@ it (:func:`rows_that_can_bind`). For order 1 and two controlled UAVs this is the
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
-from gcs.control.barriers import landing_barrier, landing_quadratic_form, pair_barrier
+from gcs.control.barriers import (landing_profile, landing_quadratic_form_from_profile, landing_value_and_gradient,
+                                  pair_barrier, pair_difference, row_dot, row_l1)
 
 
 @dataclass(frozen=True)
@@ -51,6 +53,11 @@ class LawGains:
     k2: float
     sigma: float
     tau: np.ndarray
+
+    @cached_property
+    def inv_tau(self) -> np.ndarray:
+        """``1 / tau`` (N, 3), 1/s."""
+        return 1.0 / self.tau
 
 
 @dataclass(frozen=True)
@@ -78,46 +85,53 @@ class PairRows:
 def landing_rows(gains: LawGains, position: np.ndarray, velocity: np.ndarray, pad_position: np.ndarray,
                  pad_velocity: np.ndarray, pad_acceleration: np.ndarray) -> LandingRows:
     """The landing rows of every UAV (order 1 or 2 per ``gains.order``)."""
-    e = position - pad_position
-    h, grad, d = landing_barrier(e, gains.alpha, gains.beta)
+    return landing_rows_relative(gains, position - pad_position, velocity - pad_velocity, velocity, pad_velocity,
+                                 pad_acceleration)
+
+
+def landing_rows_relative(gains: LawGains, relative_position: np.ndarray, relative_velocity: np.ndarray,
+                          velocity: np.ndarray, pad_velocity: np.ndarray, pad_acceleration: np.ndarray) -> LandingRows:
+    """:func:`landing_rows` from ``e = p - p_d`` and ``v - p_d'`` (N, 3), which the caller also needs."""
+    e = relative_position
+    d, scaled_decay, c = landing_profile(e, gains.alpha, gains.beta)
+    h, grad = landing_value_and_gradient(e, d, scaled_decay, c)
     if gains.order == 1:
-        lb = -gains.rho_l * h + np.einsum("ij,ij->i", grad, pad_velocity)
+        lb = row_dot(grad, pad_velocity) - gains.rho_l * h
         return LandingRows(h=h, axis_distance=d, a=grad, lb=lb)
-    inv_tau = 1.0 / gains.tau
-    relative_velocity = velocity - pad_velocity
-    h_dot = np.einsum("ij,ij->i", grad, relative_velocity)
-    curvature = landing_quadratic_form(e, relative_velocity, gains.alpha, gains.beta)
-    drift = np.einsum("ij,ij->i", grad, velocity * inv_tau + pad_acceleration)
-    lb = -(curvature - drift + (gains.k1 + gains.k2) * h_dot + gains.k1 * gains.k2 * h)
-    return LandingRows(h=h, axis_distance=d, a=grad * inv_tau, lb=lb)
+    # -lb = h'' without the command + (k1 + k2) h' + k1 k2 h, with h' = grad . (v - p_d')
+    curvature = landing_quadratic_form_from_profile(e, relative_velocity, d, scaled_decay, c, gains.alpha)
+    first_order = (gains.k1 + gains.k2) * relative_velocity - velocity * gains.inv_tau - pad_acceleration
+    lb = -(curvature + gains.k1 * gains.k2 * h + row_dot(grad, first_order))
+    return LandingRows(h=h, axis_distance=d, a=grad * gains.inv_tau, lb=lb)
 
 
 def pair_rows(gains: LawGains, position: np.ndarray, velocity: np.ndarray, radius: np.ndarray,
               controlled: np.ndarray, i: np.ndarray, j: np.ndarray) -> PairRows:
-    """The collision rows of the pairs ``(i[k], j[k])``."""
+    """The collision rows of the pairs ``(i[k], j[k])``.
+
+    Per UAV, ``g`` is the factor of its command in ``h_s'`` (order 1: 1) or ``h_s''`` (order 2:
+    ``1 / tau``), zero for an obstacle; then ``c_i = 2 r g_i`` and ``c_j = -2 r g_j``.
+    """
     h, r = pair_barrier(position, radius, i, j)
-    ctrl_i = controlled[i][:, None]
-    ctrl_j = controlled[j][:, None]
+    full = 2.0 * r
     if gains.order == 1:
-        full = 2.0 * r
-        ci = np.where(ctrl_i, full, 0.0)
-        cj = np.where(ctrl_j, -full, 0.0)
-        known = np.einsum("ij,ij->i", np.where(ctrl_i, 0.0, full), velocity[i]) - np.einsum(
-            "ij,ij->i", np.where(ctrl_j, 0.0, full), velocity[j])
-        return PairRows(i=i, j=j, h=h, ci=ci, cj=cj, lb=-gains.rho_s * h - known)
-    inv_tau = 1.0 / gains.tau
-    ci = np.where(ctrl_i, 2.0 * r * inv_tau[i], 0.0)
-    cj = np.where(ctrl_j, -2.0 * r * inv_tau[j], 0.0)
-    dv = velocity[i] - velocity[j]
-    h_dot = 2.0 * np.einsum("ij,ij->i", r, dv)
-    free = 2.0 * np.einsum("ij,ij->i", dv, dv) + (gains.k1 + gains.k2) * h_dot + gains.k1 * gains.k2 * h
-    lb = -free + np.einsum("ij,ij->i", ci, velocity[i]) + np.einsum("ij,ij->i", cj, velocity[j])
-    return PairRows(i=i, j=j, h=h, ci=ci, cj=cj, lb=lb)
+        g = controlled[:, None]
+        obstacle_velocity = velocity * ~g  # an obstacle keeps its velocity: a known term of h_s'
+        known = row_dot(full, pair_difference(obstacle_velocity, i, j))
+        return PairRows(i=i, j=j, h=h, ci=full * g.take(i, axis=0), cj=-(full * g.take(j, axis=0)),
+                        lb=-gains.rho_s * h - known)
+    g = gains.inv_tau * controlled[:, None]
+    # h_s'' = 2 |dv|^2 + c_i . u_i + c_j . u_j - 2 r . (g_i v_i - g_j v_j), so with w = (k1 + k2 - g) v
+    # per UAV: -lb = 2 |dv|^2 + k1 k2 h + 2 r . (w_i - w_j)
+    dv = pair_difference(velocity, i, j)
+    first_order = pair_difference(((gains.k1 + gains.k2) - g) * velocity, i, j)
+    lb = -(2.0 * row_dot(dv, dv) + gains.k1 * gains.k2 * h + row_dot(full, first_order))
+    return PairRows(i=i, j=j, h=h, ci=full * g.take(i, axis=0), cj=-(full * g.take(j, axis=0)), lb=lb)
 
 
 def rows_that_can_bind(lb: np.ndarray, sigma: float, *coefficients: np.ndarray) -> np.ndarray:
     """(R,) bool: rows whose ``lb`` exceeds the least value of their left side over the box."""
-    least = sum(np.abs(c).sum(axis=1) for c in coefficients)
+    least = sum(row_l1(c) for c in coefficients)
     return lb > -sigma * least
 
 

@@ -7,6 +7,7 @@ same command from the same snapshot.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -90,7 +91,8 @@ class Snapshot:
         """True when every number in the snapshot is finite."""
         arrays = (self.position, self.velocity, self.pad_position, self.pad_velocity, self.pad_acceleration,
                   self.radius, self.target_position, self.target_velocity)
-        return bool(np.isfinite(self.t)) and all(bool(np.isfinite(a).all()) for a in arrays)
+        numbers = np.concatenate([a.ravel() for a in arrays])
+        return math.isfinite(self.t) and np.count_nonzero(np.isfinite(numbers)) == numbers.size
 
 
 @dataclass(frozen=True)

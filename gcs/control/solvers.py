@@ -22,12 +22,15 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
-from typing import Protocol
+from typing import Any, Hashable, Protocol
 
 import numpy as np
 import scipy.sparse as sp
 
+from gcs.control.barriers import row_dot
+
 DAQP_INF = 1e30
+_FACES = np.array([[-1.0], [1.0]])  # (2, 1): the entering face, then the leaving one
 
 
 class QpBackend(Protocol):
@@ -42,6 +45,48 @@ class QpBackend(Protocol):
         """Return ``(x, solved)``; ``x`` is meaningless when ``solved`` is False."""
         ...
 
+    def solve_blocks(self, target: np.ndarray, A: list[np.ndarray], lb: np.ndarray, half_width: np.ndarray,
+                     x_at: list[int], row_at: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Independent unit-weight problems stored back to back; returns ``(x, solved per block)``.
+
+        Block ``k``: ``min ||x_k - t_k||^2 s.t. A[k] x_k >= lb_k, |x_k| <= w_k`` with
+        ``x_k, t_k, w_k = x, target, half_width [x_at[k]:x_at[k+1]]`` and ``lb_k = lb[row_at[k]:row_at[k+1]]``.
+        """
+        ...
+
+
+class _LruCache(OrderedDict):
+    """A mapping that keeps only its ``size`` most recently used entries."""
+
+    def __init__(self, size: int):
+        super().__init__()
+        self._size = size
+
+    def lookup(self, key: Hashable) -> Any:
+        """The entry for ``key`` (now the most recently used), or None."""
+        value = self.get(key)
+        if value is not None:
+            self.move_to_end(key)
+        return value
+
+    def insert(self, key: Hashable, value: Any) -> Any:
+        """Store ``value`` under ``key``, dropping the least recently used entry if full; returns ``value``."""
+        self[key] = value
+        if len(self) > self._size:
+            self.popitem(last=False)
+        return value
+
+
+class _DaqpWorkspace:
+    """The arguments of a DAQP call that depend only on the problem's shape and weights."""
+
+    def __init__(self, weights: np.ndarray, m: int):
+        n = weights.size
+        self.hessian = np.diag(weights)
+        self.neg_weights = -weights
+        self.upper = np.concatenate((np.zeros(n), np.full(m, DAQP_INF)))  # the box part is rewritten each call
+        self.sense = np.zeros(n + m, dtype=np.intc)
+
 
 class DaqpBackend:
     """DAQP dual active-set solver (exact to its primal tolerance)."""
@@ -49,23 +94,52 @@ class DaqpBackend:
     name = "daqp"
     margin = 1e-9
 
-    def __init__(self, primal_tol: float = 1e-10, iter_limit: int = 1000):
+    def __init__(self, primal_tol: float = 1e-10, iter_limit: int = 1000, cache_size: int = 64):
         import daqp
 
-        self._solve = daqp.solve
+        self._daqp = daqp.solve
         self._settings = {"primal_tol": primal_tol, "iter_limit": iter_limit}
+        self._workspaces = _LruCache(cache_size)
+        self._identities = _LruCache(cache_size)
         self.solve_time_s = 0.0
 
     def solve(self, target: np.ndarray, weights: np.ndarray, A: np.ndarray, lb: np.ndarray,
               lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
         m = A.shape[0]
-        upper = np.concatenate((hi, np.full(m, DAQP_INF)))
-        lower = np.concatenate((lo, lb))
-        sense = np.zeros(upper.shape[0], dtype=np.intc)
+        key = (m, weights.tobytes())
+        work = self._workspaces.lookup(key) or self._workspaces.insert(key, _DaqpWorkspace(weights, m))
+        work.upper[:hi.size] = hi
+        return self._call(work.hessian, work.neg_weights * target, A, work.upper, np.concatenate((lo, lb)), work.sense)
+
+    def solve_blocks(self, target: np.ndarray, A: list[np.ndarray], lb: np.ndarray, half_width: np.ndarray,
+                     x_at: list[int], row_at: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        # DAQP wants each block's bounds as [box; rows]: lay them out for all blocks at once
+        x_start, row_start = np.array(x_at), np.array(row_at)
+        box_at = np.arange(target.size) + np.repeat(row_start[:-1], np.diff(x_start))
+        rows_at = np.arange(lb.size) + np.repeat(x_start[1:], np.diff(row_start))
+        upper = np.empty(target.size + lb.size)
+        lower = np.empty_like(upper)
+        upper[box_at], lower[box_at] = half_width, -half_width
+        upper[rows_at], lower[rows_at] = DAQP_INF, lb
+        sense = np.zeros(upper.size, dtype=np.intc)
+        f = -target
+        x = np.empty(target.size)
+        solved = np.empty(len(A), dtype=bool)
+        for k, (x0, x1, r0, r1) in enumerate(zip(x_at[:-1], x_at[1:], row_at[:-1], row_at[1:])):
+            n = x1 - x0
+            identity = self._identities.lookup(n)
+            if identity is None:
+                identity = self._identities.insert(n, np.eye(n))
+            x[x0:x1], solved[k] = self._call(identity, f[x0:x1], A[k], upper[x0 + r0:x1 + r1], lower[x0 + r0:x1 + r1],
+                                             sense[x0 + r0:x1 + r1])
+        return x, solved
+
+    def _call(self, H: np.ndarray, f: np.ndarray, A: np.ndarray, upper: np.ndarray, lower: np.ndarray,
+              sense: np.ndarray) -> tuple[np.ndarray, bool]:
         start = time.perf_counter()
-        x, _, exitflag, _ = self._solve(np.diag(weights), -weights * target, A, upper, lower, sense, **self._settings)
+        x, _, exitflag, _ = self._daqp(H, f, A, upper, lower, sense, **self._settings)
         self.solve_time_s += time.perf_counter() - start
-        return np.asarray(x), exitflag == 1
+        return x, exitflag == 1
 
 
 class OsqpBackend:
@@ -80,25 +154,21 @@ class OsqpBackend:
         self._osqp = osqp
         self._settings = dict(eps_abs=eps, eps_rel=eps, polishing=True, verbose=False, max_iter=max_iter,
                               warm_starting=True, polish_refine_iter=10)
-        self._cache: OrderedDict[tuple[int, int, bytes], object] = OrderedDict()
-        self._cache_size = cache_size
+        self._solvers = _LruCache(cache_size)
         self.solve_time_s = 0.0
 
     def _solver(self, weights: np.ndarray, A: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray):
         m, n = A.shape
         key = (m, n, weights.tobytes())
-        solver = self._cache.get(key)
+        solver = self._solvers.lookup(key)
         data = self._a_data(A)
         if solver is None:
             pattern = sp.vstack([sp.csc_matrix(np.ones((m, n))), sp.identity(n, format="csc")], format="csc")
             pattern.data = data
             solver = self._osqp.OSQP()
             solver.setup(sp.diags(weights, format="csc"), q, pattern, lower, upper, **self._settings)
-            self._cache[key] = solver
-            if len(self._cache) > self._cache_size:
-                self._cache.popitem(last=False)
+            self._solvers.insert(key, solver)
         else:
-            self._cache.move_to_end(key)
             solver.update(q=q, l=lower, u=upper, Ax=data)
         return solver
 
@@ -106,6 +176,15 @@ class OsqpBackend:
     def _a_data(A: np.ndarray) -> np.ndarray:
         # CSC data of [A; I] with A stored densely: column k holds A[:, k] then the 1 of I.
         return np.vstack((A, np.ones((1, A.shape[1])))).T.ravel()
+
+    def solve_blocks(self, target: np.ndarray, A: list[np.ndarray], lb: np.ndarray, half_width: np.ndarray,
+                     x_at: list[int], row_at: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        x = np.empty(target.size)
+        solved = np.empty(len(A), dtype=bool)
+        for k, (x0, x1, r0, r1) in enumerate(zip(x_at[:-1], x_at[1:], row_at[:-1], row_at[1:])):
+            w = half_width[x0:x1]
+            x[x0:x1], solved[k] = self.solve(target[x0:x1], np.ones(x1 - x0), A[k], lb[r0:r1], -w, w)
+        return x, solved
 
     def solve(self, target: np.ndarray, weights: np.ndarray, A: np.ndarray, lb: np.ndarray,
               lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -135,7 +214,8 @@ def project_halfspace_box(target: np.ndarray, a: np.ndarray, b: np.ndarray, sigm
     KKT: ``u(lam) = clip(t + lam a, -sigma, sigma)`` with ``lam >= 0``; ``g(lam) = a . u(lam)`` is
     continuous, nondecreasing and piecewise linear with breakpoints where a coordinate enters or
     leaves the box, so the smallest ``lam`` with ``g(lam) >= b`` is found exactly by evaluating
-    ``g`` at the sorted breakpoints and interpolating in the bracketing segment.
+    ``g`` at the sorted breakpoints and interpolating in the bracketing segment. Where the box
+    projection of ``t`` already satisfies the row (``lam = 0``), it is the answer.
 
     Parameters
     ----------
@@ -146,19 +226,27 @@ def project_halfspace_box(target: np.ndarray, a: np.ndarray, b: np.ndarray, sigm
     u : (K, 3) the solution (the box projection of ``t`` where infeasible).
     feasible : (K,) bool, False where no box point satisfies the row.
     """
-    base = np.clip(target, -sigma, sigma)
-    g0 = np.einsum("ij,ij->i", a, base)
+    u = np.minimum(np.maximum(target, -sigma), sigma)
+    feasible = np.ones(target.shape[0], dtype=bool)
+    need = np.flatnonzero(row_dot(a, u) < b)
+    if need.size:
+        u[need], feasible[need] = _move_onto_row(target[need], a[need], b[need], u[need], sigma)
+    return u, feasible
+
+
+def _move_onto_row(target: np.ndarray, a: np.ndarray, b: np.ndarray, base: np.ndarray,
+                   sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`project_halfspace_box` where the box projection ``base`` of ``target`` violates the row."""
+    g0 = row_dot(a, base)
     moving = np.abs(a) > 1e-12
     safe_a = np.where(moving, a, 1.0)
-    enter = (-sigma * np.sign(a) - target) / safe_a
-    leave = (sigma * np.sign(a) - target) / safe_a
-    breaks = np.concatenate((enter, leave), axis=1)
-    breaks = np.where(np.tile(moving, 2) & (breaks > 0.0), breaks, 0.0)
+    # where coordinate k reaches the face -sigma sign(a_k) (enters the box) and +sigma sign(a_k) (leaves it)
+    breaks = (sigma * np.sign(a)[:, None, :] * _FACES - target[:, None, :]) / safe_a[:, None, :]
+    breaks = np.where(moving[:, None, :] & (breaks > 0.0), breaks, 0.0).reshape(-1, 6)
     breaks.sort(axis=1)
-    points = np.clip(target[:, None, :] + breaks[:, :, None] * a[:, None, :], -sigma, sigma)
-    g = np.einsum("kbj,kj->kb", points, a)
+    points = np.minimum(np.maximum(target[:, None, :] + breaks[:, :, None] * a[:, None, :], -sigma), sigma)
+    g = np.vecdot(points, a[:, None, :])
     feasible = g[:, -1] >= b
-    need = g0 < b
     # first breakpoint where g reaches b, and the segment before it
     reach = np.argmax(g >= b[:, None], axis=1)
     rows = np.arange(target.shape[0])
@@ -166,9 +254,7 @@ def project_halfspace_box(target: np.ndarray, a: np.ndarray, b: np.ndarray, sigm
     prev = np.maximum(reach - 1, 0)
     lam_lo = np.where(reach > 0, breaks[rows, prev], 0.0)
     g_lo = np.where(reach > 0, g[rows, prev], g0)
-    slope_span = g_hi - g_lo
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lam = lam_lo + np.where(slope_span > 0.0, (b - g_lo) / slope_span, 0.0) * (lam_hi - lam_lo)
-    lam = np.where(need & feasible, lam, 0.0)
-    u = np.clip(target + lam[:, None] * a, -sigma, sigma)
-    return u, feasible | ~need
+    rising = g_hi > g_lo
+    fraction = np.where(rising, (b - g_lo) / np.where(rising, g_hi - g_lo, 1.0), 0.0)
+    lam = np.where(feasible, lam_lo + fraction * (lam_hi - lam_lo), 0.0)
+    return np.minimum(np.maximum(target + lam[:, None] * a, -sigma), sigma), feasible
