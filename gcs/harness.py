@@ -22,7 +22,7 @@ import numpy as np
 
 from gcs.config import Config, load_config
 from gcs.control.filter import SafetyFilter
-from gcs.control.snapshot import STATUS_NAMES, STATUS_OK, Command, Snapshot
+from gcs.control.snapshot import Command, Snapshot
 from gcs.logs.ticks import TicksWriter, read_ticks
 from gcs.report.plots import plot_run
 from gcs.report.summary import summarize, write_summary
@@ -122,12 +122,10 @@ class ClosedLoop:
 
     def _account(self, command: Command) -> None:
         self.max_violation = max(self.max_violation, command.max_violation)
-        active = command.status[~self.landed]
-        if active.size and not np.all(active == STATUS_OK):
-            self.not_ok_ticks += 1
-            for code in np.unique(active[active != STATUS_OK]):
-                name = STATUS_NAMES[code]
-                self.fallback_ticks[name] = self.fallback_ticks.get(name, 0) + 1
+        fallbacks = command.fallbacks(~self.landed)
+        self.not_ok_ticks += int(bool(fallbacks))
+        for name in fallbacks:
+            self.fallback_ticks[name] = self.fallback_ticks.get(name, 0) + 1
 
     def _monitor_separation(self) -> None:
         p = self.world.uav_position

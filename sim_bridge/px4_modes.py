@@ -382,7 +382,7 @@ class Px4Commander:
 
     def _guidance(self, t: float, state: VehicleState) -> Guidance:
         """The mode's velocity setpoint before the take-off limits (local NED, m/s)."""
-        pos, yaw = state.pos, state.yaw
+        pos = state.pos
         hold = self._hold or pos
         xy_p, z_p = self.p("MPC_XY_P"), self.p("MPC_Z_P")
         if not self.armed:

@@ -82,8 +82,7 @@ def test_bad_key_files_are_refused_with_the_file_name(tmp_path):
 
 @pytest.mark.slow
 def test_a_rogue_sender_without_the_key_cannot_command_a_signed_simulator(tmp_path):
-    from test_supervisor_live import CLI, _start_sim, _stop, loopback_scenario2
-    import subprocess
+    from test_supervisor_live import _start_sim, _stop, loopback_scenario2
     key_file = tmp_path / "key.hex"
     key_file.write_text(SECRET.hex())
     config_path = loopback_scenario2(tmp_path)

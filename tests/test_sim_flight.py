@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 
-import pytest
 
 from gcs.config import parse_config
 from sim_bridge.server import SimServer
@@ -42,17 +41,6 @@ def take_off(server, gcs):
     gcs.send(gcs.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
     fly(server, gcs, 7.0, climb)
 
-
-@pytest.fixture
-def sim():
-    port = free_port()
-    gcs = RawGcs(port)
-    server = SimServer(parse_config(scenario(1, [port])), speed=math.inf, only="uavs", gcs_port=None)
-    try:
-        yield server, gcs
-    finally:
-        server.close()
-        gcs.close()
 
 
 def test_position_setpoint_flies_to_the_point_and_holds(sim):

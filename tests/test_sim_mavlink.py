@@ -20,17 +20,6 @@ from test_sim_support import RawGcs, free_port, scenario
 from pymavlink.dialects.v20 import development as mavlink
 
 
-@pytest.fixture
-def sim():
-    port = free_port()
-    gcs = RawGcs(port)
-    server = SimServer(parse_config(scenario(1, [port])), speed=math.inf, only="uavs", gcs_port=None)
-    try:
-        yield server, gcs
-    finally:
-        server.close()
-        gcs.close()
-
 
 def tick(server, gcs, seconds: float) -> list:
     """Run ``seconds`` of simulated time, collecting everything the vehicle sent."""

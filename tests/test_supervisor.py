@@ -80,8 +80,8 @@ def test_stale_uav_becomes_an_obstacle_with_a_growing_radius_then_holds_and_resu
     radii = []
     while t < t_stale + 1.5:
         supervisor.tick(t)
-        radii.append(supervisor._snapshot(t, [fleet.state(u) for u in (1, 2, 3)],
-                                          np.array([True, False, True])).radius[1])
+        states = [fleet.state(u) for u in (1, 2, 3)]
+        radii.append(supervisor._snapshot(t, states, np.array([True, False, True]), supervisor._pads(t)).radius[1])
         t += DT
     sigma = config.control.sigma_mps
     assert radii[-1] > radii[0] and radii[-1] == pytest.approx(0.25 + sigma * (t - DT - fleet.state(2).position_time),
@@ -107,7 +107,8 @@ def test_stale_ugv_makes_its_uav_hold_above_the_last_known_pad(fault):
     last_pad = fleet.latest(1).position  # the last state received (frozen when paused)
     if fault == "pause":
         np.testing.assert_array_equal(last_pad, start_pad)
-    snapshot = supervisor._snapshot(t, [fleet.state(u) for u in (1, 2, 3)], np.ones(3, dtype=bool))
+    states = [fleet.state(u) for u in (1, 2, 3)]
+    snapshot = supervisor._snapshot(t, states, np.ones(3, dtype=bool), supervisor._pads(t))
     assert not snapshot.landing[0] and snapshot.landing[1:].all()
     np.testing.assert_allclose(snapshot.target_position[0], last_pad + [0, 0, config.supervisor.hold_height_m])
     assert supervisor.missions[0].phase is Phase.LANDING

@@ -34,7 +34,6 @@ The status of each UAV is reported per tick; nothing non-finite is ever returned
 from __future__ import annotations
 
 import functools
-import time
 from dataclasses import dataclass
 from typing import NamedTuple
 

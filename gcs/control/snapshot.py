@@ -129,6 +129,11 @@ class Command:
     def status_names(self) -> list[str]:
         return [STATUS_NAMES[s] for s in self.status]
 
+    def fallbacks(self, among: np.ndarray) -> list[str]:
+        """Names of the statuses other than ``ok`` among the UAVs selected by the (N,) bool ``among``."""
+        active = self.status[among]
+        return [STATUS_NAMES[code] for code in np.unique(active[active != STATUS_OK])]
+
     @property
     def all_ok(self) -> bool:
         return bool(np.all((self.status == STATUS_OK) | (self.status == STATUS_IDLE)))

@@ -28,13 +28,12 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from gcs.config import Config
 from gcs.control.filter import SafetyFilter
-from gcs.control.snapshot import STATUS_NAMES, STATUS_OK, Command, Snapshot
+from gcs.control.snapshot import Command, Snapshot
 from gcs.links.base import CMD_DO_SET_MODE, UavLink, UgvSource
 from gcs.supervisor.mission import AIRBORNE_PHASES, STREAMING_PHASES, Mission, Phase
 
@@ -126,8 +125,9 @@ class Supervisor:
                           for s in states])
         command = None
         velocity = np.zeros((len(states), 3))
+        pads = self._pads(now)
         if self.switch_on_time is not None:
-            snapshot = self._snapshot(now, states, fresh)
+            snapshot = self._snapshot(now, states, fresh, pads)
             command = self.filter.step(snapshot)
             self._count(command, snapshot)
             self.in_touchdown = command.in_touchdown_zone.copy()
@@ -136,7 +136,7 @@ class Supervisor:
                 self.recorder.tick(snapshot, command, velocity)
         self._send_setpoints(now, velocity)
         self.stats.tick_seconds.append(time.perf_counter() - start)
-        self._advance_missions(now, states, fresh)
+        self._advance_missions(now, states, fresh, pads)
         self.stats.ticks += 1
         self.last_command = command
         return command
@@ -155,8 +155,9 @@ class Supervisor:
             velocity[k] = obs.velocity if fresh[k] else 0.0
         return position, velocity, fresh
 
-    def _snapshot(self, now: float, states, fresh: np.ndarray) -> Snapshot:
-        pad_position, pad_velocity, pad_fresh = self._pads(now)
+    def _snapshot(self, now: float, states, fresh: np.ndarray,
+                  pads: tuple[np.ndarray, np.ndarray, np.ndarray]) -> Snapshot:
+        pad_position, pad_velocity, pad_fresh = pads
         flying = np.array([m.phase in (Phase.LANDING, Phase.DISARM) for m in self.missions])
         position = np.array([s.position for s in states], dtype=float)
         measured = np.array([s.velocity for s in states], dtype=float)
@@ -177,10 +178,9 @@ class Supervisor:
         self.stats.law_ticks += 1
         self.stats.solve_seconds.append(command.solve_time_s)
         self.stats.max_violation = max(self.stats.max_violation, command.max_violation)
-        active = command.status[snapshot.controlled]
-        self.stats.not_ok_ticks += int(bool(np.any(active != STATUS_OK)))
-        for code in np.unique(active[active != STATUS_OK]):
-            name = STATUS_NAMES[code]
+        fallbacks = command.fallbacks(snapshot.controlled)
+        self.stats.not_ok_ticks += int(bool(fallbacks))
+        for name in fallbacks:
             self.stats.fallback_ticks[name] = self.stats.fallback_ticks.get(name, 0) + 1
         p = snapshot.position
         if p.shape[0] > 1:
@@ -213,8 +213,9 @@ class Supervisor:
             return np.zeros(3)
         return np.array([obs.velocity[0], obs.velocity[1], 0.0])
 
-    def _advance_missions(self, now: float, states, fresh: np.ndarray) -> None:
-        pad_position, pad_velocity, _ = self._pads(now)
+    def _advance_missions(self, now: float, states, fresh: np.ndarray,
+                          pads: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+        pad_position, pad_velocity, _ = pads
         for k, (mission, state) in enumerate(zip(self.missions, states)):
             if fresh[k] and not self._was_fresh[k] and self.switch_on_time is not None:
                 mission.telemetry_returned(now)
