@@ -6,7 +6,8 @@ simulator and the supervisor as two processes on loopback, with the link faults 
 ``--faults`` (the simulator's fault SPEC: loss, latency, jitter, blackouts, UGV pauses, noise).
 Per trial it records: every UAV landed or not (and why not), the smallest separation, the
 deepest dip below the landing boundary after it first became positive, fallback ticks and
-failsafe events (mission transitions other than the normal sequence). The summary gives the
+failsafe events (mission transitions other than the normal sequence), and the largest latency
+margin the supervisor added to a radius (``supervisor.latency_margin``). The summary gives the
 landing success rate and the separation distribution.
 """
 from __future__ import annotations
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.config import dump_config
+from gcs.config import dump_config, load_config
 from gcs.demo import run_demo
 from gcs.scenarios import random_scenario
 
@@ -28,11 +29,13 @@ NORMAL = {("wait_link", "stream"), ("stream", "offboard"), ("offboard", "arm"), 
 
 
 def run_trial(seed: int, n_uavs: int, faults: str | None, speed: float, out_dir: Path, timeout_s: float,
-              spacing_m: float) -> dict:
-    """One trial; returns its record (see the module docstring)."""
+              spacing_m: float, overrides: list[str] | None = None) -> dict:
+    """One trial; returns its record (see the module docstring). ``overrides``: ``--set`` items."""
     config = random_scenario(n_uavs, seed, spacing_m=spacing_m, dynamics="quadrotor", tau_s=PX4_LIKE_TAU)
     config_path = out_dir / f"trial-{seed}.yaml"
     config_path.write_text(dump_config(config))
+    if overrides:
+        config_path.write_text(dump_config(load_config(config_path, overrides)))
     run_dir = out_dir / f"trial-{seed}"
     status = run_demo(config_path, run_dir, speed, live=False, extra=[], timeout_s=timeout_s, faults=faults,
                       quiet=True)
@@ -51,6 +54,7 @@ def run_trial(seed: int, n_uavs: int, faults: str | None, speed: float, out_dir:
         "min_separation_m": summary.get("min_separation_m"),
         "max_landing_dip_m": max(dips) if dips else None,
         "fallback_ticks": summary.get("qp", {}).get("fallback_ticks", {}),
+        "max_latency_margin_m": summary.get("qp", {}).get("max_latency_margin_m"),
         "failsafe_events": failsafes,
         "not_landed": {str(u): {"phase": p, "reason": r} for u, (p, r) in final.items() if p != "landed"},
     }
@@ -82,6 +86,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the simulator's fault SPEC for every trial (see safeland sim --help)")
     parser.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
     parser.add_argument("--timeout", type=float, default=60.0, help="wall seconds per trial")
+    parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                        help="override a field of every trial's config, e.g. --set supervisor.latency_margin=false")
     parser.add_argument("--out", type=Path, metavar="DIR", help="keep every trial's run folder here")
     parser.add_argument("--json", type=Path, metavar="FILE", help="write trials and summary as JSON")
 
@@ -95,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
         out_dir = args.out or Path(scratch)
         out_dir.mkdir(parents=True, exist_ok=True)
         for seed in range(args.trials):
-            record = run_trial(seed, args.uavs, args.faults or None, args.speed, out_dir, args.timeout, args.spacing)
+            record = run_trial(seed, args.uavs, args.faults or None, args.speed, out_dir, args.timeout, args.spacing,
+                               args.set)
             trials.append(record)
             landed = sum(record["landed"].values())
             console.print(f"trial {seed}: landed {landed}/{args.uavs}, smallest separation "
@@ -105,5 +112,6 @@ def run(args: argparse.Namespace) -> int:
     summary = summarize_campaign(trials)
     console.print_json(json.dumps(summary))
     if args.json is not None:
-        args.json.write_text(json.dumps({"faults": args.faults, "trials": trials, "summary": summary}, indent=2))
+        args.json.write_text(json.dumps({"faults": args.faults, "overrides": args.set, "trials": trials,
+                                         "summary": summary}, indent=2))
     return 0 if summary["trials_under_0_5_m"] == 0 else 1

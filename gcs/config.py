@@ -296,6 +296,9 @@ class SupervisorConfig(Strict):
     known position at which its UAV waits. Commands wait ``command_timeout_s`` for their
     COMMAND_ACK and are sent at most ``command_attempts`` times. ``speed`` runs the supervisor's
     clock that many times faster than the wall clock (to pair with ``safeland sim --speed``).
+    ``latency_margin``: grow each UAV's collision radius by the distance it covers at its
+    measured speed during one measured link round trip (the dead time the law does not model;
+    see :mod:`gcs.supervisor.loop`).
     """
 
     link: Literal["pymavlink", "mavsdk"] = "pymavlink"
@@ -314,6 +317,7 @@ class SupervisorConfig(Strict):
     landed_speed_mps: PositiveFloat = 0.25
     landed_hold_s: NonNegFloat = 0.5
     speed: PositiveFloat = 1.0
+    latency_margin: bool = True
 
 
 def zenoh_session_config(cfg: ZenohConfig, role: Literal["ugv", "supervisor"]):

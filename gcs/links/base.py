@@ -26,6 +26,7 @@ ARMED_FLAG = 128
 CMD_NAV_LAND, CMD_DO_SET_MODE, CMD_ARM_DISARM = 21, 176, 400
 FORCE_DISARM = 21196.0
 LANDED_STATE_ON_GROUND = 1
+ROUND_TRIPS_KEPT = 5
 
 
 def px4_mode_name(custom_mode: int) -> str:
@@ -63,6 +64,7 @@ class VehicleState:
     acks: deque = field(default_factory=lambda: deque(maxlen=32))
     statustexts: deque = field(default_factory=lambda: deque(maxlen=32))
     dropped: int = 0
+    round_trips: deque = field(default_factory=lambda: deque(maxlen=ROUND_TRIPS_KEPT))
 
     @property
     def mode(self) -> str:
@@ -70,6 +72,16 @@ class VehicleState:
 
     def position_age(self, now: float) -> float:
         return now - self.position_time
+
+    @property
+    def round_trip_s(self) -> float:
+        """The largest of the last :data:`ROUND_TRIPS_KEPT` measured link round trips (s); 0 before any.
+
+        Measured by the link (TIMESYNC for MAVLink: request out, the vehicle's answer read at a
+        poll), so it includes the delay until the supervisor's next tick reads the answer: the
+        dead time between a vehicle's state and the command computed from it taking effect.
+        """
+        return max(self.round_trips, default=0.0)
 
     def ack_since(self, command: int, since: float) -> CommandAck | None:
         """The newest ACK for ``command`` that arrived at or after ``since``."""

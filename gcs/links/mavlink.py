@@ -8,7 +8,10 @@ supervisor speaks as system 255, component 190 (a ground station), sends a GCS H
 Telemetry used: HEARTBEAT (armed, custom_mode, system_status), GLOBAL_POSITION_INT (position and
 velocity in the world ENU frame through the mission origin; ``alt`` AMSL, never
 ``relative_alt``), or LOCAL_POSITION_NED when the UAV's config gives ``local_origin_enu``;
-EXTENDED_SYS_STATE (landed_state), COMMAND_ACK, STATUSTEXT. Messages from other system ids,
+EXTENDED_SYS_STATE (landed_state), COMMAND_ACK, STATUSTEXT, and TIMESYNC answers: with its 1 Hz
+heartbeat the link sends each vehicle a TIMESYNC request (``tc1 = 0``, ``ts1`` the supervisor
+clock in ns); PX4 answers with ``ts1`` echoed, and the time from request to the poll that reads
+the answer is one round trip (``VehicleState.round_trips``). Messages from other system ids,
 and bytes that do not parse, are dropped and counted. With a signing key (``mavlink.signing``)
 everything sent is signed and unsigned or wrongly signed frames are dropped and counted.
 
@@ -45,6 +48,7 @@ GCS_SYSTEM_ID, GCS_COMPONENT_ID = 255, 190
 MASK_VELOCITY_YAW = 2503
 FRAME_LOCAL_NED = 1
 MAX_MESSAGES_PER_POLL = 2000
+MAX_ROUND_TRIP_S = 5.0  # a TIMESYNC answer later than this (or from the future) is not ours
 CMD_SET_MESSAGE_INTERVAL = 511
 #: PX4 onboard-link streams the supervisor does not read (message ids)
 UNUSED_STREAMS = (30, 31, 105, 331, 83, 36, 132, 74, 24, 141, 85, 29, 230, 12901, 12904, 4, 2, 42, 436, 147)
@@ -98,6 +102,7 @@ class MavlinkUavLink:
                 self._send(uav_id, lambda mav: mav.heartbeat_encode(mavutil.mavlink.MAV_TYPE_GCS,
                                                                      mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                                                      mavutil.mavlink.MAV_STATE_ACTIVE))
+                self._send(uav_id, lambda mav: mav.timesync_encode(0, int(now * 1e9)))
         for uav_id, connection in self._connections.items():
             state = self._states[uav_id]
             for msg in receive(connection, state):
@@ -137,6 +142,10 @@ class MavlinkUavLink:
             state.acks.append(CommandAck(command=int(msg.command), result=int(msg.result), time=now))
         elif kind == "STATUSTEXT":
             state.statustexts.append((now, int(msg.severity), str(msg.text)))
+        elif kind == "TIMESYNC" and msg.tc1 != 0:  # an answer to one of our requests
+            round_trip = now - msg.ts1 * 1e-9
+            if 0.0 <= round_trip <= MAX_ROUND_TRIP_S:
+                state.round_trips.append(round_trip)
 
     @staticmethod
     def _set_position(state: VehicleState, position: np.ndarray, velocity: np.ndarray, now: float) -> None:

@@ -12,6 +12,12 @@ tick:
      grown by ``sigma`` times the age, with no command; when its telemetry returns it holds
      (zero velocity, OFFBOARD regained if PX4's failsafe took it) for ``resume_hold_s``, then
      resumes;
+   - with ``latency_margin`` (the default) a UAV's collision radius is grown by
+     ``min(|v|, sigma) * round_trip``: its measured speed times the largest recent link round
+     trip (:attr:`~gcs.links.base.VehicleState.round_trip_s`). The law takes the state as
+     current and the command as acting at once; over the round trip the UAV moves on at about
+     its speed (its velocity loop's lag, modelled by the order-2 barrier, keeps it from changing
+     much), so each UAV may be that far from where the law believes it is;
    - a UAV whose UGV state is stale, or whose UGV's liveliness token is gone, stops descending:
      its landing row is dropped and it tracks a point ``hold_height_m`` above the pad's last
      known position until fresh state returns;
@@ -53,6 +59,7 @@ class SupervisorStats:
     min_separation_m: float = np.inf
     fallback_ticks: dict[str, int] = field(default_factory=dict)
     unsafe_setpoints_blocked: int = 0
+    max_latency_margin_m: float = 0.0
     tick_seconds: list[float] = field(default_factory=list)
     solve_seconds: list[float] = field(default_factory=list)
 
@@ -62,7 +69,7 @@ class SupervisorStats:
         return {"ticks": self.law_ticks, "not_ok": self.not_ok_ticks,
                 "median_solve_us": float(np.median(solves)) if solves.size else None,
                 "max_violation": self.max_violation, "fallback_ticks": dict(self.fallback_ticks),
-                "solver": solver, "order": order}
+                "solver": solver, "order": order, "max_latency_margin_m": self.max_latency_margin_m}
 
 
 class Supervisor:
@@ -163,7 +170,8 @@ class Supervisor:
         measured = np.array([s.velocity for s in states], dtype=float)
         age = np.array([s.position_age(now) for s in states])
         velocity = np.where(fresh[:, None], measured, 0.0)
-        radius = self.radius + np.where(fresh, 0.0, self.config.control.sigma_mps * age)
+        sigma = self.config.control.sigma_mps
+        radius = self.radius + np.where(fresh, self._latency_margin(states, measured), sigma * age)
         hold = pad_position + np.array([0.0, 0.0, self.cfg.hold_height_m])
         target_position = np.where(pad_fresh[:, None], pad_position, hold)
         target_velocity = np.where(pad_fresh[:, None], pad_velocity, 0.0)
@@ -173,6 +181,16 @@ class Supervisor:
             controlled=flying & fresh, landing=pad_fresh, target_position=target_position,
             target_velocity=target_velocity, touchdown=self.in_touchdown & flying,
         )
+
+    def _latency_margin(self, states, measured_velocity: np.ndarray) -> np.ndarray:
+        """Per UAV: ``min(|v|, sigma) * round_trip`` (m) with ``latency_margin``, else zeros."""
+        if not self.cfg.latency_margin:
+            return np.zeros(len(states))
+        round_trip = np.array([s.round_trip_s for s in states])
+        speed = np.minimum(np.linalg.norm(measured_velocity, axis=1), self.config.control.sigma_mps)
+        margin = speed * round_trip
+        self.stats.max_latency_margin_m = max(self.stats.max_latency_margin_m, float(margin.max(initial=0.0)))
+        return margin
 
     def _count(self, command: Command, snapshot: Snapshot) -> None:
         self.stats.law_ticks += 1
