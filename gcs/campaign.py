@@ -2,7 +2,8 @@
 
 Each trial is a random fleet (:func:`gcs.scenarios.random_scenario`, seed = trial number,
 UGVs ``--spacing`` apart, quadrotor dynamics, the lag identified for PX4-like vehicles) flown by ``safeland demo``: the
-simulator and the supervisor as two processes on loopback, with the link faults of
+simulator and the supervisor as two processes on loopback (on ports free at the trial's start,
+so that ``--jobs`` trials can run side by side), with the link faults of
 ``--faults`` (the simulator's fault SPEC: loss, latency, jitter, blackouts, UGV pauses, noise).
 Per trial it records: every UAV landed or not (and why not), the smallest separation, the
 deepest dip below the landing boundary after it first became positive, fallback ticks and
@@ -21,6 +22,7 @@ import numpy as np
 
 from gcs.config import dump_config, load_config
 from gcs.demo import run_demo
+from gcs.loopback import on_free_ports
 from gcs.scenarios import random_scenario
 
 PX4_LIKE_TAU = [1.5, 0.35]
@@ -31,7 +33,8 @@ NORMAL = {("wait_link", "stream"), ("stream", "offboard"), ("offboard", "arm"), 
 def run_trial(seed: int, n_uavs: int, faults: str | None, speed: float, out_dir: Path, timeout_s: float,
               spacing_m: float, overrides: list[str] | None = None) -> dict:
     """One trial; returns its record (see the module docstring). ``overrides``: ``--set`` items."""
-    config = random_scenario(n_uavs, seed, spacing_m=spacing_m, dynamics="quadrotor", tau_s=PX4_LIKE_TAU)
+    config = on_free_ports(random_scenario(n_uavs, seed, spacing_m=spacing_m, dynamics="quadrotor",
+                                           tau_s=PX4_LIKE_TAU))
     config_path = out_dir / f"trial-{seed}.yaml"
     config_path.write_text(dump_config(config))
     if overrides:
@@ -85,6 +88,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--faults", default="loss=0.05,latency=0.05,jitter=0.02",
                         help="the simulator's fault SPEC for every trial (see safeland sim --help)")
     parser.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
+    parser.add_argument("--jobs", type=int, default=1, help="trials run side by side")
     parser.add_argument("--timeout", type=float, default=60.0, help="wall seconds per trial")
     parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
                         help="override a field of every trial's config, e.g. --set supervisor.latency_margin=false")
@@ -92,23 +96,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, metavar="FILE", help="write trials and summary as JSON")
 
 
+def _report(console, record: dict, n_uavs: int) -> None:
+    separation = record["min_separation_m"]
+    console.print(f"trial {record['seed']}: landed {sum(record['landed'].values())}/{n_uavs}, smallest separation "
+                  f"{separation if separation is None else round(separation, 3)} m, "
+                  f"failsafe events {len(record['failsafe_events'])}"
+                  + (f", not landed {record['not_landed']}" if record["not_landed"] else ""))
+
+
 def run(args: argparse.Namespace) -> int:
+    from concurrent.futures import ThreadPoolExecutor
+
     from rich.console import Console
 
     console = Console()
-    trials = []
     with tempfile.TemporaryDirectory() as scratch:
         out_dir = args.out or Path(scratch)
         out_dir.mkdir(parents=True, exist_ok=True)
-        for seed in range(args.trials):
-            record = run_trial(seed, args.uavs, args.faults or None, args.speed, out_dir, args.timeout, args.spacing,
-                               args.set)
-            trials.append(record)
-            landed = sum(record["landed"].values())
-            console.print(f"trial {seed}: landed {landed}/{args.uavs}, smallest separation "
-                          f"{record['min_separation_m'] if record['min_separation_m'] is None else round(record['min_separation_m'], 3)} m, "
-                          f"failsafe events {len(record['failsafe_events'])}"
-                          + (f", not landed {record['not_landed']}" if record["not_landed"] else ""))
+
+        def trial(seed: int) -> dict:
+            record = run_trial(seed, args.uavs, args.faults or None, args.speed, out_dir, args.timeout,
+                               args.spacing, args.set)
+            _report(console, record, args.uavs)
+            return record
+
+        with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+            trials = list(pool.map(trial, range(args.trials)))
     summary = summarize_campaign(trials)
     console.print_json(json.dumps(summary))
     if args.json is not None:

@@ -26,6 +26,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "scenario": ("gcs.scenarios", "generate scenario configs (random fleets)"),
     "bench": ("gcs.bench", "benchmarks: filter, sim, supervisor"),
     "campaign": ("gcs.campaign", "Monte Carlo fault campaign over the full MAVLink and Zenoh loop"),
+    "router": ("gcs.router", "a Zenoh router that authenticates every session and guards the UGV key space"),
 }
 
 

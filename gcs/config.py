@@ -260,19 +260,49 @@ class ZenohAuthConfig(Strict):
     dictionary_file: str
 
 
+class ZenohAccessConfig(Strict):
+    """Access control for the UGV key space, enforced by the Zenoh router (``safeland router``).
+
+    Zenoh's user/password authentication is checked by the side that accepts a connection, so
+    access rules that name users belong on the router every session connects to (zenohd in
+    production). There, only peers authenticated (``zenoh.auth``) as one of ``ugv_publishers``
+    may put, delete or hold liveliness tokens under ``safeland/@v1/ugv/**``; every other user of
+    the dictionary is refused those messages, everything else is allowed.
+    """
+
+    ugv_publishers: list[Annotated[str, Field(min_length=1)]] = Field(min_length=1)
+
+
 class ZenohConfig(Strict):
     """Zenoh session settings: peer mode, no multicast, explicit endpoints.
 
-    The UGV side listens on ``listen`` and the supervisor connects there; both also connect to
-    ``connect`` (e.g. a router). ``lease_ms`` bounds how long a silent peer goes unnoticed.
-    ``auth`` (optional) requires user/password authentication of every peer.
+    ``mode: peer`` (default): the UGV side listens on ``listen`` and the supervisor connects
+    there; both also connect to ``connect``. ``mode: client``: every session is a client of the
+    router(s) at ``connect`` (zenohd, or ``safeland router``) and nobody listens; Zenoh routers
+    route between clients, not between peers. ``lease_ms`` bounds how long a silent peer goes
+    unnoticed.
+    ``auth`` (optional) requires user/password authentication of every peer; ``access``
+    (optional, needs ``auth`` and a ``connect`` endpoint for the router) restricts who may publish
+    UGV states (enforced by ``safeland router``).
     """
 
+    mode: Literal["peer", "client"] = "peer"
     listen: list[str] = ["tcp/127.0.0.1:7447"]
     connect: list[str] = []
     lease_ms: Annotated[int, Field(ge=100)] = 1000
     publish_hz: Annotated[float, Field(ge=1.0, allow_inf_nan=False)] = 20.0
     auth: ZenohAuthConfig | None = None
+    access: ZenohAccessConfig | None = None
+
+    @model_validator(mode="after")
+    def _access_needs_auth(self) -> "ZenohConfig":
+        if self.access is not None and self.auth is None:
+            raise _FieldError("access", "access control matches authenticated users: set zenoh.auth too")
+        if self.mode == "client" and not self.connect:
+            raise _FieldError("connect", "a client needs a router to connect to")
+        if self.access is not None and not self.connect:
+            raise _FieldError("access", "access control is enforced by a router: set zenoh.connect to its endpoint")
+        return self
 
 
 class SigningConfig(Strict):
@@ -298,7 +328,7 @@ class SupervisorConfig(Strict):
     clock that many times faster than the wall clock (to pair with ``safeland sim --speed``).
     ``latency_margin``: grow each UAV's collision radius by the distance it covers at its
     measured speed during one measured link round trip (the dead time the law does not model;
-    see :mod:`gcs.supervisor.loop`).
+    see :mod:`gcs.supervisor.loop`), at most ``latency_margin_max_m``.
     """
 
     link: Literal["pymavlink", "mavsdk"] = "pymavlink"
@@ -318,38 +348,90 @@ class SupervisorConfig(Strict):
     landed_hold_s: NonNegFloat = 0.5
     speed: PositiveFloat = 1.0
     latency_margin: bool = True
+    latency_margin_max_m: NonNegFloat = 0.2
 
 
-def zenoh_session_config(cfg: ZenohConfig, role: Literal["ugv", "supervisor"]):
-    """A ``zenoh.Config`` in peer mode without multicast or gossip scouting.
+ZenohRole = Literal["ugv", "supervisor", "router"]
 
-    The UGV side (the simulator, or real UGVs) listens on ``cfg.listen``; the supervisor
-    connects to those endpoints. Both also connect to ``cfg.connect`` (for example a zenohd
-    router). Shared by every Zenoh session of SafeLand so both sides agree on mode, scouting
-    and lease.
+
+def zenoh_session_settings(cfg: ZenohConfig, role: ZenohRole, with_secrets: bool = True) -> dict[str, object]:
+    """The Zenoh settings of one SafeLand session, as ``{json5 path: value}``.
+
+    No multicast or gossip scouting. In peer mode the UGV side (the simulator, or real UGVs)
+    listens on ``cfg.listen`` and the supervisor connects to those endpoints; both also connect
+    to ``cfg.connect``. In client mode both only connect to ``cfg.connect``. The ``router`` role
+    (``safeland router``) listens on ``cfg.connect``, in router mode, and enforces ``cfg.access``. Shared by every Zenoh
+    session of SafeLand so all sides agree on scouting, lease and authentication.
+    ``with_secrets=False`` leaves out the user and password (what may be printed).
     """
+    client = cfg.mode == "client" and role != "router"
+    listen = {"ugv": [] if client else list(cfg.listen), "supervisor": [], "router": list(cfg.connect)}[role]
+    connect = {"ugv": list(cfg.connect), "router": [],
+               "supervisor": list(cfg.connect) if client else list(cfg.listen) + list(cfg.connect)}[role]
+    settings: dict[str, object] = {
+        "mode": "router" if role == "router" else cfg.mode,
+        "listen/endpoints": listen,
+        "connect/endpoints": connect,
+        "scouting/multicast/enabled": False,
+        "scouting/gossip/enabled": False,
+        "transport/link/tx/lease": int(cfg.lease_ms),
+    }
+    if cfg.auth is not None:
+        settings["transport/auth/usrpwd/dictionary_file"] = cfg.auth.dictionary_file
+        if with_secrets:
+            try:
+                password = Path(cfg.auth.password_file).read_text().strip()
+            except OSError as error:
+                raise ConfigError(f"zenoh.auth.password_file: cannot read {cfg.auth.password_file}: "
+                                  f"{error.strerror}") from None
+            settings["transport/auth/usrpwd/user"] = cfg.auth.user
+            settings["transport/auth/usrpwd/password"] = password
+    if cfg.access is not None and role == "router":
+        settings["access_control"] = router_access_control(cfg)
+    return settings
+
+
+def zenoh_session_config(cfg: ZenohConfig, role: ZenohRole):
+    """A ``zenoh.Config`` holding :func:`zenoh_session_settings`."""
     import json
 
     import zenoh
 
-    listen = list(cfg.listen) if role == "ugv" else []
-    connect = list(cfg.connect) if role == "ugv" else list(cfg.listen) + list(cfg.connect)
     conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", json.dumps(listen))
-    conf.insert_json5("connect/endpoints", json.dumps(connect))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    conf.insert_json5("transport/link/tx/lease", str(int(cfg.lease_ms)))
-    if cfg.auth is not None:
-        try:
-            password = Path(cfg.auth.password_file).read_text().strip()
-        except OSError as error:
-            raise ConfigError(f"zenoh.auth.password_file: cannot read {cfg.auth.password_file}: {error.strerror}")
-        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(cfg.auth.user))
-        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
-        conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(cfg.auth.dictionary_file))
+    for path, value in zenoh_session_settings(cfg, role).items():
+        conf.insert_json5(path, json.dumps(value))
     return conf
+
+
+UGV_KEY_SPACE = "safeland/@v1/ugv/**"
+
+
+def dictionary_users(cfg: ZenohConfig) -> list[str]:
+    """The user names of ``zenoh.auth.dictionary_file`` (lines ``user:password``)."""
+    path = cfg.auth.dictionary_file
+    try:
+        lines = Path(path).read_text().splitlines()
+    except OSError as error:
+        raise ConfigError(f"zenoh.auth.dictionary_file: cannot read {path}: {error.strerror}") from None
+    return [line.split(":", 1)[0].strip() for line in lines if ":" in line]
+
+
+def router_access_control(cfg: ZenohConfig) -> dict:
+    """Zenoh's ``access_control`` block for the router (see :class:`ZenohAccessConfig`).
+
+    Default allow; the users of the dictionary who are not UGV publishers are denied puts,
+    deletes and liveliness tokens on the UGV key space coming into the router (they may still
+    subscribe: the supervisor is one of them).
+    Zenoh subjects cannot say "everyone but", hence the explicit list of the others.
+    """
+    others = [u for u in dictionary_users(cfg) if u not in cfg.access.ugv_publishers]
+    acl = {"enabled": True, "default_permission": "allow", "rules": [], "subjects": [], "policies": []}
+    if others:
+        acl["rules"] = [{"id": "no-ugv-states", "permission": "deny", "flows": ["ingress"],
+                         "messages": ["put", "delete", "liveliness_token"], "key_exprs": [UGV_KEY_SPACE]}]
+        acl["subjects"] = [{"id": "not-ugv-publishers", "usernames": others}]
+        acl["policies"] = [{"id": "ugv-key-space", "rules": ["no-ugv-states"], "subjects": ["not-ugv-publishers"]}]
+    return acl
 
 
 class Config(Strict):
@@ -414,8 +496,9 @@ def _format_validation_error(path: str, error: ValidationError) -> str:
         location = ".".join(str(part) for part in item["loc"])
         message = item["msg"]
         context = item.get("ctx", {}).get("error")
-        if isinstance(context, _FieldError):
-            location, message = context.field, str(context).split(": ", 1)[1]
+        if isinstance(context, _FieldError):  # raised by a nested model: its field is relative to it
+            location = ".".join(part for part in (location, context.field) if part)
+            message = str(context).split(": ", 1)[1]
         field = location or "(top level)"
         lines.append(f"  {field}: {message}")
     return "\n".join(lines)

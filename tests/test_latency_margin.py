@@ -33,13 +33,21 @@ def _radii(supervisor: Supervisor, fleet: MockFleet, t: float) -> tuple[np.ndarr
 
 
 def test_radius_grows_by_speed_times_the_largest_recent_round_trip():
-    fleet, supervisor, t = _flying_supervisor()
+    fleet, supervisor, t = _flying_supervisor("supervisor.latency_margin_max_m=10")
     for uav_id, trips in zip(supervisor.uav_ids, ([0.10, 0.30, 0.20], [], [0.05])):
         fleet.state(uav_id).round_trips.extend(trips)
     radius, velocity = _radii(supervisor, fleet, t)
     speed = np.minimum(np.linalg.norm(velocity, axis=1), supervisor.config.control.sigma_mps)
     assert speed.min() > 0.05, "the UAVs are moving at switch-on + 1 s"
     np.testing.assert_allclose(radius, 0.25 + speed * np.array([0.30, 0.0, 0.05]), rtol=1e-12)
+
+
+def test_margin_is_capped():
+    fleet, supervisor, t = _flying_supervisor("supervisor.latency_margin_max_m=0.01")
+    for uav_id in supervisor.uav_ids:
+        fleet.state(uav_id).round_trips.append(2.0)
+    radius, _ = _radii(supervisor, fleet, t)
+    np.testing.assert_allclose(radius, 0.26, rtol=1e-12)
 
 
 def test_no_margin_when_switched_off():

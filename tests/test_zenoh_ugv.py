@@ -74,25 +74,80 @@ def test_liveliness_token_loss_is_seen(pair):
     assert _wait(source, start, lambda: not source.alive(2))
 
 
-def test_a_publisher_without_credentials_cannot_inject_states(tmp_path):
-    (tmp_path / "users.txt").write_text("safeland:s3cret\n")
-    (tmp_path / "password").write_text("s3cret\n")
-    auth = {"user": "safeland", "password_file": str(tmp_path / "password"),
+def _credentials(tmp_path, user: str) -> dict:
+    """``zenoh.auth`` for ``user`` of a dictionary with four users (password = user name + "-pw")."""
+    (tmp_path / "users.txt").write_text("".join(f"{u}:{u}-pw\n" for u in ("router", "ugv", "supervisor", "operator")))
+    (tmp_path / f"{user}.password").write_text(f"{user}-pw\n")
+    return {"user": user, "password_file": str(tmp_path / f"{user}.password"),
             "dictionary_file": str(tmp_path / "users.txt")}
+
+
+def _zenoh(cfg, listen: list[str], auth: dict | None, access: dict | None = None):
+    from gcs.config import ZenohConfig
+
+    return ZenohConfig.model_validate({**cfg.model_dump(), "listen": listen, "auth": auth, "access": access})
+
+
+@pytest.mark.parametrize("supervisor_has_auth", [True, False])
+def test_an_impostor_without_credentials_cannot_inject_states(tmp_path, supervisor_has_auth):
+    """A peer without credentials takes the UGV endpoint and publishes: with ``zenoh.auth`` the
+    supervisor refuses its session and receives nothing (without auth, the control case, it would
+    take the impostor's state)."""
     endpoint = f"tcp/127.0.0.1:{_port()}"
-    config = load_config("configs/scenario2.yaml", [f"zenoh.listen=[{endpoint}]", f"zenoh.auth={json.dumps(auth)}"])
-    ugv_side = zenoh.open(zenoh_session_config(config.zenoh, "ugv"))
-    rogue = zenoh.open(zenoh_session_config(config.zenoh.model_copy(update={"auth": None}), "supervisor"))
+    config = load_config("configs/scenario2.yaml", [f"zenoh.listen=[{endpoint}]"])
+    auth = _credentials(tmp_path, "supervisor") if supervisor_has_auth else None
+    config = config.model_copy(update={"zenoh": _zenoh(config.zenoh, [endpoint], auth)})
+    impostor = zenoh.open(zenoh_session_config(_zenoh(config.zenoh, [endpoint], None), "ugv"))
     start = time.monotonic()
     source = ZenohUgvSource(config, clock=lambda: time.monotonic() - start)
     try:
-        time.sleep(0.5)
-        rogue.put("safeland/@v1/ugv/1/state", _state(1, 0, 0.0, (5.0, 5.0, 0.1)))
-        assert not _wait(source, start, lambda: source.latest(1) is not None, seconds=1.0)
-        ugv_side.put("safeland/@v1/ugv/1/state", _state(1, 1, time.monotonic() - start, (1.0, 2.0, 0.1)))
-        assert _wait(source, start, lambda: source.latest(1) is not None)
-        np.testing.assert_allclose(source.latest(1).position, [1.0, 2.0, 0.1])
+        received = False
+        for seq in range(15):
+            impostor.put("safeland/@v1/ugv/1/state", _state(1, seq, time.monotonic() - start, (5.0, 5.0, 0.1)))
+            if _wait(source, start, lambda: source.latest(1) is not None, seconds=0.2):
+                received = True
+                break
+        assert received is not supervisor_has_auth
     finally:
         source.close()
-        rogue.close()
-        ugv_side.close()
+        impostor.close()
+
+
+@pytest.mark.parametrize("access_control", [True, False])
+def test_only_listed_ugv_publishers_get_states_through_the_router(tmp_path, access_control):
+    """The UGV side (user ``ugv``), an ``operator`` and the supervisor are clients of one router
+    (``safeland router``'s session) and the first two publish UGV states. With
+    ``zenoh.access.ugv_publishers: [ugv]`` the router drops the operator's; without it (the
+    control case) the operator's reach the supervisor."""
+    router_endpoint = f"tcp/127.0.0.1:{_port()}"
+    base = load_config("configs/scenario2.yaml", [f"zenoh.connect=[{router_endpoint}]", "zenoh.mode=client"]).zenoh
+    access = {"ugv_publishers": ["ugv"]} if access_control else None
+    sessions = [zenoh.open(zenoh_session_config(_zenoh(base, [], _credentials(tmp_path, user), access), role))
+                for user, role in (("router", "router"), ("ugv", "ugv"), ("operator", "ugv"))]
+    router, ugv_side, operator = sessions
+    config = load_config("configs/scenario2.yaml").model_copy(
+        update={"zenoh": _zenoh(base, [], _credentials(tmp_path, "supervisor"))})
+    start = time.monotonic()
+    source = ZenohUgvSource(config, clock=lambda: time.monotonic() - start)
+    try:
+        operator_got_through = False
+        for seq in range(15):
+            operator.put("safeland/@v1/ugv/1/state", _state(1, seq, time.monotonic() - start, (5.0, 5.0, 0.1)))
+            if _wait(source, start, lambda: source.latest(1) is not None, seconds=0.2):
+                operator_got_through = True
+                break
+        assert operator_got_through is not access_control
+        ugv_side.put("safeland/@v1/ugv/2/state", _state(2, 100, time.monotonic() - start, (1.0, 2.0, 0.1)))
+        assert _wait(source, start, lambda: source.latest(2) is not None), "the UGV's own states arrive"
+        np.testing.assert_allclose(source.latest(2).position, [1.0, 2.0, 0.1])
+    finally:
+        source.close()
+        for session in reversed(sessions):
+            session.close()
+
+
+def test_access_control_without_auth_is_a_config_error():
+    from gcs.config import ConfigError
+
+    with pytest.raises(ConfigError, match="access"):
+        load_config("configs/scenario2.yaml", ['zenoh.access={"ugv_publishers": ["ugv"]}', "zenoh.connect=[tcp/127.0.0.1:7448]"])

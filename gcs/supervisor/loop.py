@@ -13,11 +13,13 @@ tick:
      (zero velocity, OFFBOARD regained if PX4's failsafe took it) for ``resume_hold_s``, then
      resumes;
    - with ``latency_margin`` (the default) a UAV's collision radius is grown by
-     ``min(|v|, sigma) * round_trip``: its measured speed times the largest recent link round
-     trip (:attr:`~gcs.links.base.VehicleState.round_trip_s`). The law takes the state as
-     current and the command as acting at once; over the round trip the UAV moves on at about
-     its speed (its velocity loop's lag, modelled by the order-2 barrier, keeps it from changing
-     much), so each UAV may be that far from where the law believes it is;
+     ``min(|v|, sigma) * round_trip``, at most ``latency_margin_max_m``: its measured speed
+     times the largest recent link round trip (:attr:`~gcs.links.base.VehicleState.round_trip_s`).
+     The law takes the state as current and the command as acting at once; over the round trip
+     the UAV moves on at about its speed (its velocity loop's lag, modelled by the order-2
+     barrier, keeps it from changing much), so each UAV may be that far from where the law
+     believes it is. The cap keeps a link that stalls (a round trip of seconds) from growing
+     the radii until no command is feasible: such a link is the stale-telemetry failsafe's job;
    - a UAV whose UGV state is stale, or whose UGV's liveliness token is gone, stops descending:
      its landing row is dropped and it tracks a point ``hold_height_m`` above the pad's last
      known position until fresh state returns;
@@ -183,12 +185,12 @@ class Supervisor:
         )
 
     def _latency_margin(self, states, measured_velocity: np.ndarray) -> np.ndarray:
-        """Per UAV: ``min(|v|, sigma) * round_trip`` (m) with ``latency_margin``, else zeros."""
+        """Per UAV: ``min(|v|, sigma) * round_trip`` (m), capped, with ``latency_margin``; else zeros."""
         if not self.cfg.latency_margin:
             return np.zeros(len(states))
         round_trip = np.array([s.round_trip_s for s in states])
         speed = np.minimum(np.linalg.norm(measured_velocity, axis=1), self.config.control.sigma_mps)
-        margin = speed * round_trip
+        margin = np.minimum(speed * round_trip, self.cfg.latency_margin_max_m)
         self.stats.max_latency_margin_m = max(self.stats.max_latency_margin_m, float(margin.max(initial=0.0)))
         return margin
 
