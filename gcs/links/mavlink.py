@@ -19,10 +19,10 @@ Setpoints: SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with type_mask 2
 (velocity + yaw, what MAVSDK sends); PX4 reads the velocity in NED regardless of the EKF origin.
 
 PX4 streams some 30 message types on its offboard link (ATTITUDE alone at 100 Hz); parsing what
-the supervisor never reads is most of its CPU. On a vehicle's first heartbeat (and once more a
-second later, in case of loss) the link asks it with SET_MESSAGE_INTERVAL (interval -1) to stop
-the streams in :data:`UNUSED_STREAMS`; PX4 honours it, and a vehicle that does not simply keeps
-streaming.
+the supervisor never reads is most of its CPU. On a vehicle's first heartbeat, on its first after
+a silence of ``RETRIM_AFTER_SILENCE_S`` (it may have restarted), and once more a second later in
+case of loss, the link asks it with SET_MESSAGE_INTERVAL (interval -1) to stop the streams in
+:data:`UNUSED_STREAMS`; PX4 honours it, and a vehicle that does not simply keeps streaming.
 """
 from __future__ import annotations
 
@@ -48,6 +48,7 @@ GCS_SYSTEM_ID, GCS_COMPONENT_ID = 255, 190
 MASK_VELOCITY_YAW = 2503
 FRAME_LOCAL_NED = 1
 MAX_MESSAGES_PER_POLL = 2000
+RETRIM_AFTER_SILENCE_S = 3.0  # a vehicle silent this long may have restarted: trim its streams again
 MAX_ROUND_TRIP_S = 5.0  # a TIMESYNC answer later than this (or from the future) is not ours
 CMD_SET_MESSAGE_INTERVAL = 511
 #: PX4 onboard-link streams the supervisor does not read (message ids)
@@ -123,7 +124,7 @@ class MavlinkUavLink:
         if msg.get_srcComponent() != 1 and kind == "HEARTBEAT":
             return
         if kind == "HEARTBEAT":
-            if state.heartbeat_time == -np.inf:
+            if now - state.heartbeat_time > RETRIM_AFTER_SILENCE_S:  # first heartbeat, or back after a restart
                 self._trim_due[state.uav_id] = [now, now + 1.0]
             state.heartbeat_time = now
             state.armed = bool(msg.base_mode & ARMED_FLAG)

@@ -12,7 +12,9 @@ that is not valid JSON, has another schema or version, non-finite numbers, an id
 match its key, a sequence number that goes backwards, a speed beyond the UGV's
 ``max_speed_mps``, a position jump the UGV could not have driven since its previous state, or
 a time stamp in the future or too old is rejected and counted; it never reaches the filter,
-and its UAV sees the UGV as stale until a good state arrives.
+and its UAV sees the UGV as stale until a good state arrives. When a UGV's liveliness token
+comes back after it was lost, the UGV is a new incarnation (restarted): its sequence number and
+clock start afresh.
 
 Time stamps come from the sender's clock. The smallest ``arrival - stamp`` over the last
 ``FLOOR_WINDOW_S`` of accepted states is the link's latency floor (a window, so that a sender
@@ -130,11 +132,19 @@ class ZenohUgvSource:
                 self.rejected += 1
                 continue
             if kind == "alive":
+                if ugv_id in self._gone:  # a new incarnation of the UGV: its sequence and clock restart
+                    self._forget(ugv_id)
                 self._gone.discard(ugv_id)
             elif kind == "gone":
                 self._gone.add(ugv_id)
             else:
                 self._take(ugv_id, payload, arrived)
+
+    def _forget(self, ugv_id: int) -> None:
+        """Drop what the checks remember of a UGV (sequence, last position, clock offsets)."""
+        self._seq.pop(ugv_id, None)
+        self._previous.pop(ugv_id, None)
+        self._offsets[ugv_id].clear()
 
     def _take(self, ugv_id: int, payload: bytes, arrived: float) -> None:
         try:

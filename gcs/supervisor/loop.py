@@ -255,7 +255,11 @@ class Supervisor:
         self._maybe_switch_on(now)
 
     def _maybe_switch_on(self, now: float) -> None:
+        """The law switches on once every UAV is READY; a UAV that is READY later (it started over
+        after its vehicle restarted) joins at once."""
         if self.switch_on_time is not None:
+            for mission in self.missions:
+                mission.switch_on(now)
             return
         waiting = [m for m in self.missions if m.phase is not Phase.FAILED]
         if waiting and all(m.phase is Phase.READY for m in waiting):

@@ -5,6 +5,7 @@ Phases (``Phase``)::
     WAIT_LINK -> STREAM -> OFFBOARD -> ARM -> TAKEOFF -> READY -> LANDING -> DISARM -> LANDED
                                                    \\-> RESUME (after stale telemetry) -/
     any -> FAILED (with a reason: a refusal with PX4's result code, or a timeout)
+    RESUME -> STREAM (the vehicle is back disarmed on the ground: it restarted; start over)
 
 - STREAM: zero-velocity setpoints for ``stream_before_offboard_s`` before asking for OFFBOARD
   (PX4 wants a live stream before and during OFFBOARD).
@@ -179,8 +180,15 @@ class Mission:
             self.fail(now, self._step.failure())
 
     def _resume(self, state: VehicleState, now: float) -> None:
-        """Hold (zero velocity); first win OFFBOARD back if PX4's offboard-loss failsafe took it."""
-        if state.mode != "OFFBOARD":
+        """Hold (zero velocity); first win OFFBOARD back if PX4's offboard-loss failsafe took it.
+
+        A vehicle that comes back disarmed and on the ground (it restarted, or PX4 landed and
+        disarmed it during the outage) starts its mission over from STREAM.
+        """
+        if not state.armed and state.landed_state == LANDED_STATE_ON_GROUND:
+            self._step, self._takeoff_from, self._low_since = None, None, None
+            self._go(Phase.STREAM, now, "back disarmed on the ground: starting over")
+        elif state.mode != "OFFBOARD":
             if self._step is None or self._step.name != "OFFBOARD":
                 self._step = offboard_step(self.cfg)
             if self._step.update(state, now, self._send) == "failed":
