@@ -14,14 +14,9 @@ from pathlib import Path
 import yaml
 from pymavlink.dialects.v20 import development as mavlink
 
+from gcs.loopback import free_port  # noqa: F401 (the tests import it from here)
+
 SAFELAND = str(Path(sys.executable).with_name("safeland"))
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    """A port that is free on 127.0.0.1 right now (UDP by default, TCP with SOCK_STREAM)."""
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def scenario(n_uavs: int, ports: list[int], zenoh_port: int | None = None, ugv_ports: list[int] | None = None,

@@ -13,7 +13,6 @@ whose tails are in every failure message.
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -22,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from gcs.config import dump_config, load_config
-from test_sim_support import free_port
+from gcs.loopback import on_free_ports
 
 SCENARIO2 = Path(__file__).resolve().parent.parent / "configs" / "scenario2-px4.yaml"
 SPEED = 2.0
@@ -33,14 +32,8 @@ CLI = [sys.executable, "-m", "gcs.cli"]
 
 def loopback_scenario2(folder: Path, link: str = "pymavlink") -> Path:
     """configs/scenario2-px4.yaml (PX4-like lag) on ports free right now, with ``supervisor.link``; the file."""
-    config = load_config(SCENARIO2, [f"supervisor.link={link}"])
-    uavs = [u.model_copy(update={"mavlink": u.mavlink.model_copy(update={"url": f"udpin:127.0.0.1:{free_port()}"})})
-            for u in config.uavs]
-    ugvs = [g.model_copy(update={"mavlink": g.mavlink.model_copy(update={"sim_port": free_port()})})
-            for g in config.ugvs]
-    zenoh = config.zenoh.model_copy(update={"listen": [f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"]})
     path = folder / "scenario2-loopback.yaml"
-    path.write_text(dump_config(config.model_copy(update={"uavs": uavs, "ugvs": ugvs, "zenoh": zenoh})))
+    path.write_text(dump_config(on_free_ports(load_config(SCENARIO2, [f"supervisor.link={link}"]))))
     load_config(path)  # what both processes will read must validate
     return path
 

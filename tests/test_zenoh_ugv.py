@@ -10,12 +10,11 @@ zenoh = pytest.importorskip("zenoh")
 
 from gcs.config import load_config, zenoh_session_config
 from gcs.links.zenoh_ugv import ZenohUgvSource
+from gcs.loopback import free_port
 
 
 def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_port(socket.SOCK_STREAM)
 
 
 def _state(ugv_id, seq, t, position, velocity=(0.2, 0.0, 0.0)):
