@@ -79,7 +79,7 @@ class CommandStep:
         """``"done"``, ``"waiting"`` or ``"failed"``; sends or resends the command when due."""
         if self.done(state):
             return "done"
-        ack = state.ack_since(self.command, self.sent_at)
+        ack = state.ack_since(self.command, self.sent_at) if self.sent else None  # not an earlier step's
         if ack is not None and ack.result not in (0, 5):
             self.refusal = ack
         if self.sent == 0 or now - self.sent_at >= self.timeout_s:
