@@ -326,7 +326,8 @@ class SupervisorConfig(Strict):
     known position at which its UAV waits. Commands wait ``command_timeout_s`` for their
     COMMAND_ACK and are sent at most ``command_attempts`` times. ``speed`` runs the supervisor's
     clock that many times faster than the wall clock (to pair with ``safeland sim --speed``).
-    ``latency_margin``: grow each UAV's collision radius by the distance it covers at its
+    A UAV not down ``landing_timeout_s`` after the law took it over is held (AUTO.LOITER) and
+    reported failed. ``latency_margin``: grow each UAV's collision radius by the distance it covers at its
     measured speed during one measured link round trip (the dead time the law does not model;
     see :mod:`gcs.supervisor.loop`), at most ``latency_margin_max_m``.
     """
@@ -343,6 +344,7 @@ class SupervisorConfig(Strict):
     takeoff_height_m: PositiveFloat = 0.4
     takeoff_speed_mps: Annotated[float, Field(gt=0.3, allow_inf_nan=False)] = 0.6
     start_timeout_s: PositiveFloat = 30.0
+    landing_timeout_s: PositiveFloat = 45.0
     landed_height_m: PositiveFloat = 0.05
     landed_speed_mps: PositiveFloat = 0.25
     landed_hold_s: NonNegFloat = 0.5

@@ -149,3 +149,14 @@ def test_start_timeout_fails_a_uav_that_never_arms():
     assert supervisor.missions[2].phase is Phase.FAILED
     assert "start_timeout_s" in supervisor.missions[2].reason
     assert supervisor.missions[0].phase is Phase.LANDED
+
+
+def test_a_uav_without_touchdown_within_the_landing_timeout_is_held_with_the_reason():
+    config, fleet, supervisor = _supervisor("scenario2", "supervisor.landing_timeout_s=1.0")
+    _run(supervisor, until=lambda t: supervisor.switch_on_time is not None)
+    switch_on = supervisor.switch_on_time
+    _run(supervisor, t0=switch_on, t_max=switch_on + 3.0)
+    assert [m.phase for m in supervisor.missions] == [Phase.FAILED] * 3
+    assert all(m.reason == "no touchdown within landing_timeout_s = 1 s" for m in supervisor.missions)
+    holds = [(u, p) for _, u, c, p in fleet.commands if c == CMD_DO_SET_MODE and p[2] == 3.0]
+    assert sorted(u for u, _ in holds) == [1, 2, 3], "each is commanded to AUTO.LOITER"

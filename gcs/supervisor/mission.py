@@ -22,7 +22,8 @@ Phases (``Phase``)::
   at once.
 - LANDING ends at touchdown: over the pad, lower than ``landed_height_m`` above it and slower
   than ``landed_speed_mps`` relative to it for ``landed_hold_s`` (or PX4's land detector
-  reporting ON_GROUND).
+  reporting ON_GROUND). A UAV without touchdown ``landing_timeout_s`` after the law took it
+  over fails with that reason, and the supervisor commands it to hold (AUTO.LOITER).
 """
 from __future__ import annotations
 
@@ -126,6 +127,7 @@ class Mission:
         self._step: CommandStep | None = None
         self._low_since: float | None = None
         self._takeoff_from: float | None = None
+        self._landing_since: float | None = None
 
     def _go(self, phase: Phase, now: float, reason: str = "") -> None:
         before, self.phase, self.phase_since = self.phase, phase, now
@@ -138,6 +140,7 @@ class Mission:
     def switch_on(self, now: float) -> None:
         """READY -> LANDING: the CBF law takes over."""
         if self.phase is Phase.READY:
+            self._landing_since = now
             self._go(Phase.LANDING, now)
 
     def telemetry_returned(self, now: float) -> None:
@@ -210,6 +213,8 @@ class Mission:
             self._go(Phase.DISARM, now, "touchdown")
         elif state.armed and state.mode != "OFFBOARD" and now - state.heartbeat_time < 1.5:
             self.fail(now, f"vehicle left OFFBOARD for {state.mode}")
+        elif now - self._landing_since > self.cfg.landing_timeout_s:
+            self.fail(now, f"no touchdown within landing_timeout_s = {self.cfg.landing_timeout_s:g} s")
 
     def _run_disarm(self, state: VehicleState, now: float) -> None:
         outcome = self._step.update(state, now, self._send)
