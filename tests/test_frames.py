@@ -40,3 +40,19 @@ def test_global_position_int_one_metre_north_and_up():
                                                     100, -50, -30, ORIGIN)
     np.testing.assert_allclose(position, [0.0, 1.0, 2.0], atol=0.01)  # 1e-7 deg is about 1.1 cm
     np.testing.assert_allclose(velocity, [-0.5, 1.0, 0.3])
+
+
+@given(st.floats(-89.0, 89.0), st.floats(-179.0, 179.0), st.floats(-500.0, 9000.0),
+       st.floats(-0.05, 0.05), st.floats(-0.05, 0.05), st.floats(-200.0, 200.0))
+def test_geodetic_to_enu_matches_pymap3d(lat0, lon0, alt0, dlat, dlon, dalt):
+    import pymap3d
+
+    origin = Origin(lat_deg=lat0, lon_deg=lon0, alt_m=alt0)
+    lat, lon, alt = lat0 + dlat, lon0 + dlon, alt0 + dalt
+    expected = pymap3d.geodetic2enu(lat, lon, alt, lat0, lon0, alt0)
+    np.testing.assert_allclose(geodetic_to_enu(lat, lon, alt, origin), expected, rtol=0, atol=1e-6)
+
+
+def test_global_position_int_velocity_is_ned_centimetres_in_enu_metres():
+    _, velocity = global_position_int_to_enu(473977420, 85455940, 488000, 120, -35, 7, ORIGIN)
+    np.testing.assert_array_equal(velocity, ned_to_enu(np.array([120.0, -35.0, 7.0]) * 0.01))

@@ -149,3 +149,26 @@ def test_start_timeout_fails_a_uav_that_never_arms():
     assert supervisor.missions[2].phase is Phase.FAILED
     assert "start_timeout_s" in supervisor.missions[2].reason
     assert supervisor.missions[0].phase is Phase.LANDED
+
+
+def test_every_log_is_on_disk_at_the_end_of_each_tick(tmp_path):
+    """The recorder batches its writes, and the supervisor flushes them once a tick, after the setpoints."""
+    from gcs.supervisor.recorder import RunRecorder
+
+    config = load_config("configs/scenario2.yaml")
+    fleet = MockFleet(config)
+    supervisor = Supervisor(config, fleet, fleet, recorder=RunRecorder(tmp_path / "run", config))
+    try:
+        t = _run(supervisor, until=lambda t: supervisor.switch_on_time is not None)
+        _run(supervisor, t0=t, t_max=t + 3 * DT)
+        ticks = (tmp_path / "run" / "ticks.csv").read_text().splitlines()
+        snapshots = (tmp_path / "run" / "snapshots.jsonl").read_text().splitlines()
+        assert supervisor.stats.law_ticks >= 3
+        assert len(ticks) == 1 + supervisor.stats.law_ticks * len(config.uavs)
+        assert len(snapshots) == 1 + supervisor.stats.law_ticks
+        assert (tmp_path / "run" / "events.jsonl").read_text().count("\n") == len(supervisor.events)
+        stats = supervisor.stats
+        assert len(stats.poll_seconds) == len(stats.tick_seconds) == len(stats.after_seconds) == stats.ticks
+        assert len(stats.filter_seconds) == stats.law_ticks
+    finally:
+        supervisor.close(plots=False)

@@ -15,6 +15,11 @@ everything sent is signed and unsigned or wrongly signed frames are dropped and 
 Setpoints: SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with type_mask 2503
 (velocity + yaw, what MAVSDK sends); PX4 reads the velocity in NED regardless of the EKF origin.
 
+Received datagrams are cut into frames and checked by :mod:`gcs.links.mavlink_wire` without
+building a pymavlink message per frame: positions are unpacked straight from the payload, only
+the rare types read by field (:data:`DECODED`) go through pymavlink, and the tlog gets each
+frame's bytes as received. Setpoints are packed by a :class:`~gcs.links.mavlink_wire.FrameEncoder`.
+
 PX4 streams some 30 message types on its offboard link (ATTITUDE alone at 100 Hz); parsing what
 the supervisor never reads is most of its CPU. On a vehicle's first heartbeat (and once more a
 second later, in case of loss) the link asks it with SET_MESSAGE_INTERVAL (interval -1) to stop
@@ -35,8 +40,9 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.config import Config, UavConfig
-from gcs.frames import enu_to_ned, global_position_int_to_enu, ned_to_enu, yaw_enu_to_ned
+from gcs.frames import global_position_int_to_enu, ned_to_enu, yaw_enu_to_ned
 from gcs.links.base import ARMED_FLAG, CommandAck, VehicleState
+from gcs.links.mavlink_wire import FrameEncoder, Packet, packet_of, split_datagram, unpack
 from gcs.config import SigningKey
 
 log = logging.getLogger(__name__)
@@ -48,6 +54,17 @@ MAX_MESSAGES_PER_POLL = 2000
 CMD_SET_MESSAGE_INTERVAL = 511
 #: PX4 onboard-link streams the supervisor does not read (message ids)
 UNUSED_STREAMS = (30, 31, 105, 331, 83, 36, 132, 74, 24, 141, 85, 29, 230, 12901, 12904, 4, 2, 42, 436, 147)
+HEARTBEAT_ID = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+GLOBAL_POSITION_INT_ID = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+LOCAL_POSITION_NED_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+#: message ids read field by field through pymavlink (rare: 1-5 Hz); positions are unpacked directly
+DECODED = frozenset((HEARTBEAT_ID, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
+                     mavlink.MAVLINK_MSG_ID_STATUSTEXT))
+GLOBAL_POSITION_INT = mavlink.MAVLink_global_position_int_message.unpacker  # time_boot_ms lat lon alt rel vx vy vz hdg
+LOCAL_POSITION_NED = mavlink.MAVLink_local_position_ned_message.unpacker  # time_boot_ms x y z vx vy vz
+SETPOINT = FrameEncoder(mavlink.MAVLink_set_position_target_local_ned_message)
+assert mavlink.MAVLink_set_position_target_local_ned_message.ordered_fieldnames[:7] == [
+    "time_boot_ms", "x", "y", "z", "vx", "vy", "vz"]
 
 
 def default_url(index: int) -> str:
@@ -100,23 +117,38 @@ class MavlinkUavLink:
                                                                      mavutil.mavlink.MAV_STATE_ACTIVE))
         for uav_id, connection in self._connections.items():
             state = self._states[uav_id]
-            for msg in receive(connection, state):
-                self._take(state, msg, now)
+            for packet in receive(connection, state, DECODED):
+                self._take(state, packet, now)
         for uav_id, due in self._trim_due.items():
             if due and now >= due[0]:
                 due.pop(0)
                 self._trim_streams(uav_id, now)
 
-    def _take(self, state: VehicleState, msg, now: float) -> None:
-        kind = msg.get_type()
-        if kind == "BAD_DATA" or msg.get_srcSystem() != state.system_id:
+    def _take(self, state: VehicleState, packet: Packet, now: float) -> None:
+        if packet.system != state.system_id:
             state.dropped += 1
             return
         self.received += 1
         if self._tlog is not None:
-            self._tlog.write(msg.get_msgbuf(), time.time())
-        if msg.get_srcComponent() != 1 and kind == "HEARTBEAT":
+            self._tlog.write(packet.raw, time.time())
+        msgid = packet.msgid
+        if msgid == GLOBAL_POSITION_INT_ID:
+            if state.uav_id not in self._local_origin:
+                _, lat, lon, alt, _, vx, vy, vz, _ = unpack(packet, GLOBAL_POSITION_INT)
+                self._set_position(state, *global_position_int_to_enu(lat, lon, alt, vx, vy, vz, self.config.origin),
+                                   now)
             return
+        if msgid == LOCAL_POSITION_NED_ID:
+            origin = self._local_origin.get(state.uav_id)
+            if origin is not None:
+                _, x, y, z, vx, vy, vz = unpack(packet, LOCAL_POSITION_NED)
+                self._set_position(state, origin + ned_to_enu(np.array([x, y, z])), ned_to_enu(np.array([vx, vy, vz])),
+                                   now)
+            return
+        msg = packet.message
+        if msg is None or (msgid == HEARTBEAT_ID and packet.component != 1):
+            return
+        kind = msg.get_type()
         if kind == "HEARTBEAT":
             if state.heartbeat_time == -np.inf:
                 self._trim_due[state.uav_id] = [now, now + 1.0]
@@ -124,13 +156,6 @@ class MavlinkUavLink:
             state.armed = bool(msg.base_mode & ARMED_FLAG)
             state.custom_mode = int(msg.custom_mode)
             state.system_status = int(msg.system_status)
-        elif kind == "GLOBAL_POSITION_INT" and state.uav_id not in self._local_origin:
-            position, velocity = global_position_int_to_enu(msg.lat, msg.lon, msg.alt, msg.vx, msg.vy, msg.vz,
-                                                            self.config.origin)
-            self._set_position(state, position, velocity, now)
-        elif kind == "LOCAL_POSITION_NED" and state.uav_id in self._local_origin:
-            position = self._local_origin[state.uav_id] + ned_to_enu(np.array([msg.x, msg.y, msg.z]))
-            self._set_position(state, position, ned_to_enu(np.array([msg.vx, msg.vy, msg.vz])), now)
         elif kind == "EXTENDED_SYS_STATE":
             state.landed_state = int(msg.landed_state)
         elif kind == "COMMAND_ACK":
@@ -147,6 +172,7 @@ class MavlinkUavLink:
 
     # ----------------------------------------------------------------- sending
     def _send(self, uav_id: int, build) -> None:
+        """Send the pymavlink message ``build(mav)`` (commands, heartbeats: a few a second) and log it."""
         connection = self._connections[uav_id]
         msg = build(connection.mav)
         try:
@@ -154,18 +180,26 @@ class MavlinkUavLink:
         except OSError as error:  # no peer yet (udpin before the first packet) or a dead socket
             log.debug("UAV %d: send failed: %s", uav_id, error)
             return
+        self._sent(msg.get_msgbuf())
+
+    def _sent(self, frame: bytes) -> None:
         self.sent += 1
         if self._tlog is not None:
-            self._tlog.write(msg.get_msgbuf(), time.time())
+            self._tlog.write(frame, time.time())
 
     def send_velocity(self, uav_id: int, velocity_enu: np.ndarray, yaw_enu_rad: float, now: float) -> None:
         state = self._states[uav_id]
-        vn, ve, vd = (float(x) for x in enu_to_ned(velocity_enu))
-        yaw = yaw_enu_to_ned(yaw_enu_rad)
-        boot_ms = int(now * 1000) & 0xFFFFFFFF
-        self._send(uav_id, lambda mav: mav.set_position_target_local_ned_encode(
-            boot_ms, state.system_id, 1, FRAME_LOCAL_NED, MASK_VELOCITY_YAW, 0.0, 0.0, 0.0, vn, ve, vd,
-            0.0, 0.0, 0.0, yaw, 0.0))
+        connection = self._connections[uav_id]
+        east, north, up = (float(x) for x in velocity_enu)  # ENU -> NED: (north, east, -up)
+        frame = SETPOINT.encode(connection.mav, int(now * 1000) & 0xFFFFFFFF, 0.0, 0.0, 0.0, north, east, -up,
+                                0.0, 0.0, 0.0, yaw_enu_to_ned(yaw_enu_rad), 0.0, MASK_VELOCITY_YAW, state.system_id, 1,
+                                FRAME_LOCAL_NED)
+        try:
+            connection.write(frame)
+        except OSError as error:
+            log.debug("UAV %d: send failed: %s", uav_id, error)
+            return
+        self._sent(frame)
 
     def _trim_streams(self, uav_id: int, now: float) -> None:
         """Ask the vehicle to stop the streams the supervisor does not read (see the module docstring)."""
@@ -193,14 +227,15 @@ class MavlinkUavLink:
         self._connections.clear()
 
 
-def receive(connection, state: VehicleState) -> list:
-    """Everything that has arrived on ``connection`` (non-blocking), bad data counted in ``state.dropped``.
+def receive(connection, state: VehicleState, decode: frozenset[int] = frozenset()) -> list[Packet]:
+    """Every valid frame that has arrived on ``connection`` (non-blocking); bad data counted in ``state.dropped``.
 
-    On UDP each datagram is parsed on its own, with the parser reset after it: a MAVLink packet
-    never spans datagrams, so a truncated or garbage datagram cannot swallow the good packets
-    that follow it (pymavlink's stream parser would carry its half-read frame over).
+    On UDP each datagram is cut into frames on its own (:func:`~gcs.links.mavlink_wire.split_datagram`):
+    a MAVLink packet never spans datagrams, so a truncated or garbage datagram cannot swallow
+    the good packets that follow it. Frames of an id in ``decode`` carry their pymavlink
+    message. Other connections (TCP, serial) go through pymavlink's stream parser.
     """
-    messages = []
+    packets: list[Packet] = []
     udp = isinstance(connection, mavutil.mavudp)
     for _ in range(MAX_MESSAGES_PER_POLL):
         try:
@@ -208,23 +243,18 @@ def receive(connection, state: VehicleState) -> list:
                 msg = connection.recv_msg()
                 if msg is None:
                     break
-                messages.append(msg)
+                if msg.get_type() == "BAD_DATA":
+                    state.dropped += 1
+                else:
+                    packets.append(packet_of(msg))
                 continue
             datagram = connection.recv()
             if not datagram:
                 break
-            messages.extend(connection.mav.parse_buffer(bytearray(datagram)) or [])
+            good, bad = split_datagram(datagram, connection.mav, decode)
+            packets.extend(good)
+            state.dropped += bad
         except (OSError, ValueError, mavlink.MAVError) as error:  # a broken datagram never stops the loop
             state.dropped += 1
             log.debug("UAV %d: unreadable data dropped: %s", state.uav_id, error)
-        finally:
-            if udp:
-                _reset_parser(connection.mav)
-    return messages
-
-
-def _reset_parser(mav) -> None:
-    mav.buf = bytearray()
-    mav.buf_index = 0
-    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-    mav.have_prefix_error = False
+    return packets

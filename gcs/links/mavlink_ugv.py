@@ -21,7 +21,8 @@ from pymavlink import mavutil
 from gcs.config import Config
 from gcs.frames import global_position_int_to_enu
 from gcs.links.base import UgvObservation, VehicleState
-from gcs.links.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, receive
+from gcs.links.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, GLOBAL_POSITION_INT, GLOBAL_POSITION_INT_ID, receive
+from gcs.links.mavlink_wire import unpack
 
 log = logging.getLogger(__name__)
 
@@ -48,15 +49,15 @@ class MavlinkUgvSource:
             counter = VehicleState(uav_id=ugv_id, system_id=sysid)
             messages = receive(connection, counter)
             self.rejected += counter.dropped
-            for msg in messages:
-                if msg.get_type() == "BAD_DATA" or msg.get_srcSystem() != sysid:
+            for packet in messages:
+                if packet.system != sysid:
                     self.rejected += 1
                     continue
                 if self._tlog is not None:
-                    self._tlog.write(msg.get_msgbuf(), time.time())
-                if msg.get_type() == "GLOBAL_POSITION_INT":
-                    position, velocity = global_position_int_to_enu(msg.lat, msg.lon, msg.alt, msg.vx, msg.vy, msg.vz,
-                                                                    self.config.origin)
+                    self._tlog.write(packet.raw, time.time())
+                if packet.msgid == GLOBAL_POSITION_INT_ID:
+                    _, lat, lon, alt, _, vx, vy, vz, _ = unpack(packet, GLOBAL_POSITION_INT)
+                    position, velocity = global_position_int_to_enu(lat, lon, alt, vx, vy, vz, self.config.origin)
                     if np.isfinite(position).all() and np.isfinite(velocity).all():
                         self._latest[ugv_id] = UgvObservation(ugv_id, position, velocity, now)
 

@@ -1,6 +1,7 @@
 """The snapshot log ``snapshots.jsonl``: exactly what the law saw, and what was sent.
 
-One JSON object per line, appended and flushed as the run goes. The first line is the
+One JSON object per line, appended as the run goes (each line written at once, or in batches:
+:mod:`gcs.logs.batched`). The first line is the
 header ``{"schema": "safeland/snapshots", "version": 1, "uav_ids": [...]}`` (config ids, in
 the order of the array rows). Every further line is one control tick::
 
@@ -24,11 +25,10 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import TextIO
-
 import numpy as np
 
 from gcs.control.snapshot import Snapshot
+from gcs.logs.batched import BatchedFile
 
 logger = logging.getLogger(__name__)
 
@@ -51,7 +51,7 @@ class SnapshotHeader:
 
 
 class SnapshotLog:
-    """Appends one line per control tick to ``snapshots.jsonl``, flushing after every line.
+    """Appends one line per control tick to ``snapshots.jsonl``.
 
     Use it as a context manager: the file is closed on every exit path. The header is
     written when the file is opened.
@@ -62,20 +62,22 @@ class SnapshotLog:
     uav_ids : the config ids of the UAVs, in the order of the snapshot's array rows.
     overwrite : replace an existing file (the default); ``False`` makes an existing file an
         error (:class:`FileExistsError`).
+    max_delay_s : 0 (default): every line is written at once; otherwise in batches
+        (:class:`~gcs.logs.batched.BatchedFile`), at the latest on :meth:`flush` or :meth:`close`.
     """
 
-    def __init__(self, path: str | Path, uav_ids: Sequence[int], overwrite: bool = True):
+    def __init__(self, path: str | Path, uav_ids: Sequence[int], overwrite: bool = True, max_delay_s: float = 0.0):
         self.path = Path(path)
         self.uav_ids = [int(u) for u in uav_ids]
-        self._file: TextIO = open(self.path, "w" if overwrite else "x", encoding="utf-8")
-        self._file.write(json.dumps({"schema": SCHEMA, "version": VERSION, "uav_ids": self.uav_ids}) + "\n")
-        self._file.flush()
+        self._out = BatchedFile(self.path, "wb" if overwrite else "xb", max_delay_s)
+        self._out.append((json.dumps({"schema": SCHEMA, "version": VERSION, "uav_ids": self.uav_ids}) + "\n").encode())
+        self._out.flush()
         self.ticks_written = 0
         logger.debug("snapshot log opened at %s", self.path)
 
     @property
     def closed(self) -> bool:
-        return self._file.closed
+        return self._out.closed
 
     def write(self, snapshot: Snapshot, velocity: np.ndarray, statuses: Sequence[str]) -> None:
         """Append one tick: the snapshot the law saw and the command that was sent.
@@ -90,7 +92,7 @@ class SnapshotLog:
         ------
         ValueError : on a shape mismatch or a closed log.
         """
-        if self._file.closed:
+        if self._out.closed:
             raise ValueError(f"{self.path}: write on a closed SnapshotLog")
         n = len(self.uav_ids)
         record: dict[str, object] = {"t": float(snapshot.t)}
@@ -103,14 +105,17 @@ class SnapshotLog:
         if len(statuses) != n:
             raise ValueError(f"statuses: expected {n} entries, got {len(statuses)}")
         record["command"] = {"velocity": sent.tolist(), "status": [str(s) for s in statuses]}
-        self._file.write(json.dumps(record) + "\n")
-        self._file.flush()
+        self._out.append((json.dumps(record) + "\n").encode())
         self.ticks_written += 1
 
+    def flush(self) -> None:
+        """Write every waiting line."""
+        self._out.flush()
+
     def close(self) -> None:
-        """Flush and close the file (idempotent)."""
-        if not self._file.closed:
-            self._file.close()
+        """Write what waits and close the file (idempotent)."""
+        if not self._out.closed:
+            self._out.close()
             logger.debug("snapshot log %s closed after %d ticks", self.path, self.ticks_written)
 
     def __enter__(self) -> "SnapshotLog":

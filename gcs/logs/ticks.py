@@ -1,6 +1,7 @@
 """The per-tick control log ``ticks.csv``: what the law saw and what it commanded.
 
-One row per UAV per control tick, appended and flushed as the run goes, with the header
+One row per UAV per control tick, appended as the run goes (each tick written at once, or in
+batches: :mod:`gcs.logs.batched`), with the header
 :data:`HEADER`. Frames and units: world ENU (x east, y north, z up), metres, metres per
 second, seconds.
 
@@ -25,9 +26,11 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Sequence, TextIO
+from typing import Sequence
 
 import numpy as np
+
+from gcs.logs.batched import BatchedFile
 
 logger = logging.getLogger(__name__)
 
@@ -49,7 +52,7 @@ _FLOAT_COLUMNS = COLUMNS[2:-1]
 
 
 class TicksWriter:
-    """Appends tick rows to ``ticks.csv``, flushing after every tick.
+    """Appends tick rows to ``ticks.csv``, each tick's rows as one record.
 
     Use it as a context manager: the file is closed on every exit path (normal end,
     ``KeyboardInterrupt``, exception). The header is written when the file is opened.
@@ -60,19 +63,22 @@ class TicksWriter:
     overwrite : replace an existing file (the default, for a run folder that is reused).
         ``False`` makes an existing file an error (:class:`FileExistsError`), for logs that must
         never replace an earlier one (a flight).
+    max_delay_s : 0 (default): every tick is written at once; otherwise in batches
+        (:class:`~gcs.logs.batched.BatchedFile`), at the latest on :meth:`flush` or :meth:`close`.
     """
 
-    def __init__(self, path: str | Path, overwrite: bool = True):
+    def __init__(self, path: str | Path, overwrite: bool = True, max_delay_s: float = 0.0):
         self.path = Path(path)
-        self._file: TextIO = open(self.path, "w" if overwrite else "x", newline="", encoding="utf-8")
-        self._file.write(HEADER + "\n")
-        self._file.flush()
+        self._out = BatchedFile(self.path, "wb" if overwrite else "xb", max_delay_s)
+        self._out.append((HEADER + "\n").encode())
+        self._out.flush()
+        self._statuses_seen: set[str] = set()
         self.rows_written = 0
         logger.debug("ticks log opened at %s", self.path)
 
     @property
     def closed(self) -> bool:
-        return self._file.closed
+        return self._out.closed
 
     def write_tick(
         self,
@@ -87,7 +93,7 @@ class TicksWriter:
         h_landing: np.ndarray,
         status: Sequence[str],
     ) -> None:
-        """Append the N rows of one tick and flush.
+        """Append the N rows of one tick.
 
         Parameters
         ----------
@@ -104,7 +110,7 @@ class TicksWriter:
         ------
         ValueError : on a shape mismatch, a bad status string, or a closed writer.
         """
-        if self._file.closed:
+        if self._out.closed:
             raise ValueError(f"{self.path}: write_tick on a closed TicksWriter")
         n = len(uav_ids)
         vectors = [np.asarray(a, dtype=float) for a in (position, velocity, pad_position, pad_velocity, nominal, command)]
@@ -117,22 +123,27 @@ class TicksWriter:
         if len(status) != n:
             raise ValueError(f"status: expected {n} entries, got {len(status)}")
         for name in status:
-            if not name or any(c in name for c in ',"\r\n'):
-                raise ValueError(f"status: {name!r} is empty or contains a comma, quote or line break")
+            if name not in self._statuses_seen:
+                if not name or any(c in name for c in ',"\r\n'):
+                    raise ValueError(f"status: {name!r} is empty or contains a comma, quote or line break")
+                self._statuses_seen.add(name)
         values = np.column_stack(vectors + [h]).tolist()
         prefix = repr(float(t))
-        rows = [
+        rows = "".join([
             f"{prefix},{int(uav)},{','.join(map(repr, row))},{name}\n"
             for uav, row, name in zip(uav_ids, values, status)
-        ]
-        self._file.writelines(rows)
-        self._file.flush()
+        ])
+        self._out.append(rows.encode())
         self.rows_written += n
 
+    def flush(self) -> None:
+        """Write every waiting tick."""
+        self._out.flush()
+
     def close(self) -> None:
-        """Flush and close the file (idempotent)."""
-        if not self._file.closed:
-            self._file.close()
+        """Write what waits and close the file (idempotent)."""
+        if not self._out.closed:
+            self._out.close()
             logger.debug("ticks log %s closed after %d rows", self.path, self.rows_written)
 
     def __enter__(self) -> "TicksWriter":

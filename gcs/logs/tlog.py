@@ -5,8 +5,10 @@ Unix time in microseconds at which the packet was sent or received, followed by 
 MAVLink packet bytes (``msg.get_msgbuf()``, MAVLink 1 or 2, signed or not). There is no file
 header, so a file that was appended to across several runs is still one valid tlog.
 
-:class:`TlogWriter` appends records with one unbuffered ``write`` each: a ``kill -9`` loses
-at most the record being written, and a torn record can only be the last one of a run.
+:class:`TlogWriter` appends whole records through a :class:`~gcs.logs.batched.BatchedFile`:
+one unbuffered ``write`` each by default, in batches with ``max_delay_s`` (the live supervisor
+flushes once per tick). A ``kill -9`` loses at most the records not yet written, and a torn
+record can only be the last one of a run.
 :func:`read_tlog` reads every complete record back with pymavlink, skipping (and counting)
 what pymavlink cannot decode. When a later run appends to a file that ends in a torn record,
 the torn record's length swallows the start of the next one: the reader loses at most those two and
@@ -18,12 +20,12 @@ import logging
 import math
 import os
 import struct
-import threading
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 from types import TracebackType
-from typing import BinaryIO
+
+from gcs.logs.batched import BatchedFile
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set before the import)
@@ -40,33 +42,36 @@ _MAVLINK_MARKERS = (0xFE, 0xFD)
 class TlogWriter:
     """Appends MAVLink packets with their Unix time stamps to a tlog, thread-safely.
 
-    Each :meth:`write` is one unbuffered ``write(2)`` of stamp and packet together, under a
-    lock, so the link thread and the control loop can log into the same file and a record
-    is either complete on disk or the last one. Use it as a context manager: the file is
-    closed on every exit path.
+    Each record (stamp and packet together) is appended whole, so the link thread and the
+    control loop can log into the same file and a record is either complete on disk or the
+    last one. Use it as a context manager: the file is closed on every exit path.
 
     Parameters
     ----------
     path : the tlog file; created if missing, appended to otherwise.
+    max_delay_s : 0 (default): every record is written at once; otherwise records are written
+        in batches, on :meth:`flush`, on :meth:`close`, or when one has waited ``max_delay_s`` s.
     """
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, max_delay_s: float = 0.0):
         self.path = Path(path)
-        self._lock = threading.Lock()
-        self._file: BinaryIO = open(self.path, "ab", buffering=0)
-        self.records_written = 0
+        self._out = BatchedFile(self.path, "ab", max_delay_s)
         logger.debug("tlog opened at %s", self.path)
 
     @property
     def closed(self) -> bool:
-        return self._file.closed
+        return self._out.closed
+
+    @property
+    def records_written(self) -> int:
+        return self._out.records
 
     def write(self, msg_bytes: bytes, unix_time_s: float) -> None:
         """Append one record: ``msg_bytes`` (a whole MAVLink packet) stamped ``unix_time_s``.
 
         Parameters
         ----------
-        msg_bytes : the packet as sent or received on the wire (``msg.get_msgbuf()``).
+        msg_bytes : the packet as sent or received on the wire.
         unix_time_s : when it was sent or received, s since the Unix epoch (stored to 1 us).
 
         Raises
@@ -74,24 +79,23 @@ class TlogWriter:
         ValueError : on an empty buffer, one that does not start with a MAVLink 1 or 2 marker,
             a negative time, or a closed writer.
         """
-        packet = bytes(msg_bytes)
-        if not packet or packet[0] not in _MAVLINK_MARKERS:
-            raise ValueError(f"{self.path}: not a MAVLink packet (starts with {packet[:1]!r})")
+        if not msg_bytes or msg_bytes[0] not in _MAVLINK_MARKERS:
+            raise ValueError(f"{self.path}: not a MAVLink packet (starts with {bytes(msg_bytes[:1])!r})")
         if not math.isfinite(unix_time_s) or unix_time_s < 0.0:
             raise ValueError(f"{self.path}: time stamp {unix_time_s!r} s is not a non-negative Unix time")
-        record = _STAMP.pack(int(round(unix_time_s * 1e6))) + packet
-        with self._lock:
-            if self._file.closed:
-                raise ValueError(f"{self.path}: write on a closed TlogWriter")
-            self._file.write(record)
-            self.records_written += 1
+        if self._out.closed:
+            raise ValueError(f"{self.path}: write on a closed TlogWriter")
+        self._out.append(_STAMP.pack(int(round(unix_time_s * 1e6))) + msg_bytes)
+
+    def flush(self) -> None:
+        """Write every waiting record."""
+        self._out.flush()
 
     def close(self) -> None:
-        """Close the file (idempotent; every record is already on disk)."""
-        with self._lock:
-            if not self._file.closed:
-                self._file.close()
-                logger.debug("tlog %s closed after %d records", self.path, self.records_written)
+        """Write what waits and close the file (idempotent)."""
+        if not self._out.closed:
+            self._out.close()
+            logger.debug("tlog %s closed after %d records", self.path, self.records_written)
 
     def __enter__(self) -> "TlogWriter":
         return self

@@ -10,21 +10,28 @@ Zenoh for the UGVs; the :class:`~gcs.supervisor.recorder.RunRecorder` writing ev
 ``seconds`` of wall time or until every UAV has landed (or failed). The UAVs fly their real
 mission: stream, OFFBOARD, arm, take off, then the CBF law from switch-on.
 
-What is measured, per tick (milliseconds):
+What is measured, per tick (milliseconds), from :class:`~gcs.supervisor.loop.SupervisorStats`:
 
-- ``processing``: ``Supervisor.stats.tick_seconds``, from just after both link polls to the last
-  setpoint handed to the link: reading the states, the snapshot, the safety filter, the
-  recorder's rows (``ticks.csv``, ``snapshots.jsonl``), the setpoints and their tlog records.
-  It leaves out the polls and the mission update that runs after the setpoints.
-- ``poll``: the UAV link's and the UGV source's poll (draining and decoding MAVLink, tlog
-  writes, Zenoh samples).
-- ``in_to_out`` = poll + processing: from the start of taking in telemetry to the last setpoint.
+- ``poll``: the UAV link's and the UGV source's poll (draining and decoding MAVLink, their tlog
+  records, Zenoh samples);
+- ``processing``: from just after both polls to the last setpoint handed to the link: reading
+  the states, the snapshot, the safety filter (``filter``: ``filter.step`` alone), the setpoints and
+  their tlog records;
+- ``in_to_out`` = poll + processing: from the start of taking in telemetry to the last
+  setpoint out. **The latency target is on its p99.**
+- ``after``: what the tick does once the setpoints are out: counting the filter's fallbacks,
+  the recorder's rows (``ticks.csv``, ``snapshots.jsonl``), the missions, and writing every
+  log's records of the tick. Not latency, but CPU.
+
+Until issue 5 the recorder's rows ran before the setpoints and were part of ``processing``, and
+the target was stated on ``processing``; they now run after the setpoints, and the target is on
+``in_to_out``, which also counts the polls (a stricter measure than before).
 
 CPU: ``time.process_time()`` delta over wall delta of the loop, in % of one core; it counts every
 thread of this process (Zenoh's, MAVSDK's) and not the simulator, whose CPU is reported apart
 (``resource.getrusage(RUSAGE_CHILDREN)``). Statistics are given over the ticks with the law on
 (after switch-on) and, for CPU, over the whole loop as well. Targets for 10 vehicles: p99 of
-``processing`` at most 2 ms and at most 25 % of one core. The machine's 1-minute load average
+``in_to_out`` at most 2 ms and at most 25 % of one core. The machine's 1-minute load average
 before and after each size is recorded: on a loaded machine the tails measure the scheduler.
 """
 from __future__ import annotations
@@ -53,22 +60,6 @@ log = logging.getLogger(__name__)
 SIM_READY_TIMEOUT_S = 20.0
 SIM_STOP_TIMEOUT_S = 5.0
 TARGET_P99_MS, TARGET_CPU_PERCENT, TARGET_FLEET = 2.0, 25.0, 10
-
-
-class _TimedPoll:
-    """A link or UGV source with the same interface whose :meth:`poll` durations (s) are recorded."""
-
-    def __init__(self, inner: object):
-        self._inner = inner
-        self.seconds: list[float] = []
-
-    def poll(self, now: float) -> None:
-        started = time.perf_counter()
-        self._inner.poll(now)
-        self.seconds.append(time.perf_counter() - started)
-
-    def __getattr__(self, name: str):
-        return getattr(self._inner, name)
 
 
 def _free_port(kind: int = socket.SOCK_DGRAM) -> int:
@@ -135,8 +126,7 @@ def run_supervisor(config: Config, run_dir: Path, seconds: float) -> dict:
     recorder = RunRecorder(run_dir, config)
     uavs = ugvs = supervisor = None
     try:
-        raw_uavs, raw_ugvs = open_links(config, recorder, clock)
-        uavs, ugvs = _TimedPoll(raw_uavs), _TimedPoll(raw_ugvs)
+        uavs, ugvs = open_links(config, recorder, clock)
         supervisor = Supervisor(config, uavs, ugvs, recorder=recorder)
         period = 1.0 / config.control.rate_hz
         law_from: tuple[int, float, float] | None = None
@@ -160,17 +150,17 @@ def run_supervisor(config: Config, run_dir: Path, seconds: float) -> dict:
             supervisor.close(plots=False)
         else:
             recorder.close({}, float("nan"), {}, plots=False)
-    ticks = supervisor.stats.ticks
-    processing = np.array(supervisor.stats.tick_seconds)
-    poll = np.array(uavs.seconds[:ticks]) + np.array(ugvs.seconds[:ticks])
+    stats = supervisor.stats
+    ticks = stats.ticks
+    poll, processing, after = (np.array(x) for x in (stats.poll_seconds, stats.tick_seconds, stats.after_seconds))
     first = law_from[0] if law_from is not None else ticks
     return {
         "control_rate_hz": config.control.rate_hz, "ticks": ticks, "law_ticks": ticks - first,
         "wall_s": round(wall1 - wall0, 3), "rate_hz": round(ticks / (wall1 - wall0), 2),
         "switch_on_s": None if law_from is None else round(law_from[1] - wall0, 3),
-        "processing": _stats_ms(processing[first:]), "poll": _stats_ms(poll[first:]),
-        "in_to_out": _stats_ms((processing + poll)[first:]),
-        "processing_all_ticks": _stats_ms(processing),
+        "in_to_out": _stats_ms((poll + processing)[first:]), "poll": _stats_ms(poll[first:]),
+        "processing": _stats_ms(processing[first:]), "filter": _stats_ms(np.array(stats.filter_seconds)),
+        "after": _stats_ms(after[first:]), "processing_all_ticks": _stats_ms(processing),
         "cpu_percent": round(100.0 * (cpu1 - cpu0) / (wall1 - wall0), 1),
         "cpu_percent_law": None if law_from is None or wall1 - law_from[1] <= 0 else
         round(100.0 * (cpu1 - law_from[2]) / (wall1 - law_from[1]), 1),
@@ -209,7 +199,7 @@ def bench_supervisor(sizes: list[int], seconds: float = 10.0, seed: int = 0, lin
             runs[str(n)] = result
             log.info("bench supervisor %d UAVs: %s", n, result)
     results = {"seconds": seconds, "seed": seed, "link": link,
-               "targets": {"fleet": TARGET_FLEET, "processing_p99_ms": TARGET_P99_MS,
+               "targets": {"fleet": TARGET_FLEET, "in_to_out_p99_ms": TARGET_P99_MS,
                            "cpu_percent_of_one_core": TARGET_CPU_PERCENT},
                "runs": runs}
     _print_table(results)
@@ -223,18 +213,18 @@ def _print_table(results: dict) -> None:
     table = Table(title=f"safeland bench supervisor ({results['link']} link) against safeland sim, "
                         f"{results['seconds']:g} s per size; "
                         "latencies in ms over the ticks with the law on")
-    for column in ("N", "ticks", "law ticks", "Hz", "proc p50", "proc p99", "proc max", "poll p50", "poll p99",
-                   "in->out p99", "CPU %", "CPU % law", "sim CPU %", "load avg"):
+    for column in ("N", "law ticks", "Hz", "in->out p50", "in->out p99", "in->out max", "poll p99", "proc p99",
+                   "filter p50", "filter p99", "after p50", "after p99", "CPU %", "CPU % law", "sim CPU %", "load avg"):
         table.add_column(column, justify="right")
 
     def ms(value: float | None) -> str:
         return "-" if value is None else f"{value:.3f}"
 
     for n, r in results["runs"].items():
-        proc, poll = r["processing"], r["poll"]
-        table.add_row(n, str(r["ticks"]), str(r["law_ticks"]), f"{r['rate_hz']:.1f}", ms(proc["p50_ms"]),
-                      ms(proc["p99_ms"]), ms(proc["max_ms"]), ms(poll["p50_ms"]), ms(poll["p99_ms"]),
-                      ms(r["in_to_out"]["p99_ms"]), f"{r['cpu_percent']:.1f}",
+        total, poll, proc, filt, after = (r[k] for k in ("in_to_out", "poll", "processing", "filter", "after"))
+        table.add_row(n, str(r["law_ticks"]), f"{r['rate_hz']:.1f}", ms(total["p50_ms"]), ms(total["p99_ms"]),
+                      ms(total["max_ms"]), ms(poll["p99_ms"]), ms(proc["p99_ms"]), ms(filt["p50_ms"]),
+                      ms(filt["p99_ms"]), ms(after["p50_ms"]), ms(after["p99_ms"]), f"{r['cpu_percent']:.1f}",
                       "-" if r["cpu_percent_law"] is None else f"{r['cpu_percent_law']:.1f}",
                       f"{r['sim_cpu_percent']:.1f}", "{:.1f}-{:.1f}".format(*r["load_average_1min"]))
     console = Console()
@@ -242,6 +232,7 @@ def _print_table(results: dict) -> None:
         console = Console(width=160)
     console.print(table)
     targets = results["targets"]
-    console.print(f"targets at N = {targets['fleet']}: proc p99 <= {targets['processing_p99_ms']:g} ms, "
-                  f"CPU <= {targets['cpu_percent_of_one_core']:g} % of one core. proc: after the polls to the last "
-                  "setpoint (Supervisor.stats.tick_seconds); poll: UAV link + UGV source; in->out = poll + proc")
+    console.print(f"targets at N = {targets['fleet']}: in->out p99 <= {targets['in_to_out_p99_ms']:g} ms, "
+                  f"CPU <= {targets['cpu_percent_of_one_core']:g} % of one core. in->out: start of the polls to the "
+                  "last setpoint = poll (UAV link + UGV source) + proc (states, snapshot, filter, setpoints); "
+                  "filter: its step (part of proc); after: recording, missions, log writes (after the setpoints)")

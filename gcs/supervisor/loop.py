@@ -15,10 +15,16 @@ tick:
    - a UAV whose UGV state is stale, or whose UGV's liveliness token is gone, stops descending:
      its landing row is dropped and it tracks a point ``hold_height_m`` above the pad's last
      known position until fresh state returns;
-3. runs the filter (its fallbacks are counted per status);
+3. runs the filter;
 4. sends the setpoints (zero before switch-on and while holding); nothing non-finite or outside
    the box ever goes out;
-5. advances every UAV's mission (:mod:`gcs.supervisor.mission`) and logs.
+5. then, off the latency path: counts the filter's fallbacks, records the tick
+   (``ticks.csv``, ``snapshots.jsonl``), advances every UAV's mission
+   (:mod:`gcs.supervisor.mission`) and flushes every log (:meth:`RunRecorder.flush`).
+
+Per tick, :class:`SupervisorStats` keeps how long the polls took (``poll_seconds``), the way
+from the polls to the last setpoint (``tick_seconds``; ``filter_seconds`` is the filter's part)
+and the rest (``after_seconds``), on the ``perf_counter`` clock.
 
 The CBF law switches on for all UAVs together once every one is armed in OFFBOARD; ``t = 0``
 of ``ticks.csv`` and the snapshots is that moment.
@@ -53,7 +59,14 @@ class SupervisorStats:
     min_separation_m: float = np.inf
     fallback_ticks: dict[str, int] = field(default_factory=dict)
     unsafe_setpoints_blocked: int = 0
+    poll_seconds: list[float] = field(default_factory=list)
+    """per tick: both link polls (s)"""
     tick_seconds: list[float] = field(default_factory=list)
+    """per tick: from after the polls to the last setpoint handed to the link (s)"""
+    after_seconds: list[float] = field(default_factory=list)
+    """per tick: after the last setpoint: counting, recording, missions, log flush (s)"""
+    filter_seconds: list[float] = field(default_factory=list)
+    """per tick with the law on: ``filter.step`` (s, part of ``tick_seconds``)"""
     solve_seconds: list[float] = field(default_factory=list)
 
     def qp(self, solver: str, order: int) -> dict:
@@ -115,30 +128,39 @@ class Supervisor:
     # ----------------------------------------------------------------- the tick
     def tick(self, now: float) -> Command | None:
         """One control period at supervisor-clock time ``now`` (s); returns the filter's command."""
+        started = time.perf_counter()
         self._now = now
         self._started_at = now if self._started_at is None else self._started_at
         self.uavs.poll(now)
         self.ugvs.poll(now)
-        start = time.perf_counter()
+        polled = time.perf_counter()
         states = [self.uavs.state(u) for u in self.uav_ids]
         fresh = np.array([s.position is not None and s.position_age(now) < self.cfg.telemetry_timeout_s
                           for s in states])
-        command = None
+        command = snapshot = None
         velocity = np.zeros((len(states), 3))
         pads = self._pads(now)
         if self.switch_on_time is not None:
             snapshot = self._snapshot(now, states, fresh, pads)
+            step_started = time.perf_counter()
             command = self.filter.step(snapshot)
-            self._count(command, snapshot)
+            self.stats.filter_seconds.append(time.perf_counter() - step_started)
             self.in_touchdown = command.in_touchdown_zone.copy()
             velocity = np.where(snapshot.controlled[:, None], command.velocity, 0.0)
+        self._send_setpoints(now, velocity)
+        sent = time.perf_counter()
+        if command is not None:
+            self._count(command, snapshot)
             if self.recorder is not None:
                 self.recorder.tick(snapshot, command, velocity)
-        self._send_setpoints(now, velocity)
-        self.stats.tick_seconds.append(time.perf_counter() - start)
         self._advance_missions(now, states, fresh, pads)
+        if self.recorder is not None:
+            self.recorder.flush()
         self.stats.ticks += 1
         self.last_command = command
+        self.stats.poll_seconds.append(polled - started)
+        self.stats.tick_seconds.append(sent - polled)
+        self.stats.after_seconds.append(time.perf_counter() - sent)
         return command
 
     def _pads(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -189,21 +211,23 @@ class Supervisor:
                                               float(np.min(np.linalg.norm(p[i] - p[j], axis=1))))
 
     def _send_setpoints(self, now: float, velocity: np.ndarray) -> None:
+        """One setpoint to every streaming UAV: the law's ``velocity`` (N, 3) while landing, else zero or the climb."""
+        streaming = [k for k, m in enumerate(self.missions) if m.phase in STREAMING_PHASES]
+        if not streaming:
+            return
+        landing = np.array([m.phase in (Phase.LANDING, Phase.DISARM) for m in self.missions])
+        setpoints = np.where(landing[:, None], velocity, 0.0)
+        for k in streaming:
+            if self.missions[k].phase is Phase.TAKEOFF:
+                setpoints[k] = self._carrier_velocity(k) + np.array([0.0, 0.0, self.cfg.takeoff_speed_mps])
         sigma = self.config.control.sigma_mps
-        for k, mission in enumerate(self.missions):
-            if mission.phase not in STREAMING_PHASES:
-                continue
-            if mission.phase in (Phase.LANDING, Phase.DISARM):
-                v = velocity[k]
-            elif mission.phase is Phase.TAKEOFF:
-                v = self._carrier_velocity(k) + np.array([0.0, 0.0, self.cfg.takeoff_speed_mps])
-            else:
-                v = np.zeros(3)
-            if not (np.isfinite(v).all() and np.max(np.abs(v)) <= sigma + 1e-9):
+        safe = np.isfinite(setpoints).all(axis=1) & (np.abs(setpoints).max(axis=1) <= sigma + 1e-9)  # NaN: False
+        for k in streaming:
+            if not safe[k]:
                 self.stats.unsafe_setpoints_blocked += 1
-                log.error("UAV %d: setpoint %s blocked (non-finite or outside the box)", self.uav_ids[k], v)
-                v = np.zeros(3)
-            self.uavs.send_velocity(self.uav_ids[k], v, 0.0, now)
+                log.error("UAV %d: setpoint %s blocked (non-finite or outside the box)", self.uav_ids[k], setpoints[k])
+                setpoints[k] = 0.0
+            self.uavs.send_velocity(self.uav_ids[k], setpoints[k], 0.0, now)
 
     def _carrier_velocity(self, k: int) -> np.ndarray:
         """Horizontal velocity of the UGV UAV ``k`` starts on (zero if unknown or stale)."""

@@ -1,6 +1,6 @@
 """The run folder of a live supervision: everything needed to review and replay a flight.
 
-Files (each appended and flushed as it is written, all closed on every exit path):
+Files (each appended as it is written, all closed on every exit path):
 
 - ``config.yaml``: the exact config the supervisor ran with;
 - ``flight.tlog``: every MAVLink message sent and received (MAVProxy's tlog format);
@@ -9,6 +9,11 @@ Files (each appended and flushed as it is written, all closed on every exit path
 - ``ticks.csv``: the same columns as ``safeland simulate``;
 - ``events.jsonl``: every mission transition with its reason;
 - ``summary.json`` (at close) and the plots.
+
+Every file is a :class:`~gcs.logs.batched.BatchedFile` holding its records for at most
+:data:`MAX_DELAY_S`; the supervisor calls :meth:`RunRecorder.flush` at the end of every tick,
+after the setpoints are out, so each tick costs one ``write(2)`` per file and a ``kill -9``
+loses at most the tick in progress.
 """
 from __future__ import annotations
 
@@ -20,6 +25,7 @@ import numpy as np
 
 from gcs.config import Config, dump_config
 from gcs.control.snapshot import Command, Snapshot
+from gcs.logs.batched import BatchedFile
 from gcs.logs.snapshots import SnapshotLog
 from gcs.logs.ticks import TicksWriter, read_ticks
 from gcs.logs.tlog import TlogWriter
@@ -28,20 +34,25 @@ from gcs.report.summary import summarize, write_summary
 
 log = logging.getLogger(__name__)
 
+MAX_DELAY_S = 0.5
+"""The longest a record waits in memory before it is written, s (the supervisor flushes every tick)."""
+
 
 class JsonLines:
-    """An append-only JSON-lines file, flushed per line."""
+    """An append-only JSON-lines file; records written after :meth:`close` are ignored."""
 
-    def __init__(self, path: Path):
-        self._file = open(path, "w", encoding="utf-8")
+    def __init__(self, path: Path, max_delay_s: float = 0.0):
+        self._out = BatchedFile(path, "wb", max_delay_s)
 
     def write(self, record: dict) -> None:
-        if not self._file.closed:
-            self._file.write(json.dumps(record, separators=(",", ":")) + "\n")
-            self._file.flush()
+        if not self._out.closed:
+            self._out.append((json.dumps(record, separators=(",", ":")) + "\n").encode())
+
+    def flush(self) -> None:
+        self._out.flush()
 
     def close(self) -> None:
-        self._file.close()
+        self._out.close()
 
 
 class RunRecorder:
@@ -53,11 +64,13 @@ class RunRecorder:
         self.config = config
         self.uav_ids = [u.id for u in config.uavs]
         (run_dir / "config.yaml").write_text(dump_config(config))
-        self.tlog = TlogWriter(run_dir / "flight.tlog")
-        self.ugv_states = JsonLines(run_dir / "ugv_states.jsonl")
-        self.events = JsonLines(run_dir / "events.jsonl")
-        self._snapshots = SnapshotLog(run_dir / "snapshots.jsonl", self.uav_ids, overwrite=False)
-        self._ticks = TicksWriter(run_dir / "ticks.csv", overwrite=False)
+        self.tlog = TlogWriter(run_dir / "flight.tlog", MAX_DELAY_S)
+        self.ugv_states = JsonLines(run_dir / "ugv_states.jsonl", MAX_DELAY_S)
+        self.events = JsonLines(run_dir / "events.jsonl", MAX_DELAY_S)
+        self._snapshots = SnapshotLog(run_dir / "snapshots.jsonl", self.uav_ids, overwrite=False,
+                                      max_delay_s=MAX_DELAY_S)
+        self._ticks = TicksWriter(run_dir / "ticks.csv", overwrite=False, max_delay_s=MAX_DELAY_S)
+        self._parts = (self._snapshots, self._ticks, self.tlog, self.ugv_states, self.events)
         self._closed = False
 
     def tick(self, snapshot: Snapshot, command: Command, sent: np.ndarray) -> None:
@@ -65,6 +78,14 @@ class RunRecorder:
         self._snapshots.write(snapshot, sent, statuses)
         self._ticks.write_tick(snapshot.t, self.uav_ids, snapshot.position, snapshot.velocity, snapshot.pad_position,
                                snapshot.pad_velocity, command.nominal, sent, command.h_landing, statuses)
+
+    def flush(self) -> None:
+        """Write everything waiting in every file (one ``write(2)`` each)."""
+        for part in self._parts:
+            try:
+                part.flush()
+            except OSError as error:
+                log.error("writing %s: %s", part, error)
 
     def event(self, now: float, uav_id: int, before: str, after: str, reason: str) -> None:
         self.events.write({"time": now, "uav": uav_id, "from": before, "to": after, "reason": reason})
@@ -75,7 +96,7 @@ class RunRecorder:
         if self._closed:
             return None
         self._closed = True
-        for part in (self._snapshots, self._ticks, self.tlog, self.ugv_states, self.events):
+        for part in self._parts:
             try:
                 part.close()
             except OSError as error:

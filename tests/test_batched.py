@@ -1,0 +1,39 @@
+"""Batched log files: whole records, written on flush, on close, or once one has waited max_delay_s."""
+import time
+
+import pytest
+
+from gcs.logs.batched import BatchedFile
+
+
+def test_write_through_by_default(tmp_path):
+    out = BatchedFile(tmp_path / "log", "wb")
+    out.append(b"one\n")
+    assert (tmp_path / "log").read_bytes() == b"one\n"
+    out.close()
+
+
+def test_batched_records_wait_for_flush_and_close(tmp_path):
+    path = tmp_path / "log"
+    out = BatchedFile(path, "wb", max_delay_s=60.0)
+    out.append(b"a\n")
+    out.append(b"b\n")
+    assert path.read_bytes() == b""
+    out.flush()
+    assert path.read_bytes() == b"a\nb\n"
+    out.append(b"c\n")
+    out.close()
+    out.close()
+    assert path.read_bytes() == b"a\nb\nc\n" and out.records == 3
+    with pytest.raises(ValueError, match="closed"):
+        out.append(b"d\n")
+
+
+def test_a_record_waits_at_most_max_delay_s_before_the_next_append_writes_it(tmp_path):
+    path = tmp_path / "log"
+    with_delay = BatchedFile(path, "wb", max_delay_s=0.05)
+    with_delay.append(b"a\n")
+    time.sleep(0.06)
+    with_delay.append(b"b\n")
+    assert path.read_bytes() == b"a\nb\n"
+    with_delay.close()
