@@ -53,7 +53,13 @@ class RejectedState(ValueError):
 
 
 def decode_ugv_state(payload: bytes, key_id: int | None = None) -> dict:
-    """Validate one state payload; returns ``{"id", "seq", "t", "position", "velocity"}`` or raises."""
+    """Validate one state payload; returns ``{"id", "seq", "t", "position", "velocity"}`` (arrays) or raises."""
+    ugv_id, seq, t, position, velocity = _decode(payload, key_id)
+    return {"id": ugv_id, "seq": seq, "t": t, "position": np.array(position), "velocity": np.array(velocity)}
+
+
+def _decode(payload: bytes, key_id: int | None) -> tuple[int, int, float, list[float], list[float]]:
+    """:func:`decode_ugv_state` on plain Python numbers: (id, seq, t, position, velocity)."""
     try:
         data = json.loads(payload)
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
@@ -62,17 +68,20 @@ def decode_ugv_state(payload: bytes, key_id: int | None = None) -> dict:
         raise RejectedState("unknown schema or version")
     try:
         ugv_id, seq, t = int(data["id"]), int(data["seq"]), float(data["t"])
-        position = np.array(data["position_enu_m"], dtype=float)
-        velocity = np.array(data["velocity_enu_mps"], dtype=float)
+        position, velocity = data["position_enu_m"], data["velocity_enu_mps"]
     except (KeyError, TypeError, ValueError, OverflowError) as error:
         raise RejectedState(f"bad field: {error}") from None
-    if position.shape != (3,) or velocity.shape != (3,):
+    if not (isinstance(position, list) and isinstance(velocity, list) and len(position) == len(velocity) == 3):
         raise RejectedState("position and velocity must have 3 components")
-    if not (math.isfinite(t) and np.isfinite(position).all() and np.isfinite(velocity).all()):
+    try:
+        position, velocity = [float(x) for x in position], [float(x) for x in velocity]
+    except (TypeError, ValueError, OverflowError) as error:
+        raise RejectedState(f"bad field: {error}") from None
+    if not all(map(math.isfinite, (t, *position, *velocity))):
         raise RejectedState("non-finite number")
     if key_id is not None and ugv_id != key_id:
         raise RejectedState(f"id {ugv_id} on the key of UGV {key_id}")
-    return {"id": ugv_id, "seq": seq, "t": t, "position": position, "velocity": velocity}
+    return ugv_id, seq, t, position, velocity
 
 
 def _key_id(key: str) -> int | None:
@@ -93,7 +102,7 @@ class ZenohUgvSource:
         self._max_speed = {g.id: g.max_speed_mps for g in config.ugvs}
         self._latest: dict[int, UgvObservation] = {}
         self._seq: dict[int, int] = {}
-        self._previous: dict[int, tuple[float, np.ndarray]] = {}
+        self._previous: dict[int, tuple[float, list[float]]] = {}
         self._offsets: dict[int, deque] = {g.id: deque(maxlen=256) for g in config.ugvs}
         self._too_old_s = config.supervisor.ugv_timeout_s
         self._gone: set[int] = set()
@@ -138,24 +147,24 @@ class ZenohUgvSource:
 
     def _take(self, ugv_id: int, payload: bytes, arrived: float) -> None:
         try:
-            state = decode_ugv_state(payload, ugv_id)
-            if state["seq"] <= self._seq.get(ugv_id, -1):
+            _, seq, t, position, velocity = _decode(payload, ugv_id)
+            if seq <= self._seq.get(ugv_id, -1):
                 raise RejectedState("sequence number went backwards")
-            if np.linalg.norm(state["velocity"]) > self._max_speed[ugv_id]:
+            if math.hypot(*velocity) > self._max_speed[ugv_id]:
                 raise RejectedState("faster than the UGV can go")
-            self._check_stamp(ugv_id, state["t"], arrived)
-            self._check_jump(ugv_id, state["t"], state["position"])
+            self._check_stamp(ugv_id, t, arrived)
+            self._check_jump(ugv_id, t, position)
         except RejectedState as error:
             self.rejected += 1
             log.debug("UGV %d: state rejected: %s", ugv_id, error)
             return
         self.received += 1
-        self._seq[ugv_id] = state["seq"]
-        self._previous[ugv_id] = (state["t"], state["position"])
-        self._latest[ugv_id] = UgvObservation(ugv_id, state["position"], state["velocity"], arrived)
+        self._seq[ugv_id] = seq
+        self._previous[ugv_id] = (t, position)
+        self._latest[ugv_id] = UgvObservation(ugv_id, np.array(position), np.array(velocity), arrived)
         if self.log_sink is not None:
-            self.log_sink({"arrived": arrived, "id": ugv_id, "seq": state["seq"], "t": state["t"],
-                           "position": state["position"].tolist(), "velocity": state["velocity"].tolist()})
+            self.log_sink({"arrived": arrived, "id": ugv_id, "seq": seq, "t": t, "position": position,
+                           "velocity": velocity})
 
     def _check_stamp(self, ugv_id: int, stamp: float, arrived: float) -> None:
         offset, recent = arrived - stamp, self._offsets[ugv_id]
@@ -169,12 +178,12 @@ class ZenohUgvSource:
                 raise RejectedState("time stamp too old")
         recent.append((arrived, offset))
 
-    def _check_jump(self, ugv_id: int, stamp: float, position: np.ndarray) -> None:
+    def _check_jump(self, ugv_id: int, stamp: float, position: list[float]) -> None:
         previous = self._previous.get(ugv_id)
         if previous is None:
             return
         elapsed = max(stamp - previous[0], 0.0)
-        if np.linalg.norm(position - previous[1]) > self._max_speed[ugv_id] * elapsed + JUMP_SLACK_M:
+        if math.dist(position, previous[1]) > self._max_speed[ugv_id] * elapsed + JUMP_SLACK_M:
             raise RejectedState("position jump beyond the UGV's speed")
 
     def latest(self, ugv_id: int) -> UgvObservation | None:
