@@ -172,3 +172,24 @@ def test_every_log_is_on_disk_at_the_end_of_each_tick(tmp_path):
         assert len(stats.filter_seconds) == stats.law_ticks
     finally:
         supervisor.close(plots=False)
+
+
+def test_tick_garbage_collects_by_hand_and_restores_the_collector():
+    import gc
+
+    from gcs.supervisor.garbage import FULL_EVERY, TickGarbage
+
+    garbage = TickGarbage()
+    assert gc.isenabled()
+    garbage.start()
+    try:
+        assert not gc.isenabled() and gc.get_freeze_count() > 0
+        cycle = []
+        cycle.append(cycle)
+        del cycle
+        for _ in range(FULL_EVERY):
+            garbage.collect()
+        assert gc.get_count()[0] < 700
+    finally:
+        garbage.stop()
+    assert gc.isenabled() and gc.get_freeze_count() == 0

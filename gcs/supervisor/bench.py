@@ -20,8 +20,9 @@ What is measured, per tick (milliseconds), from :class:`~gcs.supervisor.loop.Sup
 - ``in_to_out`` = poll + processing: from the start of taking in telemetry to the last
   setpoint out. **The latency target is on its p99.**
 - ``after``: what the tick does once the setpoints are out: counting the filter's fallbacks,
-  the recorder's rows (``ticks.csv``, ``snapshots.jsonl``), the missions, and writing every
-  log's records of the tick. Not latency, but CPU.
+  the recorder's rows (``ticks.csv``, ``snapshots.jsonl``), the missions, writing every log's
+  records of the tick, and the tick's garbage collection (:mod:`gcs.supervisor.garbage`, as in
+  ``safeland supervise``). Not latency, but CPU.
 
 Until issue 5 the recorder's rows ran before the setpoints and were part of ``processing``, and
 the target was stated on ``processing``; they now run after the setpoints, and the target is on
@@ -51,6 +52,7 @@ import yaml
 
 from gcs.config import Config, dump_config, parse_config
 from gcs.scenarios import random_scenario
+from gcs.supervisor.garbage import TickGarbage
 from gcs.supervisor.loop import Supervisor
 from gcs.supervisor.main import PacedClock, open_links
 from gcs.supervisor.recorder import RunRecorder
@@ -124,11 +126,13 @@ def run_supervisor(config: Config, run_dir: Path, seconds: float) -> dict:
     """Run the supervisor on ``config`` for at most ``seconds`` of wall time, measuring (see the module docstring)."""
     clock = PacedClock(config.supervisor.speed)
     recorder = RunRecorder(run_dir, config)
+    garbage = TickGarbage()
     uavs = ugvs = supervisor = None
     try:
         uavs, ugvs = open_links(config, recorder, clock)
-        supervisor = Supervisor(config, uavs, ugvs, recorder=recorder)
+        supervisor = Supervisor(config, uavs, ugvs, recorder=recorder, garbage=garbage)
         period = 1.0 / config.control.rate_hz
+        garbage.start()
         law_from: tuple[int, float, float] | None = None
         wall0, cpu0 = time.perf_counter(), time.process_time()
         next_tick = clock()
@@ -141,6 +145,7 @@ def run_supervisor(config: Config, run_dir: Path, seconds: float) -> dict:
             clock.sleep_until(next_tick)
         wall1, cpu1 = time.perf_counter(), time.process_time()
     finally:
+        garbage.stop()
         if supervisor is not None:
             supervisor.hold_airborne()
         for link in (uavs, ugvs):

@@ -20,7 +20,8 @@ tick:
    the box ever goes out;
 5. then, off the latency path: counts the filter's fallbacks, records the tick
    (``ticks.csv``, ``snapshots.jsonl``), advances every UAV's mission
-   (:mod:`gcs.supervisor.mission`) and flushes every log (:meth:`RunRecorder.flush`).
+   (:mod:`gcs.supervisor.mission`), flushes every log (:meth:`RunRecorder.flush`) and, when
+   the loop drives the garbage collector (:mod:`gcs.supervisor.garbage`), collects.
 
 Per tick, :class:`SupervisorStats` keeps how long the polls took (``poll_seconds``), the way
 from the polls to the last setpoint (``tick_seconds``; ``filter_seconds`` is the filter's part)
@@ -41,6 +42,7 @@ from gcs.config import Config
 from gcs.control.filter import SafetyFilter
 from gcs.control.snapshot import Command, Snapshot
 from gcs.links.base import CMD_DO_SET_MODE, UavLink, UgvSource
+from gcs.supervisor.garbage import TickGarbage
 from gcs.supervisor.mission import AIRBORNE_PHASES, STREAMING_PHASES, Mission, Phase
 
 log = logging.getLogger(__name__)
@@ -81,8 +83,10 @@ class SupervisorStats:
 class Supervisor:
     """Lands every UAV of ``config`` through ``uavs`` with UGV states from ``ugvs``."""
 
-    def __init__(self, config: Config, uavs: UavLink, ugvs: UgvSource, recorder=None):
+    def __init__(self, config: Config, uavs: UavLink, ugvs: UgvSource, recorder=None,
+                 garbage: TickGarbage | None = None):
         self.config = config
+        self.garbage = garbage
         self.cfg = config.supervisor
         self.uavs = uavs
         self.ugvs = ugvs
@@ -93,6 +97,7 @@ class Supervisor:
         self.radius = np.array([u.radius_m for u in config.uavs])
         pads = {g.id: g for g in config.ugvs}
         self.pad_radius = np.array([pads[u.target_ugv].pad_radius_m for u in config.uavs])
+        self._pairs = np.triu_indices(len(self.uav_ids), 1)
         self.missions = [Mission(u, self.cfg, self._sender(u), self._transition) for u in self.uav_ids]
         self.switch_on_time: float | None = None
         self.in_touchdown = np.zeros(len(self.uav_ids), dtype=bool)
@@ -156,6 +161,8 @@ class Supervisor:
         self._advance_missions(now, states, fresh, pads)
         if self.recorder is not None:
             self.recorder.flush()
+        if self.garbage is not None:
+            self.garbage.collect()
         self.stats.ticks += 1
         self.last_command = command
         self.stats.poll_seconds.append(polled - started)
@@ -206,7 +213,7 @@ class Supervisor:
             self.stats.fallback_ticks[name] = self.stats.fallback_ticks.get(name, 0) + 1
         p = snapshot.position
         if p.shape[0] > 1:
-            i, j = np.triu_indices(p.shape[0], 1)
+            i, j = self._pairs
             self.stats.min_separation_m = min(self.stats.min_separation_m,
                                               float(np.min(np.linalg.norm(p[i] - p[j], axis=1))))
 

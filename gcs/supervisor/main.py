@@ -22,6 +22,7 @@ from typing import Callable
 
 from gcs.config import Config, load_config
 from gcs.config import SigningKey, SigningKeyError
+from gcs.supervisor.garbage import TickGarbage
 from gcs.supervisor.loop import Supervisor
 from gcs.supervisor.mission import Phase
 from gcs.supervisor.recorder import RunRecorder
@@ -82,6 +83,7 @@ def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
     key_file = config.mavlink.signing.key_file
     signing = SigningKey.load(key_file) if key_file else None
     recorder = RunRecorder(run_dir, config)
+    garbage = TickGarbage()
     uavs = ugvs = supervisor = None
     status = 1
 
@@ -91,8 +93,9 @@ def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
     previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         uavs, ugvs = open_links(config, recorder, clock, signing)
-        supervisor = Supervisor(config, uavs, ugvs, recorder=recorder)
+        supervisor = Supervisor(config, uavs, ugvs, recorder=recorder, garbage=garbage)
         period = 1.0 / config.control.rate_hz
+        garbage.start()
         next_tick = clock()
         while not supervisor.done:
             now = clock()
@@ -110,6 +113,7 @@ def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
         log.warning("%s: commanding airborne UAVs to hold", stop)
         status = 130
     finally:
+        garbage.stop()
         for s, handler in previous.items():
             signal.signal(s, handler)
         if supervisor is not None and status != 0:
