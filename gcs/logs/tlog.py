@@ -79,13 +79,14 @@ class TlogWriter:
         ValueError : on an empty buffer, one that does not start with a MAVLink 1 or 2 marker,
             a negative time, or a closed writer.
         """
-        if not msg_bytes or msg_bytes[0] not in _MAVLINK_MARKERS:
-            raise ValueError(f"{self.path}: not a MAVLink packet (starts with {bytes(msg_bytes[:1])!r})")
+        packet = bytes(msg_bytes)  # the same object when it is bytes already
+        if not packet or packet[0] not in _MAVLINK_MARKERS:
+            raise ValueError(f"{self.path}: not a MAVLink packet (starts with {packet[:1]!r})")
         if not math.isfinite(unix_time_s) or unix_time_s < 0.0:
             raise ValueError(f"{self.path}: time stamp {unix_time_s!r} s is not a non-negative Unix time")
         if self._out.closed:
             raise ValueError(f"{self.path}: write on a closed TlogWriter")
-        self._out.append(_STAMP.pack(int(round(unix_time_s * 1e6))) + msg_bytes)
+        self._out.append(_STAMP.pack(int(round(unix_time_s * 1e6))) + packet)
 
     def flush(self) -> None:
         """Write every waiting record."""
