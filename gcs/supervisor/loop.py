@@ -66,7 +66,7 @@ class SupervisorStats:
     tick_seconds: list[float] = field(default_factory=list)
     """per tick: from after the polls to the last setpoint handed to the link (s)"""
     after_seconds: list[float] = field(default_factory=list)
-    """per tick: after the last setpoint: counting, recording, missions, log flush (s)"""
+    """per tick: after the last setpoint: counting, recording, missions, log flush, garbage collection (s)"""
     filter_seconds: list[float] = field(default_factory=list)
     """per tick with the law on: ``filter.step`` (s, part of ``tick_seconds``)"""
     solve_seconds: list[float] = field(default_factory=list)
