@@ -160,3 +160,47 @@ def test_a_uav_without_touchdown_within_the_landing_timeout_is_held_with_the_rea
     assert all(m.reason == "no touchdown within landing_timeout_s = 1 s" for m in supervisor.missions)
     holds = [(u, p) for _, u, c, p in fleet.commands if c == CMD_DO_SET_MODE and p[2] == 3.0]
     assert sorted(u for u, _ in holds) == [1, 2, 3], "each is commanded to AUTO.LOITER"
+
+
+def test_every_log_is_on_disk_at_the_end_of_each_tick(tmp_path):
+    """The recorder batches its writes, and the supervisor flushes them once a tick, after the setpoints."""
+    from gcs.supervisor.recorder import RunRecorder
+
+    config = load_config("configs/scenario2.yaml")
+    fleet = MockFleet(config)
+    supervisor = Supervisor(config, fleet, fleet, recorder=RunRecorder(tmp_path / "run", config))
+    try:
+        t = _run(supervisor, until=lambda t: supervisor.switch_on_time is not None)
+        _run(supervisor, t0=t, t_max=t + 3 * DT)
+        ticks = (tmp_path / "run" / "ticks.csv").read_text().splitlines()
+        snapshots = (tmp_path / "run" / "snapshots.jsonl").read_text().splitlines()
+        assert supervisor.stats.law_ticks >= 3
+        assert len(ticks) == 1 + supervisor.stats.law_ticks * len(config.uavs)
+        assert len(snapshots) == 1 + supervisor.stats.law_ticks
+        assert (tmp_path / "run" / "events.jsonl").read_text().count("\n") == len(supervisor.events)
+        stats = supervisor.stats
+        assert len(stats.poll_seconds) == len(stats.tick_seconds) == len(stats.after_seconds) == stats.ticks
+        assert len(stats.filter_seconds) == stats.law_ticks
+    finally:
+        supervisor.close(plots=False)
+
+
+def test_tick_garbage_collects_by_hand_and_restores_the_collector():
+    import gc
+
+    from gcs.supervisor.garbage import FULL_EVERY, TickGarbage
+
+    garbage = TickGarbage()
+    assert gc.isenabled()
+    garbage.start()
+    try:
+        assert not gc.isenabled() and gc.get_freeze_count() > 0
+        cycle = []
+        cycle.append(cycle)
+        del cycle
+        for _ in range(FULL_EVERY):
+            garbage.collect()
+        assert gc.get_count()[0] < 700
+    finally:
+        garbage.stop()
+    assert gc.isenabled() and gc.get_freeze_count() == 0
