@@ -12,7 +12,8 @@ Phases (``Phase``)::
 - OFFBOARD / ARM / DISARM: one :class:`CommandStep` each: the COMMAND_LONG is sent, its
   COMMAND_ACK awaited for ``command_timeout_s``, resent at most ``command_attempts`` times; the
   step succeeds when the heartbeat shows the requested state (genuine PX4 ACKs DO_SET_MODE
-  twice, first ACCEPTED from its MAVLink receiver, then the commander's real answer). A
+  twice, first ACCEPTED from its MAVLink receiver, then the commander's real answer), or, for
+  arm and disarm, whose ACK is the commander's, on ACCEPTED (heartbeats come at 1 Hz only). A
   refusal is reported with PX4's result name. Disarm falls back to the forced disarm (21196)
   when the plain one is refused.
 - TAKEOFF: PX4 leaves the ground only for a climb setpoint above 0.3 m/s, and ramps it over
@@ -72,6 +73,7 @@ class CommandStep:
     done: Callable[[VehicleState], bool]
     timeout_s: float
     attempts: int
+    accepted_is_done: bool = False
     sent_at: float = -np.inf
     sent: int = 0
     refusal: CommandAck | None = None
@@ -81,6 +83,8 @@ class CommandStep:
         if self.done(state):
             return "done"
         ack = state.ack_since(self.command, self.sent_at) if self.sent else None  # not an earlier step's
+        if ack is not None and ack.result == 0 and self.accepted_is_done:
+            return "done"
         if ack is not None and ack.result not in (0, 5):
             self.refusal = ack
         if self.sent == 0 or now - self.sent_at >= self.timeout_s:
@@ -102,14 +106,16 @@ def offboard_step(cfg: SupervisorConfig) -> CommandStep:
 
 
 def arm_step(cfg: SupervisorConfig) -> CommandStep:
+    """Arm; PX4's commander ACKs ARM_DISARM with its final answer, so ACCEPTED is done."""
     return CommandStep("arm", CMD_ARM_DISARM, (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), lambda s: s.armed,
-                       cfg.command_timeout_s, cfg.command_attempts)
+                       cfg.command_timeout_s, cfg.command_attempts, accepted_is_done=True)
 
 
 def disarm_step(cfg: SupervisorConfig, force: bool) -> CommandStep:
+    """Disarm (forced: 21196); ACCEPTED is done, as for :func:`arm_step`."""
     return CommandStep("forced disarm" if force else "disarm", CMD_ARM_DISARM,
                        (0.0, FORCE_DISARM if force else 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), lambda s: not s.armed,
-                       cfg.command_timeout_s, cfg.command_attempts)
+                       cfg.command_timeout_s, cfg.command_attempts, accepted_is_done=True)
 
 
 class Mission:
