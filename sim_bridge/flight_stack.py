@@ -122,11 +122,25 @@ class Px4VelocityLoop:
         self.acc_z_min = gravity_mps2 * (g.thr_min / g.thr_hover - 1.0)
         self.acc_z_max = gravity_mps2 * (g.thr_max / g.thr_hover - 1.0)
         self.tan_tilt = math.tan(math.radians(g.tilt_max_deg))
+        inf = math.inf
+        # per-axis bounds (x, y unbounded here: their limits act on the horizontal norm)
+        self._sp_low, self._sp_high = np.array([-inf, -inf, -g.z_vel_max_down_mps]), np.array([inf, inf, g.z_vel_max_up_mps])
+        self._acc_low, self._acc_high = np.array([-inf, -inf, self.acc_z_min]), np.array([inf, inf, self.acc_z_max])
+        self._integral_low, self._integral_high = np.array([-inf, -inf, -gravity_mps2]), np.array([inf, inf, gravity_mps2])
+        # tracking anti-windup gain per axis (none on z, whose integrator stops instead) and the
+        # threshold on excess * error below which an axis keeps integrating (always for x, y)
+        self._windup_gain = np.array([2.0 / g.xy_p, 2.0 / g.xy_p, 0.0])
+        self._windup_threshold = np.array([inf, inf, 0.0])
         self.integral = np.zeros((count, 3))
         self._previous_velocity = np.zeros((count, 3))
         self._fresh = np.ones(count, dtype=bool)
         self._any_fresh = True
         self._dt = math.nan
+        self._acc = np.zeros((count, 3))
+        self._acc_x, self._acc_y, self._acc_z = self._acc[:, 0], self._acc[:, 1], self._acc[:, 2]
+        self._acc_xy = self._acc[:, :2]
+        self._demanded = np.zeros((count, 3))
+        self._change = np.zeros((count, 3))
 
     def reset(self, mask: np.ndarray) -> None:
         """Clear the integrators and the derivative history of the vehicles in ``mask`` (N,) bool."""
@@ -135,49 +149,67 @@ class Px4VelocityLoop:
         self._any_fresh = bool(self._fresh.any())
 
     def acceleration(self, velocity_sp: np.ndarray, velocity: np.ndarray, dt: float) -> np.ndarray:
-        """Acceleration command (N, 3), m/s^2, world ENU, from setpoint and measured velocity (m/s); updates the integrators."""
-        g = self.gains
+        """Acceleration command (N, 3), m/s^2, world ENU, from setpoint and measured velocity (m/s); updates the integrators.
+
+        The result is a buffer overwritten by the next call.
+        """
         if dt != self._dt:
             self._dt, self._d_per_dt, self._i_dt = dt, self.d / dt, self.i * dt
-        sp = velocity_sp.copy()
+        error = self._error(velocity_sp, velocity)
+        acc, demanded = self._acc, self._demanded
+        self._pid(error, velocity, out=demanded)
+        self._saturate(demanded, out=acc)
+
+        # anti-windup: x, y integrate the error less the clipped excess (zero when unclipped),
+        # z stops integrating while saturated in the direction of its error
+        excess = np.subtract(demanded, acc, out=demanded)
+        error -= self._windup_gain * excess
+        excess *= error
+        error *= excess <= self._windup_threshold
+        error *= self._i_dt
+        integral = self.integral
+        integral += error
+        np.minimum(integral, self._integral_high, out=integral)
+        np.maximum(integral, self._integral_low, out=integral)
+        return acc
+
+    def _error(self, velocity_sp: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """Velocity error (N, 3), m/s, against the setpoint clipped to the velocity limits (a new array)."""
+        g = self.gains
+        sp = np.minimum(velocity_sp, self._sp_high)
+        np.maximum(sp, self._sp_low, out=sp)
         speed_xy = np.hypot(sp[:, 0], sp[:, 1])
         if speed_xy.max() > g.xy_vel_max_mps:
             sp[:, :2] *= np.minimum(1.0, g.xy_vel_max_mps / speed_xy)[:, None]
-        np.minimum(sp[:, 2], g.z_vel_max_up_mps, out=sp[:, 2])
-        np.maximum(sp[:, 2], -g.z_vel_max_down_mps, out=sp[:, 2])
-        error = sp - velocity
+        sp -= velocity
+        return sp
 
+    def _pid(self, error: np.ndarray, velocity: np.ndarray, out: np.ndarray) -> None:
+        """``P e + I - D dv/dt`` into ``out`` (N, 3), m/s^2; remembers the velocity for the next derivative."""
         previous = self._previous_velocity
         if self._any_fresh:
             previous[self._fresh] = velocity[self._fresh]
             self._fresh[:] = False
             self._any_fresh = False
-        change = velocity - previous
+        change = np.subtract(velocity, previous, out=self._change)
         previous[:] = velocity
-        acc = self.p * error
-        acc += self.integral
+        np.multiply(self.p, error, out=out)
+        out += self.integral
         change *= self._d_per_dt
-        acc -= change
+        out -= change
 
-        acc_z = acc[:, 2]
-        demanded_z = acc_z.copy()
-        np.minimum(acc_z, self.acc_z_max, out=acc_z)
-        np.maximum(acc_z, self.acc_z_min, out=acc_z)
-        demanded_z -= acc_z
-        demanded_z *= error[:, 2]
-        error[:, 2] *= demanded_z <= 0.0
-        limit_xy = np.minimum(g.acc_xy_max_mps2, (self.gravity + acc_z) * self.tan_tilt)
-        scale = limit_xy / np.maximum(np.hypot(acc[:, 0], acc[:, 1]), 1e-12)
-        if scale.min() < 1.0:
-            demanded_xy = acc[:, :2].copy()
-            acc[:, :2] *= np.minimum(scale, 1.0)[:, None]
-            error[:, :2] -= (2.0 / g.xy_p) * (demanded_xy - acc[:, :2])
-        error *= self._i_dt
-        integral = self.integral
-        integral += error
-        np.minimum(integral[:, 2], self.gravity, out=integral[:, 2])
-        np.maximum(integral[:, 2], -self.gravity, out=integral[:, 2])
-        return acc
+    def _saturate(self, demanded: np.ndarray, out: np.ndarray) -> None:
+        """Clip the vertical command to the thrust range, then the horizontal one to the tilt and acceleration limits."""
+        np.minimum(demanded, self._acc_high, out=out)
+        np.maximum(out, self._acc_low, out=out)
+        limit_xy = self._acc_z + self.gravity
+        limit_xy *= self.tan_tilt
+        np.minimum(limit_xy, self.gains.acc_xy_max_mps2, out=limit_xy)
+        norm_xy = np.hypot(self._acc_x, self._acc_y)
+        np.maximum(norm_xy, 1e-12, out=norm_xy)
+        np.divide(limit_xy, norm_xy, out=limit_xy)
+        np.minimum(limit_xy, 1.0, out=limit_xy)
+        self._acc_xy *= limit_xy[:, None]
 
 
 @dataclass(frozen=True)

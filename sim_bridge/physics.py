@@ -113,7 +113,7 @@ class QuadrotorBodies:
     body_rates : ndarray, shape (N, 3)
         Angular velocity in the body frame, rad/s (a view: assign into it, do not rebind it).
     rotor_speed : ndarray, shape (N, 4)
-        Rotor speeds, rad/s, in the order of ``params.rotor_angles_deg``.
+        Rotor speeds, rad/s, in the order of ``params.rotor_angles_deg`` (a view: assign into it).
     """
 
     def __init__(self, count: int, params: PelicanParams | None = None, orthonormalize_every: int = 100):
@@ -126,7 +126,9 @@ class QuadrotorBodies:
         self._rates_one = np.zeros((count, 4))
         self._rates_one[:, 3] = 1.0
         self.body_rates = self._rates_one[:, :3]
-        self.rotor_speed = np.zeros((count, 4))
+        # rotor state: squared speeds then speeds, so one product gives thrust, moments and drag
+        self._rotor = np.zeros((count, 8))
+        self.rotor_speed = self._rotor[:, 4:]
         allocation = p.allocation()
         self._mixer_t = (np.linalg.inv(allocation) / p.k_thrust).T.copy()
         self._allocation_t = (p.k_thrust * allocation).T.copy()
@@ -134,28 +136,40 @@ class QuadrotorBodies:
         jx, jy, jz = self._inertia
         self._gyro = np.array([jy - jz, jz - jx, jx - jy]) / self._inertia
         self._max_speed_sq = p.max_rotor_speed_radps**2
+        # tau_up <= tau_down: the faster lag is the larger factor, so max(c lag_up, c lag_down) picks by sign of c
+        self._pick_lag = np.maximum if p.motor_tau_up_s <= p.motor_tau_down_s else np.minimum
         self._orthonormalize_every = int(orthonormalize_every)
         self._steps = 0
         self._dt = math.nan
         self._wrench = np.zeros((count, 4))
-        self._speed_sq = np.zeros((count, 4))
-        self._output = np.zeros((count, 4))
+        self._speed_cmd = np.zeros((count, 4))
+        self._change = np.zeros((count, 4))
+        # per-step response [dv_z body, dw_x, dw_y, dw_z, drag factor] and its column views
+        self._output = np.zeros((count, 5))
+        self._thrust_dv = self._output[:, 0]
+        self._rates_dw = self._output[:, 1:4]
+        self._drag = self._output[:, 4].reshape(count, 1, 1)
+        self._body_v = np.zeros((count, 1, 3))  # velocity in body FLU, a row per vehicle
+        self._body_v_column = self._body_v.reshape(count, 3, 1)
+        self._body_vz = self._body_v[:, 0, 2]
         self._velocity_change = np.zeros((count, 3))
+        self._velocity_change_column = self._velocity_change.reshape(count, 3, 1)
         self._half_identity = 0.5 * np.eye(3)
 
     def _set_dt(self, dt: float) -> None:
         """Fold the step into the constant matrices.
 
-        Squared rotor speeds map to the velocity change along body z (m/s) and to the body-rate
-        change (rad/s) over one step; rotor speeds to the drag factor over one step.
+        ``[speed^2, speed] @ _response`` is, over one step, the velocity change along body z
+        (m/s), the body-rate change (rad/s) and the drag factor (-, per unit body velocity).
         """
         p = self.params
         self._dt = dt
         self._lag_up = -math.expm1(-dt / p.motor_tau_up_s)
         self._lag_down = -math.expm1(-dt / p.motor_tau_down_s)
         scale = np.concatenate([[dt / p.mass_kg], dt / self._inertia])
-        self._response = self._allocation_t * scale
-        self._drag_dt = np.full(4, -p.rotor_drag * dt / p.mass_kg)
+        self._response = np.zeros((8, 5))
+        self._response[:4, :4] = self._allocation_t * scale
+        self._response[4:, 4] = -p.rotor_drag * dt / p.mass_kg
         self._gravity_dt = np.array([0.0, 0.0, -p.gravity_mps2 * dt])
         self._gyro_dt = self._gyro * dt
         self._rotation_map = np.vstack([HAT_MAP * dt, np.eye(3).reshape(1, 9)]) / math.sqrt(2.0)
@@ -176,17 +190,18 @@ class QuadrotorBodies:
         """Mixer: rotor speeds (N, 4), rad/s, that produce thrust (N,) in N and body moments (N, 3) in N m.
 
         Squared speeds are clipped to ``[0, max_rotor_speed^2]``, so saturated demands are not met.
+        The result is also the command :meth:`advance` holds (a buffer overwritten by the next call).
         """
         wrench = self._wrench
         wrench[:, 0] = thrust_N
         wrench[:, 1:] = moment_Nm
-        speed_sq = wrench @ self._mixer_t
+        speed_sq = np.matmul(wrench, self._mixer_t, out=self._speed_cmd)
         np.maximum(speed_sq, 0.0, out=speed_sq)
         np.minimum(speed_sq, self._max_speed_sq, out=speed_sq)
         return np.sqrt(speed_sq, out=speed_sq)
 
     def step(self, dt: float, thrust_N: np.ndarray, moment_Nm: np.ndarray) -> None:
-        """Advance every vehicle by ``dt`` seconds under commanded thrust and body moments.
+        """Command thrust and body moments (:meth:`rotor_speed_command`), then :meth:`advance` by ``dt``.
 
         Parameters
         ----------
@@ -197,22 +212,31 @@ class QuadrotorBodies:
         moment_Nm : ndarray, shape (N, 3)
             Commanded body moments, N m.
         """
+        self.rotor_speed_command(thrust_N, moment_Nm)
+        self.advance(dt)
+
+    def advance(self, dt: float) -> None:
+        """Advance every vehicle by ``dt`` seconds towards the rotor speeds last commanded.
+
+        About 25 numpy calls whatever N: rotor lag; one product for thrust, moments and drag;
+        the velocity change ``R [drag R^T v, thrust]`` plus gravity; Euler's equations; the
+        rotation increment.
+        """
         if dt != self._dt:
             self._set_dt(dt)
-        speed = self.rotor_speed
-        change = self.rotor_speed_command(thrust_N, moment_Nm)
-        change -= speed
-        change *= np.where(change > 0.0, self._lag_up, self._lag_down)
-        speed += change
-        np.multiply(speed, speed, out=self._speed_sq)
-        output = np.matmul(self._speed_sq, self._response, out=self._output)
+        speed, change = self.rotor_speed, self._change
+        np.subtract(self._speed_cmd, speed, out=change)
+        speed += self._pick_lag(change * self._lag_up, change * self._lag_down)
+        np.multiply(speed, speed, out=self._rotor[:, :4])
+        np.matmul(self._rotor, self._response, out=self._output)
 
         # velocity change: thrust along body z, rotor drag on the body-x/y velocity, gravity
         rotation, v = self.rotation, self.velocity
-        body = np.matmul(v[:, None, :], rotation).reshape(-1, 3, 1)
-        body *= (speed @ self._drag_dt)[:, None, None]
-        body[:, 2, 0] = output[:, 0]
-        dv = np.matmul(rotation, body, out=self._velocity_change.reshape(-1, 3, 1)).reshape(-1, 3)
+        body = np.matmul(v[:, None, :], rotation, out=self._body_v)
+        body *= self._drag
+        self._body_vz[:] = self._thrust_dv
+        dv = self._velocity_change
+        np.matmul(rotation, self._body_v_column, out=self._velocity_change_column)
         dv += self._gravity_dt
         v += dv
         self.position += v * dt
@@ -221,7 +245,7 @@ class QuadrotorBodies:
         gyroscopic = w.take(NEXT_AXIS, axis=1)
         gyroscopic *= w.take(AFTER_NEXT_AXIS, axis=1)
         gyroscopic *= self._gyro_dt
-        w += output[:, 1:]
+        gyroscopic += self._rates_dw
         w += gyroscopic
 
         # exp(S) ~ I + S + S^2/2 = ((I + S)/sqrt 2)^2 + I/2 with S = hat(W dt)

@@ -222,6 +222,7 @@ class World:
         self._velocity_loop.reset(mask)
         self._thrust_cmd[mask] = 0.0
         self._moment_cmd[mask] = 0.0
+        self.bodies.rotor_speed_command(self._thrust_cmd, self._moment_cmd)
 
     def _armed_changed(self) -> None:
         self._armed_gain = self._armed.astype(float)
@@ -293,7 +294,8 @@ class World:
                 thrust *= self._armed_gain
                 moment *= self._armed_gain[:, None]
             self._thrust_cmd, self._moment_cmd = thrust, moment
-        b.step(self.dt, self._thrust_cmd, self._moment_cmd)
+            b.rotor_speed_command(thrust, moment)
+        b.advance(self.dt)
         self._steps += 1
         self._advance_surfaces()
         self._resolve_contact()
