@@ -271,52 +271,74 @@ class Framer:
     (trailing extension fields may be left out: their defaults are used).
     """
 
-    _specs: dict[str, tuple] = {}
-    _header = struct.Struct("<BBBBBBBHB")
+    #: per message name: (msgid low 16 bits, msgid high byte, CRC_EXTRA byte, payload packer)
+    _specs: dict[str, tuple[int, int, bytes, Callable[[tuple], bytes]]] = {}
+    #: the header after the magic byte: length, incompat and compat flags, seq, sysid, compid, msgid
+    _header = struct.Struct("<BBBBBBHB")
     _crc_tail = struct.Struct("<H")
 
     def __init__(self, sysid: int, compid: int, signer: Signer | None = None):
         self.sysid, self.compid = sysid, compid
         self.seq = 0
         self.signer = signer
+        self._encoders: dict[str, Callable[[tuple], bytes]] = {}
 
     @classmethod
-    def _spec(cls, name: str) -> tuple:
+    def _spec(cls, name: str) -> tuple[int, int, bytes, Callable[[tuple], bytes]]:
+        """Message ``name``'s id bytes, CRC_EXTRA and a packer of its encode-order fields into the wire payload."""
+        spec = cls._specs.get(name)
+        if spec is not None:
+            return spec
         klass = getattr(mavlink, f"MAVLink_{name.lower()}_message")
         params = list(inspect.signature(getattr(mavlink.MAVLink, f"{name.lower()}_encode")).parameters.values())[1:]
         defaults = tuple(p.default for p in params)
         wire = [klass.fieldnames.index(f) for f in klass.ordered_fieldnames]
-        arrays = tuple(bool(n) and not klass.fieldtypes[i].startswith("char")
-                       for i, n in zip(wire, klass.array_lengths))
+        # wire positions of the numeric array fields, last first: splicing them in keeps earlier positions valid
+        arrays = [k for k, (i, n) in enumerate(zip(wire, klass.array_lengths))
+                  if n and not klass.fieldtypes[i].startswith("char")][::-1]
         pick = operator.itemgetter(*wire)
         pack = klass.unpacker.pack
+        n_fields = len(defaults)
 
         def payload(fields: tuple) -> bytes:
-            if len(fields) < len(defaults):
+            if len(fields) < n_fields:
                 fields = fields + defaults[len(fields):]
-            if not any(arrays):
-                return pack(*pick(fields))
-            flat: list = []
-            for value, is_array in zip(pick(fields), arrays):
-                if is_array:
-                    flat.extend(value)
-                else:
-                    flat.append(value)
+            return pack(*pick(fields))
+
+        def payload_with_arrays(fields: tuple) -> bytes:
+            if len(fields) < n_fields:
+                fields = fields + defaults[len(fields):]
+            flat = list(pick(fields))
+            for k in arrays:
+                flat[k:k + 1] = flat[k]
             return pack(*flat)
 
-        spec = cls._specs[name] = (klass.id & 0xFFFF, klass.id >> 16, bytes((klass.crc_extra,)), payload)
+        spec = cls._specs[name] = (klass.id & 0xFFFF, klass.id >> 16, bytes((klass.crc_extra,)),
+                                   payload_with_arrays if arrays else payload)
         return spec
+
+    def _encoder(self, name: str) -> Callable[[tuple], bytes]:
+        """The frame builder of message ``name`` for this system: fields (encode order) -> frame bytes."""
+        lo, hi, crc_extra, payload_of = self._spec(name)
+        header_pack, crc_pack = self._header.pack, self._crc_tail.pack
+        sysid, compid, signer = self.sysid, self.compid, self.signer
+        flags = 0x01 if signer is not None else 0
+
+        def encode(fields: tuple) -> bytes:
+            payload = payload_of(fields).rstrip(b"\0") or b"\0"
+            seq = self.seq
+            self.seq = (seq + 1) & 0xFF
+            body = header_pack(len(payload), flags, 0, seq, sysid, compid, lo, hi) + payload
+            frame = b"\xfd" + body + crc_pack(_crc16(body + crc_extra))
+            return frame if signer is None else signer.sign(frame)
+
+        self._encoders[name] = encode
+        return encode
 
     def encode(self, name: str, *fields) -> bytes:
         """One frame of message ``name`` (e.g. "ATTITUDE")."""
-        lo, hi, crc_extra, payload_of = self._specs.get(name) or self._spec(name)
-        payload = payload_of(fields).rstrip(b"\0") or b"\0"
-        seq = self.seq
-        self.seq = (seq + 1) & 0xFF
-        flags = 0x01 if self.signer is not None else 0
-        header = self._header.pack(253, len(payload), flags, 0, seq, self.sysid, self.compid, lo, hi)
-        frame = header + payload + self._crc_tail.pack(_crc16(header[1:] + payload + crc_extra))
-        return frame if self.signer is None else self.signer.sign(frame)
+        encoder = self._encoders.get(name) or self._encoder(name)
+        return encoder(fields)
 
 
 def _crc16_python(data: bytes) -> int:
