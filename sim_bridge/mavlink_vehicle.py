@@ -86,8 +86,10 @@ _BATTERY_MAH = 5000.0
 _CELLS = 4
 _EARTH_FIELD_NED = np.array([0.21, 0.01, 0.43])  # gauss, roughly Zurich
 _ZEROS_4, _ZEROS_21 = (0.0,) * 4, (0.0,) * 21
-_ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-_FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
+# body FLU -> world ENU rotation R to body FRD -> world NED: rows (1, 0, 2) of R with signs
+# (row: +, +, -) times (column: +, -, -), exactly _ENU_TO_NED @ R @ _FLU_TO_FRD
+_NED_ROWS = np.array([1, 0, 2])
+_NED_FRD_SIGNS = np.outer([1.0, 1.0, -1.0], [1.0, -1.0, -1.0])
 _STANDARD_MODE = {Mode.POSCTL: 1, Mode.ALTCTL: 4, Mode.AUTO_RTL: 5, Mode.AUTO_MISSION: 6,
                   Mode.AUTO_LAND: 7, Mode.AUTO_TAKEOFF: 8}
 
@@ -161,10 +163,19 @@ class GeodeticFrame:
 class FleetTelemetry:
     """Everything the UAVs report at one instant, computed for all N at once.
 
-    Built from the world's read-outs after each tick: arrays in NED / FRD for the MAVLink
-    endpoints, converted to Python lists so that per-vehicle message building is cheap.
-    ``boot_enu`` (N, 3) holds each UAV's boot position, its local NED origin.
+    Built from the world's read-outs after each tick. ``rows[i]`` is UAV ``i``'s record as a
+    list of Python floats (per-vehicle message building is then cheap), its columns named by
+    the class attributes: positions relative to the boot position (the local NED origin, m),
+    velocities (m/s) in NED, body rates (rad/s) in FRD, Euler angles (rad, NED/FRD), thrust
+    (fraction of full), resting (1.0 or 0.0) and clearance (m). ``boot_enu`` (N, 3) holds
+    each UAV's boot position in world ENU.
     """
+
+    POS, TRUE_POS, VEL, SURFACE_VEL, RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
+    ROLL, YAW, PITCH, THRUST, RESTING, CLEARANCE = 15, 16, 17, 18, 19, 20
+    #: the ENU / FLU vector columns 0..14 -> NED / FRD: source columns and signs
+    _VECTOR_ORDER = np.array([1, 0, 2, 4, 3, 5, 7, 6, 8, 10, 9, 11, 12, 13, 14])
+    _VECTOR_SIGNS = np.array([1.0, 1.0, -1.0] * 4 + [1.0, -1.0, -1.0])
 
     def __init__(self, origin: tuple[float, float, float], boot_enu: np.ndarray, noise_m: np.ndarray,
                  rng: np.random.Generator, max_thrust_N: float):
@@ -172,40 +183,57 @@ class FleetTelemetry:
         self.frame = GeodeticFrame(origin)
         self.boot_enu = boot_enu.copy()
         self.noise_m = noise_m
+        self._noisy = bool(noise_m.any())
         self.rng = rng
         self.max_thrust_N = max_thrust_N
         self.boot_geodetic = np.stack(self.frame.to_geodetic(boot_enu), axis=1)
+        n = len(boot_enu)
+        self._enu = np.zeros((n, 15))
+        self._block = np.zeros((n, 21))
+        self._surface_vel = np.zeros((0, 3))
+        self.rows: list[list[float]] = []
 
     def update(self, world, pad_enu: np.ndarray, pad_radius: np.ndarray, ugv_vel_enu: np.ndarray) -> None:
-        """Read the world (positions, attitude, contact) and refresh every list attribute.
+        """Read the world (positions, attitude, contact) and refresh :attr:`rows`.
 
         Geodetic positions (:meth:`geodetic`), quaternions (:meth:`quaternions`) and IMU values
         (:meth:`imu`) are computed on first use after each update: not every tick sends them.
         """
         p = world.uav_position
-        v = world.uav_velocity
-        rot = _ENU_TO_NED @ world.uav_rotation @ _FLU_TO_FRD
         contact = world.contact
-        n = len(p)
         reported = p
-        if self.noise_m.any():
-            reported = p + self.rng.standard_normal((n, 3)) * self.noise_m[:, None]
+        if self._noisy:
+            reported = p + self.rng.standard_normal(p.shape) * self.noise_m[:, None]
+        rot = world.uav_rotation.take(_NED_ROWS, axis=1)
+        rot *= _NED_FRD_SIGNS
+        rot += 0.0  # zeros +0.0, as the matrix products gave them (the sign of a zero pitch shows on the wire)
         self._world, self._rot, self._reported = world, rot, reported
         self._geodetic = self._quaternions = self._imu = None
-        self.pos_ned = enu_to_ned(reported - self.boot_enu).tolist()
-        self.true_pos_ned = enu_to_ned(p - self.boot_enu).tolist()
-        self.vel_ned = enu_to_ned(v).tolist()
-        self.roll = np.arctan2(rot[:, 2, 1], rot[:, 2, 2]).tolist()
-        self.pitch = (-np.arcsin(np.clip(rot[:, 2, 0], -1.0, 1.0))).tolist()
-        self.yaw = np.arctan2(rot[:, 1, 0], rot[:, 0, 0]).tolist()
-        self.rates_frd = (world.uav_body_rates * np.array([1.0, -1.0, -1.0])).tolist()
-        self.thrust = np.clip(world.thrust_N / self.max_thrust_N, 0.0, 1.0).tolist()
-        self.resting = (contact != -2).tolist()
-        surface_vel = np.zeros((n, 3))
-        on_pad = contact >= 0
-        surface_vel[on_pad] = ugv_vel_enu[contact[on_pad]]
-        self.surface_vel_ned = enu_to_ned(surface_vel).tolist()
-        self.clearance = _clearance(p, pad_enu, pad_radius).tolist()
+        enu, block = self._enu, self._block
+        np.subtract(reported, self.boot_enu, out=enu[:, 0:3])
+        np.subtract(p, self.boot_enu, out=enu[:, 3:6])
+        enu[:, 6:9] = world.uav_velocity
+        # the surface a UAV rests on by its contact index: pads, then the ground and "airborne" (both still)
+        if len(self._surface_vel) != len(ugv_vel_enu) + 2:
+            self._surface_vel = np.zeros((len(ugv_vel_enu) + 2, 3))
+        self._surface_vel[:-2] = ugv_vel_enu
+        self._surface_vel.take(contact, axis=0, out=enu[:, 9:12])
+        enu[:, 12:15] = world.uav_body_rates
+        np.multiply(enu.take(self._VECTOR_ORDER, axis=1), self._VECTOR_SIGNS, out=block[:, :15])
+        flat = rot.reshape(-1, 9)
+        np.arctan2(flat[:, 7:2:-4], flat[:, 8::-8], out=block[:, 15:17])  # roll (r21, r22), yaw (r10, r00)
+        pitch = block[:, 17]
+        np.minimum(flat[:, 6], 1.0, out=pitch)
+        np.maximum(pitch, -1.0, out=pitch)
+        np.arcsin(pitch, out=pitch)
+        np.negative(pitch, out=pitch)
+        thrust = block[:, 18]
+        np.divide(world.thrust_N, self.max_thrust_N, out=thrust)
+        np.minimum(thrust, 1.0, out=thrust)
+        np.maximum(thrust, 0.0, out=thrust)
+        np.not_equal(contact, -2, out=block[:, 19])
+        block[:, 20] = _clearance(p, pad_enu, pad_radius)
+        self.rows = block.tolist()
 
     def geodetic(self) -> tuple[list[int], list[int], list[float]]:
         """Reported positions as (lat 1e-7 deg, lon 1e-7 deg, alt m AMSL)."""
@@ -226,14 +254,19 @@ class FleetTelemetry:
         if self._imu is None:
             world, rot = self._world, self._rot
             specific_enu = world.uav_acceleration + np.array([0.0, 0.0, world.params.gravity_mps2])
-            self._imu = (np.einsum("nji,nj->ni", rot, enu_to_ned(specific_enu)).tolist(),
-                         np.einsum("nji,j->ni", rot, _EARTH_FIELD_NED).tolist())
+            self._imu = (np.matmul(enu_to_ned(specific_enu)[:, None, :], rot)[:, 0, :].tolist(),
+                         np.matmul(_EARTH_FIELD_NED, rot).tolist())
         return self._imu
 
     def state(self, i: int) -> VehicleState:
         """The commander's (noise-free) view of UAV ``i``."""
-        return VehicleState(tuple(self.true_pos_ned[i]), tuple(self.vel_ned[i]), self.yaw[i],
-                            self.resting[i], tuple(self.surface_vel_ned[i]), self.clearance[i])
+        row = self.rows[i]
+        return VehicleState(tuple(row[self.TRUE_POS]), tuple(row[self.VEL]), row[self.YAW],
+                            row[self.RESTING] > 0.5, tuple(row[self.SURFACE_VEL]), row[self.CLEARANCE])
+
+    def yaw(self, i: int) -> float:
+        """UAV ``i``'s yaw, rad (NED: from north towards east)."""
+        return self.rows[i][self.YAW]
 
 
 def _clearance(p: np.ndarray, pad_enu: np.ndarray, pad_radius: np.ndarray) -> np.ndarray:
@@ -685,7 +718,7 @@ class MavlinkVehicle:
             self.stats.rx_unsupported += 1  # force or acceleration-only setpoints are not emulated
             return
         if frame == FRAME_BODY_NED and self.tel is not None:
-            yaw = self.tel.yaw[self.index]
+            yaw = self.tel.yaw(self.index)
             c, s = math.cos(yaw), math.sin(yaw)
             bx, by = (0.0 if math.isnan(vel[0]) else vel[0]), (0.0 if math.isnan(vel[1]) else vel[1])
             if not (math.isnan(vel[0]) and math.isnan(vel[1])):
@@ -784,7 +817,7 @@ class MavlinkVehicle:
 
     def _drain_battery(self, t: float) -> None:
         if not math.isnan(self._t_battery):
-            amps = 0.5 + 15.0 * self.tel.thrust[self.index] if self.commander.armed else 0.5
+            amps = 0.5 + 15.0 * self.tel.rows[self.index][FleetTelemetry.THRUST] if self.commander.armed else 0.5
             self._mah_used += amps * (t - self._t_battery) / 3.6
         self._t_battery = t
 
@@ -792,57 +825,62 @@ class MavlinkVehicle:
         """(voltage V, current cA, remaining %)."""
         remaining = max(0.0, 1.0 - self._mah_used / _BATTERY_MAH)
         armed = self.commander.armed
-        amps = 0.5 + 15.0 * self.tel.thrust[self.index] if armed else 0.5
+        amps = 0.5 + 15.0 * self.tel.rows[self.index][FleetTelemetry.THRUST] if armed else 0.5
         volts = _CELLS * (3.5 + 0.7 * remaining) - 0.01 * amps
         return volts, int(amps * 100), int(round(remaining * 100))
 
     def _make_streams(self, t0: float) -> list[_Stream]:
         f, clock, c = self.frame, self.clock, self.commander
+        T = FleetTelemetry
+        POS, VEL, RATES, ROLL, PITCH, YAW = T.POS, T.VEL, T.RATES, T.ROLL, T.PITCH, T.YAW
+        THRUST, CLEARANCE = T.THRUST, T.CLEARANCE
 
         def heartbeat(t, i):
             return f("HEARTBEAT", mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, c.base_mode,
                                       c.custom_mode, c.system_status(t), 3)
 
         def attitude(t, i):
-            tel = self.tel
-            r = tel.rates_frd[i]
-            return f("ATTITUDE", self._ms, tel.roll[i], tel.pitch[i], tel.yaw[i], r[0], r[1], r[2])
+            row = self.tel.rows[i]
+            r = row[RATES]
+            return f("ATTITUDE", self._ms, row[ROLL], row[PITCH], row[YAW], r[0], r[1], r[2])
 
         def attitude_quaternion(t, i):
             tel = self.tel
-            r = tel.rates_frd[i]
+            r = tel.rows[i][RATES]
             return f("ATTITUDE_QUATERNION", self._ms, *tel.quaternions()[i], r[0], r[1], r[2], _ZEROS_4)
 
         def global_position_int(t, i):
             tel = self.tel
             lat_e7, lon_e7, alt_m = tel.geodetic()
-            v = tel.vel_ned[i]
+            row = tel.rows[i]
+            v = row[VEL]
             home_alt = self._home_geodetic()[2]
-            return f("GLOBAL_POSITION_INT", 
-                self._ms, lat_e7[i], lon_e7[i], int(alt_m[i] * 1000),
-                int((alt_m[i] - home_alt) * 1000), _cm(v[0]), _cm(v[1]), _cm(v[2]), _cdeg(tel.yaw[i]))
+            return f("GLOBAL_POSITION_INT",
+                     self._ms, lat_e7[i], lon_e7[i], int(alt_m[i] * 1000),
+                     int((alt_m[i] - home_alt) * 1000), _cm(v[0]), _cm(v[1]), _cm(v[2]), _cdeg(row[YAW]))
 
         def highres_imu(t, i):
             tel = self.tel
             lat_e7, lon_e7, alt_m = tel.geodetic()
             accel, mag = tel.imu()
-            a, g, mg = accel[i], tel.rates_frd[i], mag[i]
+            a, g, mg = accel[i], tel.rows[i][RATES], mag[i]
             press = _pressure_hpa(alt_m[i])
             return f("HIGHRES_IMU", self._us, a[0], a[1], a[2], g[0], g[1], g[2], mg[0], mg[1], mg[2],
                                         press, 0.0, alt_m[i], 25.0, 0x1FFF, 0)
 
         def local_position_ned(t, i):
-            tel = self.tel
-            p, v = tel.pos_ned[i], tel.vel_ned[i]
+            row = self.tel.rows[i]
+            p, v = row[POS], row[VEL]
             return f("LOCAL_POSITION_NED", self._ms, p[0], p[1], p[2], v[0], v[1], v[2])
 
         def odometry(t, i):
             tel = self.tel
-            p, v, q = tel.pos_ned[i], tel.vel_ned[i], tel.quaternions()[i]
-            yaw = tel.yaw[i]
+            row = tel.rows[i]
+            p, v, q = row[POS], row[VEL], tel.quaternions()[i]
+            yaw = row[YAW]
             cy, sy = math.cos(yaw), math.sin(yaw)
             vb = (cy * v[0] + sy * v[1], -sy * v[0] + cy * v[1], v[2])
-            r = tel.rates_frd[i]
+            r = row[RATES]
             return f("ODOMETRY", self._us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
                                      p[0], p[1], p[2], q, vb[0], vb[1], vb[2], r[0], r[1], r[2],
                                      _ZEROS_21, _ZEROS_21, 0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
@@ -851,16 +889,17 @@ class MavlinkVehicle:
             tel = self.tel
             lat_e7, lon_e7, alt_m = tel.geodetic()
             amsl = alt_m[i]
-            local = -tel.pos_ned[i][2]
+            row = tel.rows[i]
+            local, clearance = -row[POS][2], row[CLEARANCE]
             return f("ALTITUDE", self._us, amsl, amsl, local, amsl - self._home_geodetic()[2],
-                                     amsl - tel.clearance[i], tel.clearance[i])
+                                     amsl - clearance, clearance)
 
         def attitude_target(t, i):
             tel = self.tel
-            return f("ATTITUDE_TARGET", self._ms, 0, tel.quaternions()[i], 0.0, 0.0, 0.0, tel.thrust[i])
+            return f("ATTITUDE_TARGET", self._ms, 0, tel.quaternions()[i], 0.0, 0.0, 0.0, tel.rows[i][THRUST])
 
         def distance_sensor(t, i):
-            cm = int(min(max(self.tel.clearance[i], 0.1), 40.0) * 100)
+            cm = int(min(max(self.tel.rows[i][CLEARANCE], 0.1), 40.0) * 100)
             return f("DISTANCE_SENSOR", self._ms, 10, 4000, cm, mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
                                             mavlink.MAV_SENSOR_ROTATION_PITCH_270, 0)
 
@@ -871,7 +910,7 @@ class MavlinkVehicle:
                                                       0.0, 0.0, 0.0, _finite_or(g.yaw, 0.0), 0.0)
 
         def servo_output_raw(t, i):
-            pwm = int(1000 + 1000 * self.tel.thrust[i]) if c.armed else 900
+            pwm = int(1000 + 1000 * self.tel.rows[i][THRUST]) if c.armed else 900
             return f("SERVO_OUTPUT_RAW", self._us & 0xFFFFFFFF, 0, pwm, pwm, pwm, pwm, 0, 0, 0, 0)
 
         def timesync(t, i):
@@ -880,15 +919,16 @@ class MavlinkVehicle:
         def vfr_hud(t, i):
             tel = self.tel
             lat_e7, lon_e7, alt_m = tel.geodetic()
-            v = tel.vel_ned[i]
+            row = tel.rows[i]
+            v = row[VEL]
             speed = math.hypot(v[0], v[1])
-            return f("VFR_HUD", speed, speed, int(math.degrees(tel.yaw[i])) % 360, int(100 * tel.thrust[i]),
+            return f("VFR_HUD", speed, speed, int(math.degrees(row[YAW])) % 360, int(100 * row[THRUST]),
                                     alt_m[i], -v[2])
 
         def gps_raw_int(t, i):
             tel = self.tel
             lat_e7, lon_e7, alt_m = tel.geodetic()
-            v = tel.vel_ned[i]
+            v = tel.rows[i][VEL]
             speed = math.hypot(v[0], v[1])
             cog = _cdeg(math.atan2(v[1], v[0])) if speed > 0.1 else 0
             return f("GPS_RAW_INT", self._us, 3, lat_e7[i], lon_e7[i], int(alt_m[i] * 1000),
@@ -912,7 +952,7 @@ class MavlinkVehicle:
         def open_drone_id_location(t, i):
             tel = self.tel
             lat_e7, lon_e7, alt_m = tel.geodetic()
-            v = tel.vel_ned[i]
+            v = tel.rows[i][VEL]
             speed = math.hypot(v[0], v[1])
             airborne = 1 if c.landed else 2
             direction = _cdeg(math.atan2(v[1], v[0])) // 100 if speed > 0.1 else 361

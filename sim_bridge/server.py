@@ -163,7 +163,7 @@ class SimServer:
             k = v.index
             g = v.guidance = v.commander.update(t, tel.state(k))
             velocities.append(g.vel)
-            yaws.append(g.yaw if math.isfinite(g.yaw) else tel.yaw[k])
+            yaws.append(g.yaw if math.isfinite(g.yaw) else tel.yaw(k))
             if g.armed != armed[k]:
                 changed[k] = True
                 (w.arm if g.armed else w.disarm)(k)
