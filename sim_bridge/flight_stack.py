@@ -26,15 +26,6 @@ from sim_bridge.physics import AFTER_NEXT_AXIS, GRAVITY_MPS2, HAT_MAP, NEXT_AXIS
 _VEE = np.array([7, 2, 3])
 
 
-def heading_vectors(yaw_rad: np.ndarray) -> np.ndarray:
-    """Horizontal unit vectors ``[cos psi, sin psi, 0]`` (N, 3), world ENU, for yaw angles (N,) in rad.
-
-    Yaw is measured in ENU from east (x) towards north (y).
-    """
-    yaw = np.asarray(yaw_rad, dtype=float)
-    return np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=-1)
-
-
 class PaperVelocityLoop:
     """The paper's proportional velocity loop: ``acc_cmd = (Kv/m) (v_sp - v)``.
 
@@ -273,13 +264,18 @@ class GeometricAttitudeController:
         self._force = np.zeros((count, 3))
         self._desired_t = np.zeros((count, 3, 3))
         self._product = np.zeros((count, 3, 3))
+        self._heading_cross = np.zeros((count, 3, 3))
         self.set_yaw(np.zeros(count))
 
     def set_yaw(self, yaw_rad: np.ndarray) -> None:
         """Hold yaw setpoints (N,), rad, measured in ENU from east (x) towards north (y)."""
         self.yaw = np.array(yaw_rad, dtype=float)
-        heading = heading_vectors(self.yaw)
-        self._heading_cross = -(heading @ HAT_MAP).reshape(-1, 3, 3)
+        # -hat(b1c) for b1c = [c, s, 0]: rows [0, 0, -s], [0, 0, c], [s, -c, 0]
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        cross = self._heading_cross.reshape(-1, 9)
+        cross[:, 5], cross[:, 6] = c, s
+        np.negative(s, out=cross[:, 2])
+        np.negative(c, out=cross[:, 7])
 
     def desired_rotation(self, acc_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Desired specific thrust vector (N, 3), m/s^2 world ENU, and desired rotations (N, 3, 3) body-to-world.

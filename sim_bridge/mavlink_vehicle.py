@@ -109,9 +109,13 @@ MSG_IDS: dict[str, int] = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for 
 MSG_IDS["AUTOPILOT_VERSION"] = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 
 
+_SWAP_XY = np.array([1, 0, 2])
+_FLIP_Z = np.array([1.0, 1.0, -1.0])
+
+
 def enu_to_ned(v: np.ndarray) -> np.ndarray:
-    """(..., 3) ENU vectors -> NED."""
-    return v[..., [1, 0, 2]] * np.array([1.0, 1.0, -1.0])
+    """(..., 3) ENU vectors -> NED (a new array)."""
+    return v.take(_SWAP_XY, axis=-1) * _FLIP_Z
 
 
 def _quaternions(r: np.ndarray) -> np.ndarray:

@@ -550,6 +550,8 @@ class Px4VelocityResponse:
         self.fraction = np.array([horizontal[0], horizontal[0], vertical[0]])
         self.tau_s = np.array([horizontal[1], horizontal[1], vertical[1]])
         self._slow = np.zeros((count, 3))
+        self._slow_fraction = 1.0 - self.fraction
+        self._dt = math.nan
 
     def reset(self, mask) -> None:
         """Forget the slow part of the vehicles in ``mask`` (N,) bool (on arming and disarming)."""
@@ -557,5 +559,12 @@ class Px4VelocityResponse:
 
     def apply(self, velocity, dt: float):
         """The setpoints (N, 3) to fly for commanded ``velocity`` (N, 3), m/s, after ``dt`` s."""
-        self._slow += (velocity - self._slow) * np.minimum(1.0, dt / self.tau_s)
-        return self.fraction * velocity + (1.0 - self.fraction) * self._slow
+        if dt != self._dt:
+            self._dt, self._gain = dt, np.minimum(1.0, dt / self.tau_s)
+        slow = self._slow
+        change = velocity - slow
+        change *= self._gain
+        slow += change
+        shaped = self.fraction * velocity
+        shaped += self._slow_fraction * slow
+        return shaped

@@ -29,7 +29,7 @@ from gcs.config import Config, SigningKey, SigningKeyError, load_config, parse_c
 from sim_bridge.clock import SimClock, parse_speed
 from sim_bridge.faults import FaultPlan, FaultSpecError
 from sim_bridge.flight_stack import AttitudeGains, Px4VelocityGains
-from sim_bridge.mavlink_vehicle import GCS_PORT, OFFBOARD_PORT_BASE, FleetTelemetry, MavlinkVehicle
+from sim_bridge.mavlink_vehicle import GCS_PORT, OFFBOARD_PORT_BASE, FleetTelemetry, MavlinkVehicle, enu_to_ned
 from sim_bridge.px4_modes import Px4Commander, Px4VelocityResponse, default_params
 from sim_bridge.ugv_endpoints import UgvRover, UgvZenohPublisher
 from sim_bridge.world import World
@@ -156,8 +156,8 @@ class SimServer:
     def _control(self, t: float) -> None:
         """Every commander's guidance -> the world's velocity and yaw setpoints (and arming)."""
         w, tel = self.world, self.telemetry
-        armed = w.armed
-        changed = np.zeros(w.n_uav, dtype=bool)
+        armed = w.armed.tolist()
+        changed = []
         velocities, yaws = [], []
         for v in self.vehicles:  # one per UAV, in world order
             k = v.index
@@ -165,12 +165,13 @@ class SimServer:
             velocities.append(g.vel)
             yaws.append(g.yaw if math.isfinite(g.yaw) else tel.yaw(k))
             if g.armed != armed[k]:
-                changed[k] = True
+                changed.append(k)
                 (w.arm if g.armed else w.disarm)(k)
-        if changed.any():
-            self.shaper.reset(changed)
-        vel_ned = np.array(velocities)
-        vel_enu = vel_ned[:, [1, 0, 2]] * np.array([1.0, 1.0, -1.0])
+        if changed:
+            mask = np.zeros(w.n_uav, dtype=bool)
+            mask[changed] = True
+            self.shaper.reset(mask)
+        vel_enu = enu_to_ned(np.array(velocities))  # the axis swap and z flip are their own inverse
         w.set_velocity_setpoints(self.shaper.apply(vel_enu, TICK_S), np.pi / 2.0 - np.array(yaws))
 
     def run(self, duration_s: float | None = None, should_stop: Callable[[], bool] = lambda: False) -> None:

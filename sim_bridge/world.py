@@ -161,7 +161,6 @@ class World:
         self._all_armed = False
         self._velocity_sp = np.zeros((n, 3))
         self._yaw_sp = np.zeros(n)
-        self._yaw_rotation = _yaw_rotations(self._yaw_sp)
         self._contact = np.full(n, AIRBORNE, dtype=int)
         self._offset = np.zeros((n, 3))
         self._rest_rotation = np.tile(np.eye(3), (n, 1, 1))
@@ -212,7 +211,7 @@ class World:
         self._armed_changed()
         self._velocity_loop.reset(mask)
         if self.dynamics == "kinematic":
-            self.bodies.rotation[mask] = self._yaw_rotation[mask]
+            self.bodies.rotation[mask] = _yaw_rotations(self._yaw_sp[mask])
 
     def disarm(self, mask_or_index: int | np.ndarray | list) -> None:
         """Switch off the motors of the selected UAVs (index, indices or (N,) bool mask)."""
@@ -254,10 +253,10 @@ class World:
 
     def _set_yaw(self, yaw: np.ndarray) -> None:
         self._yaw_sp[:] = yaw
-        self._attitude.set_yaw(yaw)
-        self._yaw_rotation = _yaw_rotations(yaw)
         if self.dynamics == "kinematic":
-            self.bodies.rotation[self._armed] = self._yaw_rotation[self._armed]
+            self.bodies.rotation[self._armed] = _yaw_rotations(yaw[self._armed])
+        else:
+            self._attitude.set_yaw(yaw)
 
     # ------------------------------------------------------------------ time
 
