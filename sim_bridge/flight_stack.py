@@ -22,9 +22,6 @@ import numpy as np
 
 from sim_bridge.physics import AFTER_NEXT_AXIS, GRAVITY_MPS2, HAT_MAP, NEXT_AXIS, PelicanParams
 
-# Flat indices of (2, 1), (0, 2), (1, 0) in a row-major 3x3 matrix: the vee map of a skew matrix.
-_VEE = np.array([7, 2, 3])
-
 
 class PaperVelocityLoop:
     """The paper's proportional velocity loop: ``acc_cmd = (Kv/m) (v_sp - v)``.
@@ -256,16 +253,39 @@ class GeometricAttitudeController:
         self.params = p = params or PelicanParams()
         self.gains = gains or AttitudeGains()
         self.min_vertical = min_vertical_acc_mps2
-        self._neg_half_k_r = -0.5 * np.array(self.gains.k_r, dtype=float)
-        self._k_w = np.array(self.gains.k_w, dtype=float)
-        jx, jy, jz = p.inertia_kgm2
-        self._gyro = np.array([jz - jy, jx - jz, jy - jx])
         self._gravity = np.array([0.0, 0.0, p.gravity_mps2])
         self._force = np.zeros((count, 3))
+        self._force_z = self._force[:, 2]
+        self._force_column = self._force[:, :, None]
+        # rows of Rd^T (unnormalized, then normalized in place) and their column views for matmul
         self._desired_t = np.zeros((count, 3, 3))
-        self._product = np.zeros((count, 3, 3))
+        self._rows_column = [self._desired_t[:, k, :, None] for k in range(3)]
+        self._second_row = self._desired_t[:, 1, :]
         self._heading_cross = np.zeros((count, 3, 3))
+        # features [Rd^T R (9, row-major), W (3), W_y W_z, W_z W_x, W_x W_y] and their views
+        self._features = np.zeros((count, 15))
+        self._product = self._features[:, :9].reshape(count, 3, 3)
+        self._thrust_cosine = self._features[:, 8]
+        self._rates = self._features[:, 9:12]
+        self._rate_products = self._features[:, 12:15]
+        self._moment_map = self._moment_matrix(p, self.gains)
         self.set_yaw(np.zeros(count))
+
+    @staticmethod
+    def _moment_matrix(p: PelicanParams, gains: AttitudeGains) -> np.ndarray:
+        """(15, 3) map from the features to ``M = -K1 e_R - K2 W + W x J W``, N m.
+
+        ``e_R = (P - P^T)^vee / 2`` with ``P = Rd^T R``: ``e_R = (P21 - P12, P02 - P20, P10 - P01) / 2``;
+        ``(W x J W)_i = (J_k - J_j) W_j W_k`` for the cyclic (i, j, k).
+        """
+        k_r, k_w = np.array(gains.k_r, dtype=float), np.array(gains.k_w, dtype=float)
+        jx, jy, jz = p.inertia_kgm2
+        matrix = np.zeros((15, 3))
+        for axis, (plus, minus) in enumerate(((7, 5), (2, 6), (3, 1))):
+            matrix[plus, axis], matrix[minus, axis] = -0.5 * k_r[axis], 0.5 * k_r[axis]
+        matrix[9:12] = np.diag(-k_w)
+        matrix[12:15] = np.diag([jz - jy, jx - jz, jy - jx])
+        return matrix
 
     def set_yaw(self, yaw_rad: np.ndarray) -> None:
         """Hold yaw setpoints (N,), rad, measured in ENU from east (x) towards north (y)."""
@@ -293,12 +313,13 @@ class GeometricAttitudeController:
             ``Rd``, a transposed view of a buffer overwritten by the next call.
         """
         force = np.add(acc_cmd, self._gravity, out=self._force)
-        np.maximum(force[:, 2], self.min_vertical, out=force[:, 2])
+        np.maximum(self._force_z, self.min_vertical, out=self._force_z)
         # Rows of Rd^T before normalization: (f x b1c) x f, f x b1c, f (all non-zero, as f_z > 0).
         desired_t = self._desired_t
-        desired_t[:, 2, :] = force
-        np.matmul(self._heading_cross, force[:, :, None], out=desired_t[:, 1, :, None])
-        np.matmul((desired_t[:, 1, :] @ HAT_MAP).reshape(-1, 3, 3), force[:, :, None], out=desired_t[:, 0, :, None])
+        first, second, third = self._rows_column
+        third[...] = self._force_column
+        np.matmul(self._heading_cross, self._force_column, out=second)
+        np.matmul((self._second_row @ HAT_MAP).reshape(-1, 3, 3), self._force_column, out=first)
         norms = np.sqrt((desired_t * desired_t).sum(axis=2))
         desired_t /= norms[:, :, None]
         self._force_norm = norms[:, 2]
@@ -317,18 +338,13 @@ class GeometricAttitudeController:
             Current body angular velocities, rad/s.
         """
         self.desired_rotation(acc_cmd)
-        product = np.matmul(self._desired_t, rotation, out=self._product)  # Rd^T R
+        np.matmul(self._desired_t, rotation, out=self._product)  # Rd^T R
         # f_des . R e3 = |f_des| (b3d . R e3) = |f_des| (Rd^T R)[2, 2]
-        thrust = product[:, 2, 2] * self._force_norm
+        thrust = self._thrust_cosine * self._force_norm
         thrust *= self.params.mass_kg
-        moment = (product - product.transpose(0, 2, 1)).reshape(-1, 9).take(_VEE, axis=1)  # 2 e_R
-        moment *= self._neg_half_k_r
-        moment -= self._k_w * body_rates
-        gyroscopic = body_rates.take(NEXT_AXIS, axis=1)
-        gyroscopic *= body_rates.take(AFTER_NEXT_AXIS, axis=1)
-        gyroscopic *= self._gyro
-        moment += gyroscopic
-        return thrust, moment
+        self._rates[...] = body_rates
+        np.multiply(body_rates.take(NEXT_AXIS, axis=1), body_rates.take(AFTER_NEXT_AXIS, axis=1), out=self._rate_products)
+        return thrust, self._features @ self._moment_map
 
 
 def velocity_for_position(p_sp: np.ndarray, p: np.ndarray, kp: float | np.ndarray, vmax: float | np.ndarray) -> np.ndarray:

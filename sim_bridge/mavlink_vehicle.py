@@ -544,9 +544,10 @@ class MavlinkVehicle:
         self.send(t, self.frame("COMMAND_ACK", command, result, 0, 0, target[0], target[1]))
 
     # ------------------------------------------------------------------ receiving
-    def poll(self, t: float) -> None:
-        """Read and handle every datagram waiting on the socket (bounded per call)."""
-        for _ in range(MAX_DATAGRAMS_PER_TICK):
+    def poll(self, t: float, readable: bool = True) -> None:
+        """Read and handle every datagram waiting on the socket (bounded per call), then those the
+        link faults release; ``readable=False`` (nothing waiting, as a selector found) skips the read."""
+        for _ in range(MAX_DATAGRAMS_PER_TICK if readable else 0):
             try:
                 data, address = self.sock.recvfrom(4096)
             except (BlockingIOError, InterruptedError):

@@ -18,6 +18,7 @@ import argparse
 import logging
 import math
 import re
+import selectors
 import signal
 import sys
 import time
@@ -92,6 +93,8 @@ class SimServer:
         self.pad_radius = np.array([g.pad_radius_m for g in config.ugvs])
         self.shaper = Px4VelocityResponse(w.n_uav)
         self.vehicles: list[MavlinkVehicle] = []
+        # one readiness check per tick for all UAV sockets instead of a failing read on each idle one
+        self._readable = selectors.DefaultSelector()
         self.zenoh: UgvZenohPublisher | None = None
         self.rovers: list[UgvRover] = []
         self.ticks = 0
@@ -120,6 +123,7 @@ class SimServer:
         self.telemetry.update(w, w.ugv_position, self.pad_radius, w.ugv_velocity)
         for v in self.vehicles:
             v.tel = self.telemetry
+            self._readable.register(v.sock, selectors.EVENT_READ, v)
 
     @property
     def t(self) -> float:
@@ -141,8 +145,9 @@ class SimServer:
         if wait > 0.0:
             time.sleep(wait)
         if self.vehicles:
+            ready = {key.data for key, _ in self._readable.select(0)}
             for v in self.vehicles:
-                v.poll(t)
+                v.poll(t, v in ready)
             self._control(t)
             for v in self.vehicles:
                 v.emit(t, self.telemetry)
@@ -193,6 +198,7 @@ class SimServer:
                 self.signing.save_timestamp(max(signers))
             except OSError as error:
                 log.error("cannot keep the signing timestamp: %s", error)
+        self._readable.close()
         for endpoint in self.vehicles + self.rovers:
             endpoint.close()
         if self.zenoh is not None:
