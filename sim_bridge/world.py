@@ -60,6 +60,13 @@ def _yaw_rotations(yaw_rad: np.ndarray) -> np.ndarray:
     return r
 
 
+def _rows(indices: np.ndarray) -> slice | np.ndarray:
+    """Non-negative ``indices`` as a slice when consecutive and ascending (basic indexing is cheaper), else as they are."""
+    if indices.size and indices[0] >= 0 and indices[-1] - indices[0] == indices.size - 1 and (np.diff(indices) == 1).all():
+        return slice(int(indices[0]), int(indices[-1]) + 1)
+    return indices
+
+
 def rotation_to_quaternion(rotation: np.ndarray) -> np.ndarray:
     """Unit quaternions (K, 4) as w, x, y, z with w >= 0 from rotation matrices (K, 3, 3).
 
@@ -143,7 +150,8 @@ class World:
         self._surface_p = np.zeros((m + 1, 3))
         self._surface_v = np.zeros((m + 1, 3))
         self._surface_a = np.zeros((m + 1, 3))
-        self.fleet.evaluate_into(self.start_time_s, self._surface_p[:m], self._surface_v[:m], self._surface_a[:m])
+        self._pads = (self._surface_p[:m], self._surface_v[:m], self._surface_a[:m])  # views of the pad rows
+        self.fleet.evaluate_into(self.start_time_s, *self._pads)
         self._pad_radius_sq = self.fleet.pad_radius**2
 
         self.bodies = QuadrotorBodies(n, self.params)
@@ -313,19 +321,18 @@ class World:
         self._resolve_contact()
 
     def _advance_surfaces(self) -> None:
-        m = self.n_ugv
-        self.fleet.evaluate_into(self.t, self._surface_p[:m], self._surface_v[:m], self._surface_a[:m], refresh_constant=False)
+        self.fleet.evaluate_into(self.t, *self._pads, refresh_constant=False)
 
     # ------------------------------------------------------------------ contact
 
     def _lifting(self) -> np.ndarray:
         """Which resting UAVs (positions in the resting index) leave their surface this substep."""
-        index, surface = self._rest_index, self._rest_surface
+        rows, surface = self._rest_rows, self._rest_surface_rows
         if self.dynamics == "kinematic":
-            return self._armed[index] & (self._velocity_sp[index, 2] > self._surface_v[surface, 2])
-        speed = self.bodies.rotor_speed[index]
+            return self._armed[rows] & (self._velocity_sp[rows, 2] > self._surface_v[surface, 2])
+        speed = self.bodies.rotor_speed[rows]
         thrust = (speed * speed) @ self._thrust_per_speed_sq
-        return self._armed[index] & (thrust > self._lift_weight * (self.params.gravity_mps2 + self._surface_a[surface, 2]))
+        return self._armed[rows] & (thrust > self._lift_weight * (self.params.gravity_mps2 + self._surface_a[surface, 2]))
 
     def _resolve_contact(self) -> None:
         """Carry or release the resting UAVs, then stop the airborne ones that crossed a surface.
@@ -342,11 +349,12 @@ class World:
                     self._resting_changed()
             self._carry()
         z = self.bodies.position[:, 2]
-        highest = self._surface_p[:, 2].max()
+        # builtin max / min of short lists: cheaper than numpy's reductions at these sizes
+        highest = max(self._surface_p[:, 2].tolist())
         if self._rest_index.size:
             if not (self._airborne & (z < highest)).any():
                 return
-        elif z.min() >= highest:
+        elif min(z.tolist()) >= highest:
             return
         airborne = self._airborne
         m = self.n_ugv
@@ -388,19 +396,20 @@ class World:
         """Rebuild the cached index of the resting UAVs after a touchdown, a lift-off or (dis)arming."""
         self._airborne = self._contact == AIRBORNE
         self._rest_index = np.flatnonzero(~self._airborne)
-        self._rest_surface = self._contact[self._rest_index]
+        # rows of the resting UAVs and of their surfaces (slices when consecutive, as when each rests on its own pad)
+        self._rest_rows, self._rest_surface_rows = _rows(self._rest_index), _rows(self._contact[self._rest_index])
         self._rest_offset = self._offset[self._rest_index]
         self._rest_rotations = self._rest_rotation[self._rest_index]
         self._rest_armed = bool(self._armed[self._rest_index].any())
 
     def _carry(self) -> None:
         """Move the resting UAVs with their surfaces."""
-        b, index, surface = self.bodies, self._rest_index, self._rest_surface
-        b.position[index] = self._surface_p[surface] + self._rest_offset
-        b.velocity[index] = self._surface_v[surface]
+        b, rows, surface = self.bodies, self._rest_rows, self._rest_surface_rows
+        b.position[rows] = self._surface_p[surface] + self._rest_offset
+        b.velocity[rows] = self._surface_v[surface]
         if self.dynamics == "quadrotor":
-            b.rotation[index] = self._rest_rotations
-            b.body_rates[index] = 0.0
+            b.rotation[rows] = self._rest_rotations
+            b.body_rates[rows] = 0.0
 
     def touchdowns(self, ugv_index: np.ndarray, max_radius_m: float, max_rel_vz_mps: float) -> tuple[np.ndarray, np.ndarray]:
         """Which UAVs have touched down on given pads, and their horizontal distances to them.
