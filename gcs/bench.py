@@ -161,10 +161,10 @@ def _print_sim(results: dict) -> None:
 
     table = Table(title=f"safeland bench sim: real-time factor, every MAVLink stream on "
                         f"(physics {results['physics_hz']:.0f} Hz)")
-    for column in ("UAVs", "real-time factor", "simulated s", "wall s", "physics share", "messages / wall s"):
+    for column in ("UAVs", "real-time factor", "per CPU s", "simulated s", "wall s", "physics share", "messages / wall s"):
         table.add_column(column, justify="right")
     for n, run in results["runs"].items():
-        table.add_row(n, f"{run['rtf']:.1f}x", f"{run['sim_s']:.1f}", f"{run['wall_s']:.2f}",
+        table.add_row(n, f"{run['rtf']:.1f}x", f"{run['rtf_cpu']:.1f}x", f"{run['sim_s']:.1f}", f"{run['wall_s']:.2f}",
                       f"{run['physics_share']:.0%}", f"{run['messages_per_wall_s']:.0f}")
     Console().print(table)
 

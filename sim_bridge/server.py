@@ -297,7 +297,9 @@ def bench_sim(n_uavs_list: tuple[int, ...] = (3, 10, 50), sim_seconds: float = 1
     run as fast as possible for ``sim_seconds`` simulated seconds with all PX4 streams going
     to UDP ``port_base + i - 1`` (nobody needs to listen). Returns ``{"physics_hz": ...,
     "runs": {"3": {"rtf": ..., "wall_s": ..., "sim_s": ..., "physics_share": ...,
-    "messages_per_wall_s": ...}, ...}}``; ``rtf`` is simulated seconds per wall second.
+    "messages_per_wall_s": ..., "cpu_s": ..., "rtf_cpu": ...}, ...}}``; ``rtf`` is simulated
+    seconds per wall second, ``rtf_cpu`` per second of this process's CPU time (what the
+    simulator alone would reach on one free core: less sensitive to other load on the machine).
     """
     runs = {}
     for n in n_uavs_list:
@@ -306,13 +308,14 @@ def bench_sim(n_uavs_list: tuple[int, ...] = (3, 10, 50), sim_seconds: float = 1
             for v in server.vehicles:
                 v.commander.takeoff(server.t)
                 v.commander.arm(server.t)
-            started = time.perf_counter()
+            started, started_cpu = time.perf_counter(), time.process_time()
             server.run(sim_seconds)
-            wall = time.perf_counter() - started
+            wall, cpu = time.perf_counter() - started, time.process_time() - started_cpu
             sent = sum(v.stats.tx_frames for v in server.vehicles)
             runs[str(n)] = {"n_uavs": n, "sim_s": round(sim_seconds, 3), "wall_s": round(wall, 3),
                             "rtf": round(sim_seconds / wall, 2), "physics_share": round(server.physics_wall_s / wall, 3),
-                            "messages_per_wall_s": round(sent / wall)}
+                            "messages_per_wall_s": round(sent / wall), "cpu_s": round(cpu, 3),
+                            "rtf_cpu": round(sim_seconds / cpu, 2)}
             log.info("bench sim %d UAVs: %s", n, runs[str(n)])
         finally:
             server.close()
