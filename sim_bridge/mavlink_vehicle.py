@@ -803,16 +803,15 @@ class MavlinkVehicle:
         self._ms, self._us = self.clock.boot_ms(t), self.clock.boot_us(t)
         self._drain_battery(t)
         self._flush_texts(t)
-        i, heap, due = self.index, self._schedule, t + 1e-9
+        i, heap, due, send = self.index, self._schedule, t + 1e-9, self.send
         while heap and heap[0][0] <= due:
             _, order, s = heap[0]
             buf = s.build(t, i)
             if buf is not None:
-                self.send(t, buf)
-            s.next_t += s.period
-            if s.next_t <= t:
-                s.next_t = t + s.period
-            heapq.heapreplace(heap, (s.next_t, order, s))
+                send(t, buf)
+            next_t = s.next_t + s.period
+            s.next_t = next_t = next_t if next_t > t else t + s.period
+            heapq.heapreplace(heap, (next_t, order, s))
         self.flush(t)
 
     def _reschedule(self) -> None:
