@@ -218,6 +218,25 @@ def test_framer_bytes_equal_pymavlink_and_sequence_counts():
     assert framer.seq == len(cases)
 
 
+def test_every_stream_frame_is_what_pymavlink_packs(sim):
+    """Each stream's frame, built in flight, decodes with pymavlink and equals pymavlink's own
+    packing of the decoded message (same sequence number, system and component)."""
+    server, gcs = sim
+    vehicle = server.vehicles[0]
+    vehicle.commander.takeoff(server.t)
+    vehicle.commander.arm(server.t)
+    tick(server, gcs, 1.5)
+    mav = mavlink.MAVLink(None, srcSystem=vehicle.sysid, srcComponent=1)
+    t = server.t
+    for stream in vehicle._streams:
+        frame = stream.build(t, vehicle.index)
+        parser = mavlink.MAVLink(None)
+        msg = parser.parse_char(frame)
+        assert msg is not None and msg.get_type() == stream.name, stream.name
+        mav.seq = msg.get_seq()
+        assert msg.pack(mav, force_mavlink1=False) == frame, stream.name
+
+
 def test_link_faults_drop_delay_and_black_out_mavlink():
     from sim_bridge.faults import FaultPlan
 
