@@ -118,15 +118,22 @@ def enu_to_ned(v: np.ndarray) -> np.ndarray:
     return v.take(_SWAP_XY, axis=-1) * _FLIP_Z
 
 
+# 1 + (+-r00) + (+-r11) + (+-r22) for 4 w^2, 4 x^2, 4 y^2, 4 z^2: the signs of each diagonal term
+_DIAGONAL_SIGNS = np.array([[1.0, 1.0, -1.0, -1.0], [1.0, -1.0, 1.0, -1.0], [1.0, -1.0, -1.0, 1.0]])
+# flat indices (row-major 3x3) of r21, r02, r10 and r12, r20, r01: the signs of x, y, z
+_SKEW_PLUS, _SKEW_MINUS = np.array([7, 2, 3]), np.array([5, 6, 1])
+
+
 def _quaternions(r: np.ndarray) -> np.ndarray:
     """Unit quaternions (K, 4) w, x, y, z, w >= 0, of rotation matrices (K, 3, 3)."""
-    q = 0.5 * np.sqrt(np.maximum(0.0, np.stack([
-        1 + r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2], 1 + r[:, 0, 0] - r[:, 1, 1] - r[:, 2, 2],
-        1 - r[:, 0, 0] + r[:, 1, 1] - r[:, 2, 2], 1 - r[:, 0, 0] - r[:, 1, 1] + r[:, 2, 2]], axis=1)))
-    q[:, 1] = np.copysign(q[:, 1], r[:, 2, 1] - r[:, 1, 2])
-    q[:, 2] = np.copysign(q[:, 2], r[:, 0, 2] - r[:, 2, 0])
-    q[:, 3] = np.copysign(q[:, 3], r[:, 1, 0] - r[:, 0, 1])
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
+    flat = r.reshape(-1, 9)
+    diagonal = flat[:, ::4]
+    squares = 1.0 + diagonal[:, 0:1] * _DIAGONAL_SIGNS[0]
+    squares += diagonal[:, 1:2] * _DIAGONAL_SIGNS[1]
+    squares += diagonal[:, 2:3] * _DIAGONAL_SIGNS[2]
+    q = 0.5 * np.sqrt(np.maximum(0.0, squares))
+    np.copysign(q[:, 1:], flat.take(_SKEW_PLUS, axis=1) - flat.take(_SKEW_MINUS, axis=1), out=q[:, 1:])
+    return q / np.sqrt((q * q).sum(axis=1))[:, None]
 
 
 class GeodeticFrame:
