@@ -83,6 +83,21 @@ def test_motor_lag_is_first_order_with_separate_constants(up):
     np.testing.assert_allclose(bodies.rotor_speed, expected, rtol=1e-9)
 
 
+@pytest.mark.parametrize("up", [True, False])
+def test_motor_lag_with_a_slower_spin_up_than_spin_down(up):
+    params = PelicanParams(motor_tau_up_s=0.03, motor_tau_down_s=0.01)
+    bodies = QuadrotorBodies(1, params)
+    low, high = 300.0, 600.0
+    bodies.rotor_speed[:] = low if up else high
+    target = (high if up else low) ** 2 * 4 * params.k_thrust
+    tau = params.motor_tau_up_s if up else params.motor_tau_down_s
+    steps = round(tau / DT)
+    for _ in range(steps):
+        bodies.step(DT, np.array([target]), np.zeros((1, 3)))
+    start, end = (low, high) if up else (high, low)
+    np.testing.assert_allclose(bodies.rotor_speed, end + (start - end) * math.exp(-steps * DT / tau), rtol=1e-9)
+
+
 def test_body_moment_gives_euler_angular_acceleration():
     bodies = QuadrotorBodies(1)
     thrust, moment = np.array([P.hover_thrust_N]), np.array([[0.02, -0.01, 0.004]])
