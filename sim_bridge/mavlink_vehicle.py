@@ -87,7 +87,8 @@ _CELLS = 4
 _EARTH_FIELD_NED = np.array([0.21, 0.01, 0.43])  # gauss, roughly Zurich
 _ZEROS_4, _ZEROS_21 = (0.0,) * 4, (0.0,) * 21
 # body FLU -> world ENU rotation R to body FRD -> world NED: rows (1, 0, 2) of R with signs
-# (row: +, +, -) times (column: +, -, -), exactly _ENU_TO_NED @ R @ _FLU_TO_FRD
+# (row: +, +, -) times (column: +, -, -), the same numbers as the products with the axis-swap
+# matrices ENU -> NED (left) and FLU -> FRD (right)
 _NED_ROWS = np.array([1, 0, 2])
 _NED_FRD_SIGNS = np.outer([1.0, 1.0, -1.0], [1.0, -1.0, -1.0])
 _STANDARD_MODE = {Mode.POSCTL: 1, Mode.ALTCTL: 4, Mode.AUTO_RTL: 5, Mode.AUTO_MISSION: 6,
