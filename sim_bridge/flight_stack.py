@@ -22,18 +22,6 @@ import numpy as np
 
 from sim_bridge.physics import AFTER_NEXT_AXIS, GRAVITY_MPS2, HAT_MAP, NEXT_AXIS, PelicanParams
 
-# Flat indices of (2, 1), (0, 2), (1, 0) in a row-major 3x3 matrix: the vee map of a skew matrix.
-_VEE = np.array([7, 2, 3])
-
-
-def heading_vectors(yaw_rad: np.ndarray) -> np.ndarray:
-    """Horizontal unit vectors ``[cos psi, sin psi, 0]`` (N, 3), world ENU, for yaw angles (N,) in rad.
-
-    Yaw is measured in ENU from east (x) towards north (y).
-    """
-    yaw = np.asarray(yaw_rad, dtype=float)
-    return np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=-1)
-
 
 class PaperVelocityLoop:
     """The paper's proportional velocity loop: ``acc_cmd = (Kv/m) (v_sp - v)``.
@@ -122,11 +110,25 @@ class Px4VelocityLoop:
         self.acc_z_min = gravity_mps2 * (g.thr_min / g.thr_hover - 1.0)
         self.acc_z_max = gravity_mps2 * (g.thr_max / g.thr_hover - 1.0)
         self.tan_tilt = math.tan(math.radians(g.tilt_max_deg))
+        inf = math.inf
+        # per-axis bounds (x, y unbounded here: their limits act on the horizontal norm)
+        self._sp_low, self._sp_high = np.array([-inf, -inf, -g.z_vel_max_down_mps]), np.array([inf, inf, g.z_vel_max_up_mps])
+        self._acc_low, self._acc_high = np.array([-inf, -inf, self.acc_z_min]), np.array([inf, inf, self.acc_z_max])
+        self._integral_low, self._integral_high = np.array([-inf, -inf, -gravity_mps2]), np.array([inf, inf, gravity_mps2])
+        # tracking anti-windup gain per axis (none on z, whose integrator stops instead) and the
+        # threshold on excess * error below which an axis keeps integrating (always for x, y)
+        self._windup_gain = np.array([2.0 / g.xy_p, 2.0 / g.xy_p, 0.0])
+        self._windup_threshold = np.array([inf, inf, 0.0])
         self.integral = np.zeros((count, 3))
         self._previous_velocity = np.zeros((count, 3))
         self._fresh = np.ones(count, dtype=bool)
         self._any_fresh = True
         self._dt = math.nan
+        self._acc = np.zeros((count, 3))
+        self._acc_x, self._acc_y, self._acc_z = self._acc[:, 0], self._acc[:, 1], self._acc[:, 2]
+        self._acc_xy = self._acc[:, :2]
+        self._demanded = np.zeros((count, 3))
+        self._change = np.zeros((count, 3))
 
     def reset(self, mask: np.ndarray) -> None:
         """Clear the integrators and the derivative history of the vehicles in ``mask`` (N,) bool."""
@@ -135,49 +137,67 @@ class Px4VelocityLoop:
         self._any_fresh = bool(self._fresh.any())
 
     def acceleration(self, velocity_sp: np.ndarray, velocity: np.ndarray, dt: float) -> np.ndarray:
-        """Acceleration command (N, 3), m/s^2, world ENU, from setpoint and measured velocity (m/s); updates the integrators."""
-        g = self.gains
+        """Acceleration command (N, 3), m/s^2, world ENU, from setpoint and measured velocity (m/s); updates the integrators.
+
+        The result is a buffer overwritten by the next call.
+        """
         if dt != self._dt:
             self._dt, self._d_per_dt, self._i_dt = dt, self.d / dt, self.i * dt
-        sp = velocity_sp.copy()
+        error = self._error(velocity_sp, velocity)
+        acc, demanded = self._acc, self._demanded
+        self._pid(error, velocity, out=demanded)
+        self._saturate(demanded, out=acc)
+
+        # anti-windup: x, y integrate the error less the clipped excess (zero when unclipped),
+        # z stops integrating while saturated in the direction of its error
+        excess = np.subtract(demanded, acc, out=demanded)
+        error -= self._windup_gain * excess
+        excess *= error
+        error *= excess <= self._windup_threshold
+        error *= self._i_dt
+        integral = self.integral
+        integral += error
+        np.minimum(integral, self._integral_high, out=integral)
+        np.maximum(integral, self._integral_low, out=integral)
+        return acc
+
+    def _error(self, velocity_sp: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """Velocity error (N, 3), m/s, against the setpoint clipped to the velocity limits (a new array)."""
+        g = self.gains
+        sp = np.minimum(velocity_sp, self._sp_high)
+        np.maximum(sp, self._sp_low, out=sp)
         speed_xy = np.hypot(sp[:, 0], sp[:, 1])
         if speed_xy.max() > g.xy_vel_max_mps:
             sp[:, :2] *= np.minimum(1.0, g.xy_vel_max_mps / speed_xy)[:, None]
-        np.minimum(sp[:, 2], g.z_vel_max_up_mps, out=sp[:, 2])
-        np.maximum(sp[:, 2], -g.z_vel_max_down_mps, out=sp[:, 2])
-        error = sp - velocity
+        sp -= velocity
+        return sp
 
+    def _pid(self, error: np.ndarray, velocity: np.ndarray, out: np.ndarray) -> None:
+        """``P e + I - D dv/dt`` into ``out`` (N, 3), m/s^2; remembers the velocity for the next derivative."""
         previous = self._previous_velocity
         if self._any_fresh:
             previous[self._fresh] = velocity[self._fresh]
             self._fresh[:] = False
             self._any_fresh = False
-        change = velocity - previous
+        change = np.subtract(velocity, previous, out=self._change)
         previous[:] = velocity
-        acc = self.p * error
-        acc += self.integral
+        np.multiply(self.p, error, out=out)
+        out += self.integral
         change *= self._d_per_dt
-        acc -= change
+        out -= change
 
-        acc_z = acc[:, 2]
-        demanded_z = acc_z.copy()
-        np.minimum(acc_z, self.acc_z_max, out=acc_z)
-        np.maximum(acc_z, self.acc_z_min, out=acc_z)
-        demanded_z -= acc_z
-        demanded_z *= error[:, 2]
-        error[:, 2] *= demanded_z <= 0.0
-        limit_xy = np.minimum(g.acc_xy_max_mps2, (self.gravity + acc_z) * self.tan_tilt)
-        scale = limit_xy / np.maximum(np.hypot(acc[:, 0], acc[:, 1]), 1e-12)
-        if scale.min() < 1.0:
-            demanded_xy = acc[:, :2].copy()
-            acc[:, :2] *= np.minimum(scale, 1.0)[:, None]
-            error[:, :2] -= (2.0 / g.xy_p) * (demanded_xy - acc[:, :2])
-        error *= self._i_dt
-        integral = self.integral
-        integral += error
-        np.minimum(integral[:, 2], self.gravity, out=integral[:, 2])
-        np.maximum(integral[:, 2], -self.gravity, out=integral[:, 2])
-        return acc
+    def _saturate(self, demanded: np.ndarray, out: np.ndarray) -> None:
+        """Clip the vertical command to the thrust range, then the horizontal one to the tilt and acceleration limits."""
+        np.minimum(demanded, self._acc_high, out=out)
+        np.maximum(out, self._acc_low, out=out)
+        limit_xy = self._acc_z + self.gravity
+        limit_xy *= self.tan_tilt
+        np.minimum(limit_xy, self.gains.acc_xy_max_mps2, out=limit_xy)
+        norm_xy = np.hypot(self._acc_x, self._acc_y)
+        np.maximum(norm_xy, 1e-12, out=norm_xy)
+        np.divide(limit_xy, norm_xy, out=limit_xy)
+        np.minimum(limit_xy, 1.0, out=limit_xy)
+        self._acc_xy *= limit_xy[:, None]
 
 
 @dataclass(frozen=True)
@@ -233,21 +253,49 @@ class GeometricAttitudeController:
         self.params = p = params or PelicanParams()
         self.gains = gains or AttitudeGains()
         self.min_vertical = min_vertical_acc_mps2
-        self._neg_half_k_r = -0.5 * np.array(self.gains.k_r, dtype=float)
-        self._k_w = np.array(self.gains.k_w, dtype=float)
-        jx, jy, jz = p.inertia_kgm2
-        self._gyro = np.array([jz - jy, jx - jz, jy - jx])
         self._gravity = np.array([0.0, 0.0, p.gravity_mps2])
         self._force = np.zeros((count, 3))
+        self._force_z = self._force[:, 2]
+        self._force_column = self._force[:, :, None]
+        # rows of Rd^T (unnormalized, then normalized in place) and their column views for matmul
         self._desired_t = np.zeros((count, 3, 3))
-        self._product = np.zeros((count, 3, 3))
+        self._rows_column = [self._desired_t[:, k, :, None] for k in range(3)]
+        self._second_row = self._desired_t[:, 1, :]
+        self._heading_cross = np.zeros((count, 3, 3))
+        # features [Rd^T R (9, row-major), W (3), W_y W_z, W_z W_x, W_x W_y] and their views
+        self._features = np.zeros((count, 15))
+        self._product = self._features[:, :9].reshape(count, 3, 3)
+        self._thrust_cosine = self._features[:, 8]
+        self._rates = self._features[:, 9:12]
+        self._rate_products = self._features[:, 12:15]
+        self._moment_map = self._moment_matrix(p, self.gains)
         self.set_yaw(np.zeros(count))
+
+    @staticmethod
+    def _moment_matrix(p: PelicanParams, gains: AttitudeGains) -> np.ndarray:
+        """(15, 3) map from the features to ``M = -K1 e_R - K2 W + W x J W``, N m.
+
+        ``e_R = (P - P^T)^vee / 2`` with ``P = Rd^T R``: ``e_R = (P21 - P12, P02 - P20, P10 - P01) / 2``;
+        ``(W x J W)_i = (J_k - J_j) W_j W_k`` for the cyclic (i, j, k).
+        """
+        k_r, k_w = np.array(gains.k_r, dtype=float), np.array(gains.k_w, dtype=float)
+        jx, jy, jz = p.inertia_kgm2
+        matrix = np.zeros((15, 3))
+        for axis, (plus, minus) in enumerate(((7, 5), (2, 6), (3, 1))):
+            matrix[plus, axis], matrix[minus, axis] = -0.5 * k_r[axis], 0.5 * k_r[axis]
+        matrix[9:12] = np.diag(-k_w)
+        matrix[12:15] = np.diag([jz - jy, jx - jz, jy - jx])
+        return matrix
 
     def set_yaw(self, yaw_rad: np.ndarray) -> None:
         """Hold yaw setpoints (N,), rad, measured in ENU from east (x) towards north (y)."""
         self.yaw = np.array(yaw_rad, dtype=float)
-        heading = heading_vectors(self.yaw)
-        self._heading_cross = -(heading @ HAT_MAP).reshape(-1, 3, 3)
+        # -hat(b1c) for b1c = [c, s, 0]: rows [0, 0, -s], [0, 0, c], [s, -c, 0]
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        cross = self._heading_cross.reshape(-1, 9)
+        cross[:, 5], cross[:, 6] = c, s
+        np.negative(s, out=cross[:, 2])
+        np.negative(c, out=cross[:, 7])
 
     def desired_rotation(self, acc_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Desired specific thrust vector (N, 3), m/s^2 world ENU, and desired rotations (N, 3, 3) body-to-world.
@@ -265,12 +313,13 @@ class GeometricAttitudeController:
             ``Rd``, a transposed view of a buffer overwritten by the next call.
         """
         force = np.add(acc_cmd, self._gravity, out=self._force)
-        np.maximum(force[:, 2], self.min_vertical, out=force[:, 2])
+        np.maximum(self._force_z, self.min_vertical, out=self._force_z)
         # Rows of Rd^T before normalization: (f x b1c) x f, f x b1c, f (all non-zero, as f_z > 0).
         desired_t = self._desired_t
-        desired_t[:, 2, :] = force
-        np.matmul(self._heading_cross, force[:, :, None], out=desired_t[:, 1, :, None])
-        np.matmul((desired_t[:, 1, :] @ HAT_MAP).reshape(-1, 3, 3), force[:, :, None], out=desired_t[:, 0, :, None])
+        first, second, third = self._rows_column
+        third[...] = self._force_column
+        np.matmul(self._heading_cross, self._force_column, out=second)
+        np.matmul((self._second_row @ HAT_MAP).reshape(-1, 3, 3), self._force_column, out=first)
         norms = np.sqrt((desired_t * desired_t).sum(axis=2))
         desired_t /= norms[:, :, None]
         self._force_norm = norms[:, 2]
@@ -289,18 +338,13 @@ class GeometricAttitudeController:
             Current body angular velocities, rad/s.
         """
         self.desired_rotation(acc_cmd)
-        product = np.matmul(self._desired_t, rotation, out=self._product)  # Rd^T R
+        np.matmul(self._desired_t, rotation, out=self._product)  # Rd^T R
         # f_des . R e3 = |f_des| (b3d . R e3) = |f_des| (Rd^T R)[2, 2]
-        thrust = product[:, 2, 2] * self._force_norm
+        thrust = self._thrust_cosine * self._force_norm
         thrust *= self.params.mass_kg
-        moment = (product - product.transpose(0, 2, 1)).reshape(-1, 9).take(_VEE, axis=1)  # 2 e_R
-        moment *= self._neg_half_k_r
-        moment -= self._k_w * body_rates
-        gyroscopic = body_rates.take(NEXT_AXIS, axis=1)
-        gyroscopic *= body_rates.take(AFTER_NEXT_AXIS, axis=1)
-        gyroscopic *= self._gyro
-        moment += gyroscopic
-        return thrust, moment
+        self._rates[...] = body_rates
+        np.multiply(body_rates.take(NEXT_AXIS, axis=1), body_rates.take(AFTER_NEXT_AXIS, axis=1), out=self._rate_products)
+        return thrust, self._features @ self._moment_map
 
 
 def velocity_for_position(p_sp: np.ndarray, p: np.ndarray, kp: float | np.ndarray, vmax: float | np.ndarray) -> np.ndarray:

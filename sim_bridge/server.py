@@ -18,6 +18,7 @@ import argparse
 import logging
 import math
 import re
+import selectors
 import signal
 import sys
 import time
@@ -29,7 +30,7 @@ from gcs.config import Config, SigningKey, SigningKeyError, load_config, parse_c
 from sim_bridge.clock import SimClock, parse_speed
 from sim_bridge.faults import FaultPlan, FaultSpecError
 from sim_bridge.flight_stack import AttitudeGains, Px4VelocityGains
-from sim_bridge.mavlink_vehicle import GCS_PORT, OFFBOARD_PORT_BASE, FleetTelemetry, MavlinkVehicle
+from sim_bridge.mavlink_vehicle import GCS_PORT, OFFBOARD_PORT_BASE, FleetTelemetry, MavlinkVehicle, enu_to_ned
 from sim_bridge.px4_modes import Px4Commander, Px4VelocityResponse, default_params
 from sim_bridge.ugv_endpoints import UgvRover, UgvZenohPublisher
 from sim_bridge.world import World
@@ -92,6 +93,8 @@ class SimServer:
         self.pad_radius = np.array([g.pad_radius_m for g in config.ugvs])
         self.shaper = Px4VelocityResponse(w.n_uav)
         self.vehicles: list[MavlinkVehicle] = []
+        # one readiness check per tick for all UAV sockets instead of a failing read on each idle one
+        self._readable = selectors.DefaultSelector()
         self.zenoh: UgvZenohPublisher | None = None
         self.rovers: list[UgvRover] = []
         self.ticks = 0
@@ -120,6 +123,7 @@ class SimServer:
         self.telemetry.update(w, w.ugv_position, self.pad_radius, w.ugv_velocity)
         for v in self.vehicles:
             v.tel = self.telemetry
+            self._readable.register(v.sock, selectors.EVENT_READ, v)
 
     @property
     def t(self) -> float:
@@ -141,8 +145,9 @@ class SimServer:
         if wait > 0.0:
             time.sleep(wait)
         if self.vehicles:
+            ready = {key.data for key, _ in self._readable.select(0)}
             for v in self.vehicles:
-                v.poll(t)
+                v.poll(t, v in ready)
             self._control(t)
             for v in self.vehicles:
                 v.emit(t, self.telemetry)
@@ -156,21 +161,22 @@ class SimServer:
     def _control(self, t: float) -> None:
         """Every commander's guidance -> the world's velocity and yaw setpoints (and arming)."""
         w, tel = self.world, self.telemetry
-        armed = w.armed
-        changed = np.zeros(w.n_uav, dtype=bool)
+        armed = w.armed.tolist()
+        changed = []
         velocities, yaws = [], []
         for v in self.vehicles:  # one per UAV, in world order
             k = v.index
             g = v.guidance = v.commander.update(t, tel.state(k))
             velocities.append(g.vel)
-            yaws.append(g.yaw if math.isfinite(g.yaw) else tel.yaw[k])
+            yaws.append(g.yaw if math.isfinite(g.yaw) else tel.yaw(k))
             if g.armed != armed[k]:
-                changed[k] = True
+                changed.append(k)
                 (w.arm if g.armed else w.disarm)(k)
-        if changed.any():
-            self.shaper.reset(changed)
-        vel_ned = np.array(velocities)
-        vel_enu = vel_ned[:, [1, 0, 2]] * np.array([1.0, 1.0, -1.0])
+        if changed:
+            mask = np.zeros(w.n_uav, dtype=bool)
+            mask[changed] = True
+            self.shaper.reset(mask)
+        vel_enu = enu_to_ned(np.array(velocities))  # the axis swap and z flip are their own inverse
         w.set_velocity_setpoints(self.shaper.apply(vel_enu, TICK_S), np.pi / 2.0 - np.array(yaws))
 
     def run(self, duration_s: float | None = None, should_stop: Callable[[], bool] = lambda: False) -> None:
@@ -192,6 +198,7 @@ class SimServer:
                 self.signing.save_timestamp(max(signers))
             except OSError as error:
                 log.error("cannot keep the signing timestamp: %s", error)
+        self._readable.close()
         for endpoint in self.vehicles + self.rovers:
             endpoint.close()
         if self.zenoh is not None:
@@ -290,7 +297,9 @@ def bench_sim(n_uavs_list: tuple[int, ...] = (3, 10, 50), sim_seconds: float = 1
     run as fast as possible for ``sim_seconds`` simulated seconds with all PX4 streams going
     to UDP ``port_base + i - 1`` (nobody needs to listen). Returns ``{"physics_hz": ...,
     "runs": {"3": {"rtf": ..., "wall_s": ..., "sim_s": ..., "physics_share": ...,
-    "messages_per_wall_s": ...}, ...}}``; ``rtf`` is simulated seconds per wall second.
+    "messages_per_wall_s": ..., "cpu_s": ..., "rtf_cpu": ...}, ...}}``; ``rtf`` is simulated
+    seconds per wall second, ``rtf_cpu`` per second of this process's CPU time (what the
+    simulator alone would reach on one free core: less sensitive to other load on the machine).
     """
     runs = {}
     for n in n_uavs_list:
@@ -299,13 +308,14 @@ def bench_sim(n_uavs_list: tuple[int, ...] = (3, 10, 50), sim_seconds: float = 1
             for v in server.vehicles:
                 v.commander.takeoff(server.t)
                 v.commander.arm(server.t)
-            started = time.perf_counter()
+            started, started_cpu = time.perf_counter(), time.process_time()
             server.run(sim_seconds)
-            wall = time.perf_counter() - started
+            wall, cpu = time.perf_counter() - started, time.process_time() - started_cpu
             sent = sum(v.stats.tx_frames for v in server.vehicles)
             runs[str(n)] = {"n_uavs": n, "sim_s": round(sim_seconds, 3), "wall_s": round(wall, 3),
                             "rtf": round(sim_seconds / wall, 2), "physics_share": round(server.physics_wall_s / wall, 3),
-                            "messages_per_wall_s": round(sent / wall)}
+                            "messages_per_wall_s": round(sent / wall), "cpu_s": round(cpu, 3),
+                            "rtf_cpu": round(sim_seconds / cpu, 2)}
             log.info("bench sim %d UAVs: %s", n, runs[str(n)])
         finally:
             server.close()
