@@ -8,7 +8,8 @@ so that ``--jobs`` trials can run side by side), with the link faults of
 Per trial it records: every UAV landed or not (and why not), the smallest separation, the
 deepest dip below the landing boundary after it first became positive, fallback ticks and
 failsafe events (mission transitions other than the normal sequence), and the largest latency
-margin the supervisor added to a radius (``supervisor.latency_margin``). The summary gives the
+margin the supervisor added to a radius (``supervisor.latency_margin``) and the rejected inputs
+(``summary.json`` ``inputs``: MAVLink data dropped, UGV states rejected, setpoints blocked). The summary gives the
 landing success rate and the separation distribution.
 """
 from __future__ import annotations
@@ -58,6 +59,7 @@ def run_trial(seed: int, n_uavs: int, faults: str | None, speed: float, out_dir:
         "max_landing_dip_m": max(dips) if dips else None,
         "fallback_ticks": summary.get("qp", {}).get("fallback_ticks", {}),
         "max_latency_margin_m": summary.get("qp", {}).get("max_latency_margin_m"),
+        "inputs": summary.get("inputs", {}),
         "failsafe_events": failsafes,
         "not_landed": {str(u): {"phase": p, "reason": r} for u, (p, r) in final.items() if p != "landed"},
     }
@@ -78,6 +80,11 @@ def summarize_campaign(trials: list[dict]) -> dict:
         } if separations.size else None,
         "trials_under_0_5_m": int(np.sum(separations < 0.5)),
         "failsafe_events": sum(len(t["failsafe_events"]) for t in trials),
+        "rejected_inputs": {
+            "uav_dropped": sum(sum(t["inputs"].get("uav_dropped", {}).values()) for t in trials),
+            "ugv_rejected": sum(t["inputs"].get("ugv_rejected", 0) for t in trials),
+            "setpoints_blocked": sum(t["inputs"].get("setpoints_blocked", 0) for t in trials),
+        },
     }
 
 

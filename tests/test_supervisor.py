@@ -204,3 +204,17 @@ def test_tick_garbage_collects_by_hand_and_restores_the_collector():
     finally:
         garbage.stop()
     assert gc.isenabled() and gc.get_freeze_count() == 0
+
+
+def test_summary_counts_the_links_rejected_inputs(tmp_path):
+    from gcs.supervisor.recorder import RunRecorder
+
+    config = load_config("configs/scenario2.yaml")
+    fleet = MockFleet(config)
+    supervisor = Supervisor(config, fleet, fleet, recorder=RunRecorder(tmp_path / "run", config))
+    t = _run(supervisor, until=lambda t: supervisor.switch_on_time is not None)
+    _run(supervisor, t0=t, t_max=t + 0.2)
+    fleet.state(2).dropped, fleet.rejected, fleet.received = 5, 2, 40
+    summary = supervisor.close(plots=False)
+    assert summary["inputs"] == {"uav_dropped": {"1": 0, "2": 5, "3": 0}, "ugv_received": 40, "ugv_rejected": 2,
+                                 "setpoints_blocked": 0}

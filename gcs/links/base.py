@@ -121,7 +121,10 @@ class UgvObservation:
 
 
 class UgvSource(Protocol):
-    """Where UGV states come from (Zenoh or MAVLink)."""
+    """Where UGV states come from (Zenoh or MAVLink); counts ``received`` and ``rejected`` states."""
+
+    received: int
+    rejected: int
 
     def poll(self, now: float) -> None:
         """Take in what has arrived."""

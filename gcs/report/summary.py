@@ -132,6 +132,7 @@ def summarize(
     touchdowns: Mapping[int, Touchdown],
     min_separation_m: float | None = None,
     qp_stats: Mapping[str, object] | None = None,
+    inputs: Mapping[str, object] | None = None,
 ) -> dict[str, object]:
     """The summary of one run as a JSON-safe dict.
 
@@ -145,6 +146,8 @@ def summarize(
         example at the physics rate), m. Without it the tick-sampled minimum is used.
     qp_stats : solver statistics, at least ``median_solve_us`` and ``max_violation``; passed
         through into ``qp``.
+    inputs : the live supervisor's input counts (dropped MAVLink data, rejected UGV states,
+        blocked setpoints); written as ``inputs`` when given.
 
     Returns
     -------
@@ -157,7 +160,8 @@ def summarize(
     - ``max_landing_dip_m``: per UAV id, see :func:`landing_dips`;
     - ``min_h_s_m2``: per pair ``"i-j"``, the smallest collision barrier value with the
       config's ``radius_m`` (m^2);
-    - ``qp``: see :func:`qp_health`.
+    - ``qp``: see :func:`qp_health`;
+    - ``inputs``: ``inputs`` as given (live runs only).
 
     Raises
     ------
@@ -199,6 +203,8 @@ def summarize(
                        for p, (i, j) in enumerate(pairs)},
         "qp": qp_health(ticks, qp_stats),
     }
+    if inputs is not None:
+        summary["inputs"] = dict(inputs)
     return json_safe(summary)
 
 

@@ -308,7 +308,14 @@ class Supervisor:
         if self.recorder is None:
             return None
         qp = self.stats.qp(self.filter.backend.name, self.filter.gains.order)
-        return self.recorder.close(self.touchdowns, self.stats.min_separation_m, qp, plots=plots)
+        return self.recorder.close(self.touchdowns, self.stats.min_separation_m, qp, inputs=self.input_counts(),
+                                   plots=plots)
+
+    def input_counts(self) -> dict[str, object]:
+        """The ``inputs`` block of summary.json: what the links dropped or rejected, what was blocked."""
+        return {"uav_dropped": {str(u): self.uavs.state(u).dropped for u in self.uav_ids},
+                "ugv_received": self.ugvs.received, "ugv_rejected": self.ugvs.rejected,
+                "setpoints_blocked": self.stats.unsafe_setpoints_blocked}
 
     def hold_airborne(self) -> list[int]:
         """Command every airborne UAV to hold (AUTO.LOITER); returns their ids."""

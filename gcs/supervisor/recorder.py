@@ -91,7 +91,7 @@ class RunRecorder:
         self.events.write({"time": now, "uav": uav_id, "from": before, "to": after, "reason": reason})
 
     def close(self, touchdowns: dict[int, tuple[float, float] | None], min_separation_m: float, qp_stats: dict,
-              plots: bool = True) -> dict | None:
+              inputs: dict | None = None, plots: bool = True) -> dict | None:
         """Close every file, then write summary.json (and the plots) from ticks.csv; idempotent."""
         if self._closed:
             return None
@@ -104,7 +104,8 @@ class RunRecorder:
         table = read_ticks(self.run_dir / "ticks.csv")
         if len(table) == 0:
             return None
-        summary = summarize(table, self.config, touchdowns, min_separation_m=min_separation_m, qp_stats=qp_stats)
+        summary = summarize(table, self.config, touchdowns, min_separation_m=min_separation_m, qp_stats=qp_stats,
+                            inputs=inputs)
         write_summary(self.run_dir / "summary.json", summary)
         if plots:
             plot_run(table, self.config, summary, self.run_dir)
