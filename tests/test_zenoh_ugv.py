@@ -150,3 +150,30 @@ def test_access_control_without_auth_is_a_config_error():
 
     with pytest.raises(ConfigError, match="access"):
         load_config("configs/scenario2.yaml", ['zenoh.access={"ugv_publishers": ["ugv"]}', "zenoh.connect=[tcp/127.0.0.1:7448]"])
+
+
+def test_safeland_router_prints_its_zenoh_config_and_runs_until_sigterm(tmp_path):
+    import subprocess
+    import sys
+
+    import yaml
+
+    endpoint = f"tcp/127.0.0.1:{_port()}"
+    data = yaml.safe_load(open("configs/scenario2.yaml"))
+    data["zenoh"] = {"mode": "client", "connect": [endpoint], "auth": _credentials(tmp_path, "router"),
+                     "access": {"ugv_publishers": ["ugv"]}}
+    path = tmp_path / "router.yaml"
+    path.write_text(yaml.safe_dump(data))
+    cli = [sys.executable, "-m", "gcs.cli", "router", str(path)]
+    printed = json.loads(subprocess.run(cli + ["--print-config"], capture_output=True, text=True, check=True).stdout)
+    assert printed["mode"] == "router" and printed["listen"]["endpoints"] == [endpoint]
+    assert printed["access_control"]["subjects"][0]["usernames"] == ["router", "supervisor", "operator"]
+    assert "password" not in json.dumps(printed)
+    router = subprocess.Popen(cli, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert router.stdout.readline().startswith("ready"), router.stderr.read()
+        router.terminate()
+        assert router.wait(10) == 0
+    finally:
+        if router.poll() is None:
+            router.kill()
