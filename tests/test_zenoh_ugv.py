@@ -87,6 +87,15 @@ def _zenoh(cfg, listen: list[str], auth: dict | None, access: dict | None = None
     return ZenohConfig.model_validate({**cfg.model_dump(), "listen": listen, "auth": auth, "access": access})
 
 
+def _injects_ugv_1(session, source, start, attempts: int = 15) -> bool:
+    """Whether states of UGV 1 put by ``session`` reach ``source`` (one put every 0.2 s, at most ``attempts``)."""
+    for seq in range(attempts):
+        session.put("safeland/@v1/ugv/1/state", _state(1, seq, time.monotonic() - start, (5.0, 5.0, 0.1)))
+        if _wait(source, start, lambda: source.latest(1) is not None, seconds=0.2):
+            return True
+    return False
+
+
 @pytest.mark.parametrize("supervisor_has_auth", [True, False])
 def test_an_impostor_without_credentials_cannot_inject_states(tmp_path, supervisor_has_auth):
     """A peer without credentials takes the UGV endpoint and publishes: with ``zenoh.auth`` the
@@ -100,13 +109,7 @@ def test_an_impostor_without_credentials_cannot_inject_states(tmp_path, supervis
     start = time.monotonic()
     source = ZenohUgvSource(config, clock=lambda: time.monotonic() - start)
     try:
-        received = False
-        for seq in range(15):
-            impostor.put("safeland/@v1/ugv/1/state", _state(1, seq, time.monotonic() - start, (5.0, 5.0, 0.1)))
-            if _wait(source, start, lambda: source.latest(1) is not None, seconds=0.2):
-                received = True
-                break
-        assert received is not supervisor_has_auth
+        assert _injects_ugv_1(impostor, source, start) is not supervisor_has_auth
     finally:
         source.close()
         impostor.close()
@@ -129,13 +132,7 @@ def test_only_listed_ugv_publishers_get_states_through_the_router(tmp_path, acce
     start = time.monotonic()
     source = ZenohUgvSource(config, clock=lambda: time.monotonic() - start)
     try:
-        operator_got_through = False
-        for seq in range(15):
-            operator.put("safeland/@v1/ugv/1/state", _state(1, seq, time.monotonic() - start, (5.0, 5.0, 0.1)))
-            if _wait(source, start, lambda: source.latest(1) is not None, seconds=0.2):
-                operator_got_through = True
-                break
-        assert operator_got_through is not access_control
+        assert _injects_ugv_1(operator, source, start) is not access_control
         ugv_side.put("safeland/@v1/ugv/2/state", _state(2, 100, time.monotonic() - start, (1.0, 2.0, 0.1)))
         assert _wait(source, start, lambda: source.latest(2) is not None), "the UGV's own states arrive"
         np.testing.assert_allclose(source.latest(2).position, [1.0, 2.0, 0.1])
