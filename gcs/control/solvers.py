@@ -30,6 +30,7 @@ import scipy.sparse as sp
 from gcs.control.barriers import row_dot
 
 DAQP_INF = 1e30
+GROUP_VARIABLES = 24
 _FACES = np.array([[-1.0], [1.0]])  # (2, 1): the entering face, then the leaving one
 
 
@@ -113,26 +114,32 @@ class DaqpBackend:
 
     def solve_blocks(self, target: np.ndarray, A: list[np.ndarray], lb: np.ndarray, half_width: np.ndarray,
                      x_at: list[int], row_at: list[int]) -> tuple[np.ndarray, np.ndarray]:
-        # DAQP wants each block's bounds as [box; rows]: lay them out for all blocks at once
-        x_start, row_start = np.array(x_at), np.array(row_at)
-        box_at = np.arange(target.size) + np.repeat(row_start[:-1], np.diff(x_start))
-        rows_at = np.arange(lb.size) + np.repeat(x_start[1:], np.diff(row_start))
-        upper = np.empty(target.size + lb.size)
-        lower = np.empty_like(upper)
-        upper[box_at], lower[box_at] = half_width, -half_width
-        upper[rows_at], lower[rows_at] = DAQP_INF, lb
-        sense = np.zeros(upper.size, dtype=np.intc)
-        f = -target
+        """Consecutive blocks are solved together, as one block-diagonal QP of up to
+        ``GROUP_VARIABLES`` variables (the blocks are independent, so its solution is theirs);
+        the blocks of a group that fails are solved one by one, so a failing block fails alone."""
         x = np.empty(target.size)
         solved = np.empty(len(A), dtype=bool)
-        for k, (x0, x1, r0, r1) in enumerate(zip(x_at[:-1], x_at[1:], row_at[:-1], row_at[1:])):
-            n = x1 - x0
-            identity = self._identities.lookup(n)
-            if identity is None:
-                identity = self._identities.insert(n, np.eye(n))
-            x[x0:x1], solved[k] = self._call(identity, f[x0:x1], A[k], upper[x0 + r0:x1 + r1], lower[x0 + r0:x1 + r1],
-                                             sense[x0 + r0:x1 + r1])
+        for first, last in _groups(x_at, GROUP_VARIABLES):
+            x0, x1, r0, r1 = x_at[first], x_at[last], row_at[first], row_at[last]
+            group = A[first] if last - first == 1 else _block_diagonal(A[first:last], x_at[first:last + 1],
+                                                                       row_at[first:last + 1])
+            x[x0:x1], solved[first:last] = self._solve_unit(target[x0:x1], group, lb[r0:r1], half_width[x0:x1])
+            if last - first > 1 and not solved[first]:
+                for k in range(first, last):
+                    y0, y1, s0, s1 = x_at[k], x_at[k + 1], row_at[k], row_at[k + 1]
+                    x[y0:y1], solved[k] = self._solve_unit(target[y0:y1], A[k], lb[s0:s1], half_width[y0:y1])
         return x, solved
+
+    def _solve_unit(self, target: np.ndarray, A: np.ndarray, lb: np.ndarray,
+                    half_width: np.ndarray) -> tuple[np.ndarray, bool]:
+        """``min ||x - target||^2 s.t. A x >= lb, |x| <= half_width``."""
+        n = target.size
+        identity = self._identities.lookup(n)
+        if identity is None:
+            identity = self._identities.insert(n, np.eye(n))
+        upper = np.concatenate((half_width, np.full(lb.size, DAQP_INF)))
+        lower = np.concatenate((-half_width, lb))
+        return self._call(identity, -target, A, upper, lower, np.zeros(upper.size, dtype=np.intc))
 
     def _call(self, H: np.ndarray, f: np.ndarray, A: np.ndarray, upper: np.ndarray, lower: np.ndarray,
               sense: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -206,6 +213,28 @@ def make_backend(name: str) -> QpBackend:
     if name == "osqp":
         return OsqpBackend()
     raise ValueError(f"unknown QP backend {name!r} (expected 'daqp' or 'osqp')")
+
+
+def _groups(x_at: list[int], size: int) -> list[tuple[int, int]]:
+    """Runs ``[first, last)`` of consecutive blocks (block ``k`` spans ``x_at[k]:x_at[k+1]``) of at most
+    ``size`` variables in all (a larger block is a run of its own)."""
+    runs, first = [], 0
+    for k in range(1, len(x_at)):
+        if x_at[k] - x_at[first] > size and k - 1 > first:
+            runs.append((first, k - 1))
+            first = k - 1
+    if len(x_at) > 1:
+        runs.append((first, len(x_at) - 1))
+    return runs
+
+
+def _block_diagonal(A: list[np.ndarray], x_at: list[int], row_at: list[int]) -> np.ndarray:
+    """The blocks ``A[k]`` on the diagonal of one matrix, block ``k`` at rows ``row_at[k] - row_at[0]``
+    and columns ``x_at[k] - x_at[0]``."""
+    out = np.zeros((row_at[-1] - row_at[0], x_at[-1] - x_at[0]))
+    for block, x0, r0 in zip(A, x_at, row_at):
+        out[r0 - row_at[0]:r0 - row_at[0] + block.shape[0], x0 - x_at[0]:x0 - x_at[0] + block.shape[1]] = block
+    return out
 
 
 def project_halfspace_box(target: np.ndarray, a: np.ndarray, b: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
