@@ -138,8 +138,8 @@ def _print_filter(results: dict) -> None:
 
     table = Table(title="safeland bench filter: tick = build + solve + check (microseconds)")
     for column in ("N", "law / backend", "pruned median", "pruned p99", "solver median", "all-pairs median",
-                   "all-pairs / pruned", "not ok"):
-        table.add_column(column, justify="right")
+                   "all-pairs p99", "all-pairs / pruned", "not ok"):
+        table.add_column(column, justify="right", overflow="fold")
     for n, entry in results["sizes"].items():
         for key, value in entry.items():
             if not isinstance(value, dict) or "pruned" not in value:
@@ -147,12 +147,13 @@ def _print_filter(results: dict) -> None:
             pruned, full = value["pruned"], value.get("all_pairs")
             table.add_row(n, key, f"{pruned['median_us']:.1f}", f"{pruned['p99_us']:.1f}",
                           f"{pruned['solver_median_us']:.1f}", "-" if full is None else f"{full['median_us']:.1f}",
+                          "-" if full is None else f"{full['p99_us']:.1f}",
                           "-" if full is None else f"{value['all_pairs_over_pruned']:.1f}x", str(pruned["not_ok"]))
         if "cvxpy_osqp_order1" in entry:
             ref = entry["cvxpy_osqp_order1"]
-            table.add_row(n, "cvxpy+OSQP (order 1)", f"{ref['median_us']:.0f}", f"{ref['p99_us']:.0f}", "-", "-",
+            table.add_row(n, "cvxpy+OSQP (order 1)", f"{ref['median_us']:.0f}", f"{ref['p99_us']:.0f}", "-", "-", "-",
                           f"{entry.get('cvxpy_over_pruned', float('nan')):.0f}x slower than pruned daqp", "-")
-    Console().print(table)
+    Console(width=max(Console().width, 140)).print(table)
 
 
 def _print_sim(results: dict) -> None:

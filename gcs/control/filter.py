@@ -14,11 +14,15 @@ How a tick is solved (``pruning: true``, the default):
    clipped to the box; a UAV with one row gets the exact closed form
    (:func:`~gcs.control.solvers.project_halfspace_box`); larger components go to the backend.
 
-Fleets of at most ``ONE_QP_UP_TO`` UAVs, and every fleet with ``pruning: false`` (the paper's
-formulation), are solved as one QP with a fixed shape (3N variables, N landing rows, every
+Fleets of at most ``ONE_QP_UP_TO[backend]`` UAVs, and every fleet with ``pruning: false`` (the
+paper's formulation), are solved as one QP with a fixed shape (3N variables, N landing rows, every
 pair row): rows that are dropped or cannot bind get no lower bound, UAVs that are not
-controlled get the bounds ``[0, 0]`` and zero coefficients. For three UAVs the split costs more
-than it saves; the answer is the same.
+controlled get the bounds ``[0, 0]`` and zero coefficients. For small fleets the split costs more
+than it saves, and the answer is the same while every row holds; when the QP fails, the one QP
+falls back as a whole. With DAQP the one QP is the faster path up to about 20 UAVs (timed on the
+states of ``safeland bench filter``). With OSQP the split is already faster from about 4 UAVs (its
+one-QP pattern has N (N + 1) / 2 dense rows), but it stays at 8: OSQP answers to its tolerance
+only, so moving the threshold would move its commands by up to 1e-6.
 
 Every command is checked before it is returned: the box to 1e-9 on the solver's answer, then
 each kept row to 1e-6 on the command as returned (clipped to the box). Larger components are
@@ -54,7 +58,8 @@ BOX_TOLERANCE = 1e-9
 ACTIVE_TOLERANCE = 1e-7
 SLACK_WEIGHT = 1e6
 ALL_PAIRS_UP_TO = 40
-ONE_QP_UP_TO = 8
+ONE_QP_UP_TO = {"daqp": 20, "osqp": 8}
+_ONE_QP_UP_TO_OTHER = 8  # for a backend not in ONE_QP_UP_TO
 _NO_BOUND = -1e30
 _INNER = 1.0 - 1e-12  # the solver sees the box shrunk by this factor, so its answer is inside the true box
 
@@ -108,7 +113,8 @@ class SafetyFilter:
         self.n_uavs = int(self.gains.tau.shape[0])
         self.backend = backend if backend is not None else make_backend(control.solver)
         self.pruning = control.pruning if pruning is None else pruning
-        self._one_qp_fleet = not self.pruning or self.n_uavs <= ONE_QP_UP_TO
+        self._one_qp_fleet = (not self.pruning
+                              or self.n_uavs <= ONE_QP_UP_TO.get(self.backend.name, _ONE_QP_UP_TO_OTHER))
         if not self.pruning or self.n_uavs <= ALL_PAIRS_UP_TO:
             self._all_i, self._all_j = np.triu_indices(self.n_uavs, k=1)
         if self._one_qp_fleet:
@@ -172,7 +178,8 @@ class SafetyFilter:
         A = self._one_qp.assemble(landing.a, pairs.ci, pairs.cj)
         held = np.concatenate((rows.landing_on, fleet.pair_on))
         lb = np.where(held, np.concatenate((landing.lb, pairs.lb)), _NO_BOUND)
-        target = np.where(fleet.controlled_axes, rows.nominal.ravel(), 0.0)
+        target = rows.nominal.ravel() if fleet.all_controlled else np.where(fleet.controlled_axes,
+                                                                              rows.nominal.ravel(), 0.0)
         x, code, gaps = self._solve_with_fallback(target, A, lb, fleet.box, n)
         gaps = gaps[held]
         return _Solution(
@@ -491,6 +498,7 @@ class _MaskedFleet:
     """What the fixed-shape QP needs from one pattern of controlled UAVs."""
 
     any_controlled: bool
+    all_controlled: bool
     pair_on: np.ndarray  # (P,) pair rows that constrain a command
     kept: np.ndarray  # their indices
     kept_pairs: np.ndarray  # (K, 2) their UAV pairs
@@ -531,7 +539,8 @@ class _OneQpLayout:
         controlled = np.frombuffer(controlled_bytes, dtype=bool)
         pair_on = controlled[self._i] | controlled[self._j]
         kept = np.flatnonzero(pair_on)
-        return _MaskedFleet(any_controlled=bool(controlled.any()), pair_on=pair_on, kept=kept,
+        return _MaskedFleet(any_controlled=bool(controlled.any()), all_controlled=bool(controlled.all()),
+                            pair_on=pair_on, kept=kept,
                             kept_pairs=np.stack((self._i[kept], self._j[kept]), axis=1),
                             controlled_axes=np.repeat(controlled, 3),
                             box=_Box.around(np.repeat(np.where(controlled, self._sigma, 0.0), 3)),

@@ -114,13 +114,15 @@ def pair_rows(gains: LawGains, position: np.ndarray, velocity: np.ndarray, radiu
     """
     h, r = pair_barrier(position, radius, i, j)
     full = 2.0 * r
+    every = np.count_nonzero(controlled) == controlled.size  # no obstacle: no known terms, no zero factors
     if gains.order == 1:
+        lb = -gains.rho_s * h
+        if every:
+            return PairRows(i=i, j=j, h=h, ci=full, cj=-full, lb=lb)
         g = controlled[:, None]
-        obstacle_velocity = velocity * ~g  # an obstacle keeps its velocity: a known term of h_s'
-        known = row_dot(full, pair_difference(obstacle_velocity, i, j))
-        return PairRows(i=i, j=j, h=h, ci=full * g.take(i, axis=0), cj=-(full * g.take(j, axis=0)),
-                        lb=-gains.rho_s * h - known)
-    g = gains.inv_tau * controlled[:, None]
+        lb -= row_dot(full, pair_difference(velocity * ~g, i, j))  # an obstacle keeps its velocity: known in h_s'
+        return PairRows(i=i, j=j, h=h, ci=full * g.take(i, axis=0), cj=-(full * g.take(j, axis=0)), lb=lb)
+    g = gains.inv_tau if every else gains.inv_tau * controlled[:, None]
     # h_s'' = 2 |dv|^2 + c_i . u_i + c_j . u_j - 2 r . (g_i v_i - g_j v_j), so with w = (k1 + k2 - g) v
     # per UAV: -lb = 2 |dv|^2 + k1 k2 h + 2 r . (w_i - w_j)
     dv = pair_difference(velocity, i, j)
