@@ -240,3 +240,26 @@ def test_batched_block_solve_equals_one_solve_per_block(solver):
         assert solved[k] == ok
         if ok:
             np.testing.assert_allclose(x[x0:x1], alone, atol=1e-9)
+
+
+def test_batched_block_solve_fails_only_the_infeasible_block():
+    """DAQP solves small blocks together; a block that cannot be solved must not fail its neighbours."""
+    from gcs.control.solvers import make_backend
+
+    rng = np.random.default_rng(11)
+    sizes, heights = [3, 3, 6, 3], [1, 2, 2, 1]
+    A = [rng.standard_normal((m, n)) for n, m in zip(sizes, heights)]
+    x_at, row_at = np.concatenate(([0], np.cumsum(sizes))).tolist(), np.concatenate(([0], np.cumsum(heights))).tolist()
+    target = rng.uniform(-3, 3, x_at[-1])
+    lb = rng.uniform(-1, 1, row_at[-1])
+    lb[row_at[1]] = 1e3  # block 1 is infeasible in the box
+    half_width = np.full(x_at[-1], SIGMA)
+    x, solved = make_backend("daqp").solve_blocks(target, A, lb, half_width, x_at, row_at)
+    assert solved.tolist() == [True, False, True, True]
+    single = make_backend("daqp")
+    for k in (0, 2, 3):
+        x0, x1, r0, r1 = x_at[k], x_at[k + 1], row_at[k], row_at[k + 1]
+        alone, ok = single.solve(target[x0:x1], np.ones(x1 - x0), A[k], lb[r0:r1], -half_width[x0:x1],
+                                 half_width[x0:x1])
+        assert ok
+        np.testing.assert_allclose(x[x0:x1], alone, atol=1e-9)

@@ -117,29 +117,31 @@ class DaqpBackend:
         """Consecutive blocks are solved together, as one block-diagonal QP of up to
         ``GROUP_VARIABLES`` variables (the blocks are independent, so its solution is theirs);
         the blocks of a group that fails are solved one by one, so a failing block fails alone."""
+        runs = _groups(x_at, GROUP_VARIABLES)
+        group_x_at = [x_at[first] for first, _ in runs] + [x_at[-1]]
+        group_row_at = [row_at[first] for first, _ in runs] + [row_at[-1]]
         x = np.empty(target.size)
         solved = np.empty(len(A), dtype=bool)
-        for first, last in _groups(x_at, GROUP_VARIABLES):
-            x0, x1, r0, r1 = x_at[first], x_at[last], row_at[first], row_at[last]
+        f = -target
+        upper, lower, sense = _daqp_bounds(half_width, lb, group_x_at, group_row_at)
+        for (first, last), x0, x1, r0, r1 in zip(runs, group_x_at[:-1], group_x_at[1:], group_row_at[:-1],
+                                                 group_row_at[1:]):
             group = A[first] if last - first == 1 else _block_diagonal(A[first:last], x_at[first:last + 1],
                                                                        row_at[first:last + 1])
-            x[x0:x1], solved[first:last] = self._solve_unit(target[x0:x1], group, lb[r0:r1], half_width[x0:x1])
+            x[x0:x1], solved[first:last] = self._call(self._identity(x1 - x0), f[x0:x1], group,
+                                                      upper[x0 + r0:x1 + r1], lower[x0 + r0:x1 + r1],
+                                                      sense[x0 + r0:x1 + r1])
             if last - first > 1 and not solved[first]:
                 for k in range(first, last):
                     y0, y1, s0, s1 = x_at[k], x_at[k + 1], row_at[k], row_at[k + 1]
-                    x[y0:y1], solved[k] = self._solve_unit(target[y0:y1], A[k], lb[s0:s1], half_width[y0:y1])
+                    alone = _daqp_bounds(half_width[y0:y1], lb[s0:s1], [0, y1 - y0], [0, s1 - s0])
+                    x[y0:y1], solved[k] = self._call(self._identity(y1 - y0), f[y0:y1], A[k], *alone)
         return x, solved
 
-    def _solve_unit(self, target: np.ndarray, A: np.ndarray, lb: np.ndarray,
-                    half_width: np.ndarray) -> tuple[np.ndarray, bool]:
-        """``min ||x - target||^2 s.t. A x >= lb, |x| <= half_width``."""
-        n = target.size
+    def _identity(self, n: int) -> np.ndarray:
+        """The (n, n) identity (cached)."""
         identity = self._identities.lookup(n)
-        if identity is None:
-            identity = self._identities.insert(n, np.eye(n))
-        upper = np.concatenate((half_width, np.full(lb.size, DAQP_INF)))
-        lower = np.concatenate((-half_width, lb))
-        return self._call(identity, -target, A, upper, lower, np.zeros(upper.size, dtype=np.intc))
+        return identity if identity is not None else self._identities.insert(n, np.eye(n))
 
     def _call(self, H: np.ndarray, f: np.ndarray, A: np.ndarray, upper: np.ndarray, lower: np.ndarray,
               sense: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -226,6 +228,23 @@ def _groups(x_at: list[int], size: int) -> list[tuple[int, int]]:
     if len(x_at) > 1:
         runs.append((first, len(x_at) - 1))
     return runs
+
+
+def _daqp_bounds(half_width: np.ndarray, lb: np.ndarray, x_at: list[int],
+                 row_at: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """DAQP's ``(upper, lower, sense)`` of blocks stored back to back, each block as ``[box; rows]``.
+
+    Block ``k`` (variables ``x_at[k]:x_at[k+1]``, rows ``row_at[k]:row_at[k+1]``) occupies
+    ``[x_at[k] + row_at[k], x_at[k+1] + row_at[k+1])``: its box ``|x| <= half_width``, then its rows ``>= lb``.
+    """
+    x_start, row_start = np.array(x_at), np.array(row_at)
+    box_at = np.arange(half_width.size) + np.repeat(row_start[:-1], np.diff(x_start))
+    rows_at = np.arange(lb.size) + np.repeat(x_start[1:], np.diff(row_start))
+    upper = np.empty(half_width.size + lb.size)
+    lower = np.empty_like(upper)
+    upper[box_at], lower[box_at] = half_width, -half_width
+    upper[rows_at], lower[rows_at] = DAQP_INF, lb
+    return upper, lower, np.zeros(upper.size, dtype=np.intc)
 
 
 def _block_diagonal(A: list[np.ndarray], x_at: list[int], row_at: list[int]) -> np.ndarray:
