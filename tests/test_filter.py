@@ -8,7 +8,8 @@ from scipy.optimize import minimize, nnls
 from gcs.config import ControlConfig
 from gcs.control.filter import SafetyFilter, connected_labels, per_axis_tau
 from gcs.control.rows import LawGains, landing_rows, pair_rows
-from gcs.control.snapshot import STATUS_BRAKING, STATUS_LANDING_RELAXED, STATUS_OK, Snapshot
+from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_LANDING_RELAXED, STATUS_OK,
+                                  Snapshot)
 from gcs.control.solvers import project_halfspace_box
 
 SIGMA = 2.0
@@ -189,7 +190,22 @@ def test_collision_rows_stay_hard_when_landing_rows_are_infeasible():
     control = _control(order=2)
     command = SafetyFilter(control, np.full(2, 0.5)).step(snap)
     assert np.isfinite(command.velocity).all() and np.abs(command.velocity).max() <= SIGMA
-    assert set(command.status.tolist()) <= {STATUS_LANDING_RELAXED, STATUS_BRAKING}
+    assert set(command.status.tolist()) <= {STATUS_LANDING_RELAXED, STATUS_COLLISIONS_RELAXED}
+
+
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+def test_uavs_closing_too_fast_for_their_lag_are_turned_apart_not_stopped(solver):
+    """Order 2, tau 1.5 s: two UAVs 0.9 m apart closing at 3 m/s cannot satisfy their collision row
+    inside the box. The fallback's command drives them apart at the box's limit along the line
+    between them (a zero command would leave them closing for about tau)."""
+    position = np.array([[0.0, 0.0, 1.0], [0.9, 0.0, 1.0]])
+    velocity = np.array([[1.5, 0.0, 0.0], [-1.5, 0.0, 0.0]])
+    pad = np.array([[5.0, 0.0, 0.1], [-5.0, 0.0, 0.1]])
+    snap = Snapshot.landing_fleet(0.0, position, velocity, pad, np.zeros((2, 3)), np.full(2, 0.25))
+    command = SafetyFilter(_control(order=2, solver=solver), np.full(2, 1.5)).step(snap)
+    assert (command.status == STATUS_COLLISIONS_RELAXED).all()
+    assert np.isfinite(command.velocity).all() and np.abs(command.velocity).max() <= SIGMA + 1e-9
+    np.testing.assert_allclose(command.velocity[:, 0], [-SIGMA, SIGMA], atol=1e-3)
 
 
 def test_nan_snapshot_brakes_and_returns_finite_commands():

@@ -237,7 +237,7 @@ def test_summary_qp_block_counts_fallback_ticks_and_passes_solver_stats(construc
     table, touchdowns, _ = constructed
     qp = summarize(table, _config(), touchdowns, qp_stats={"median_solve_us": 42.0, "max_violation": float("nan")})["qp"]
     assert qp == {"ticks": TICKS, "not_ok": 2, "median_solve_us": 42.0, "max_violation": None,
-                  "fallback_ticks": {"landing_relaxed": 1, "braking": 1}}
+                  "fallback_ticks": {"landing_relaxed": 1, "braking": 1, "collisions_relaxed": 0}}
 
 
 def test_summary_rejects_touchdowns_of_unknown_uavs(constructed):

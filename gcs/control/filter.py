@@ -31,7 +31,13 @@ or its answer fails the check, the fallback is:
 
 - ``landing_relaxed``: the landing rows get a slack with weight 1e6 (collision rows and the
   box stay hard);
-- ``braking``: failing that too, the component's UAVs are commanded to stop (zero velocity).
+- ``collisions_relaxed``: when the collision rows cannot all hold inside the box either (UAVs
+  already closing faster than their lag lets them turn), every row gets a slack, collision rows
+  weighted 1e6 and landing rows 1e2: the command that comes nearest to every collision
+  condition, which turns the UAVs apart as hard as the box allows. A zero-velocity command
+  would not: a lagging velocity loop keeps the UAVs closing for about ``tau``;
+- ``braking``: failing that too (a numerical failure), the component's UAVs are commanded to
+  stop (zero velocity).
 
 The status of each UAV is reported per tick; nothing non-finite is ever returned.
 """
@@ -49,14 +55,16 @@ from gcs.control.barriers import row_dot
 from gcs.control.nominal import apply_touchdown_descent, nominal_command, touchdown_zone
 from gcs.control.rows import (LandingRows, LawGains, PairRows, candidate_radius, landing_rows_relative, pair_rows,
                               rows_that_can_bind)
-from gcs.control.snapshot import (STATUS_BRAKING, STATUS_IDLE, STATUS_LANDING_RELAXED, STATUS_NAMES, STATUS_OK,
-                                  Command, Snapshot)
+from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_IDLE, STATUS_LANDING_RELAXED,
+                                  STATUS_NAMES, STATUS_OK, Command, Snapshot)
 from gcs.control.solvers import QpBackend, make_backend, project_halfspace_box
 
 ROW_TOLERANCE = 1e-6
 BOX_TOLERANCE = 1e-9
 ACTIVE_TOLERANCE = 1e-7
 SLACK_WEIGHT = 1e6
+LANDING_SLACK_WEIGHT_BESIDE_COLLISIONS = 1e2
+SLACK_BOUND = 1e6
 ALL_PAIRS_UP_TO = 40
 ONE_QP_UP_TO = {"daqp": 20, "osqp": 8}
 _ONE_QP_UP_TO_OTHER = 8  # for a backend not in ONE_QP_UP_TO
@@ -275,28 +283,47 @@ class SafetyFilter:
 
     def _fallback(self, target: np.ndarray, A: np.ndarray, lb: np.ndarray, box: _Box,
                   n_landing: int) -> tuple[np.ndarray, int, np.ndarray]:
-        """After a failed solve: the landing rows relaxed (slack weight 1e6), else braking.
+        """After a failed solve: the landing rows relaxed, else every row relaxed, else braking.
 
         Arguments and result as for :meth:`_solve_with_fallback`.
         """
-        size = target.size
-        lower, upper = box.lower[:size], box.upper[:size]
-        inner_lower, inner_upper = box.inner_lower[:size], box.inner_upper[:size]
-        weights = self._unit_weights[:size]
-        tight = lb + self.backend.margin
+        size, n_rows = target.size, A.shape[0]
         if n_landing:
-            slack = np.zeros((A.shape[0], n_landing))
-            slack[np.arange(n_landing), np.arange(n_landing)] = 1.0
-            x, solved = self.backend.solve(
-                np.concatenate((target, np.zeros(n_landing))), np.concatenate((weights, np.full(n_landing, SLACK_WEIGHT))),
-                np.hstack((A, slack)), tight, np.concatenate((inner_lower, np.zeros(n_landing))),
-                np.concatenate((inner_upper, np.full(n_landing, 1e6))))
-            if solved and self._in_box(x[:size]):
-                x = np.minimum(np.maximum(x[:size], lower), upper)
+            slack_weight = np.zeros(n_rows)
+            slack_weight[:n_landing] = SLACK_WEIGHT
+            x = self._solve_relaxed(target, A, lb, box, slack_weight)
+            if x is not None:
                 gaps = A @ x - lb
                 if _rows_hold(gaps[n_landing:]):
                     return x, STATUS_LANDING_RELAXED, gaps
+        if n_rows > n_landing:
+            slack_weight = np.full(n_rows, SLACK_WEIGHT)
+            slack_weight[:n_landing] = LANDING_SLACK_WEIGHT_BESIDE_COLLISIONS
+            x = self._solve_relaxed(target, A, lb, box, slack_weight)
+            if x is not None:
+                return x, STATUS_COLLISIONS_RELAXED, A @ x - lb
         return np.zeros(size), STATUS_BRAKING, -lb
+
+    def _solve_relaxed(self, target: np.ndarray, A: np.ndarray, lb: np.ndarray, box: _Box,
+                       slack_weight: np.ndarray) -> np.ndarray | None:
+        """The QP with a non-negative slack on every row whose ``slack_weight`` is positive.
+
+        Minimises ``|x - target|^2 + sum(slack_weight * s^2)`` subject to ``A x + s >= lb`` and the
+        box; returns ``x`` clipped to the box (the answer may be approximate), or None when the
+        backend fails.
+        """
+        size = target.size
+        soft = np.flatnonzero(slack_weight)
+        slack = np.zeros((A.shape[0], soft.size))
+        slack[soft, np.arange(soft.size)] = 1.0
+        x, solved = self.backend.solve(
+            np.concatenate((target, np.zeros(soft.size))),
+            np.concatenate((self._unit_weights[:size], slack_weight[soft])), np.hstack((A, slack)),
+            lb + self.backend.margin, np.concatenate((box.inner_lower[:size], np.zeros(soft.size))),
+            np.concatenate((box.inner_upper[:size], np.full(soft.size, SLACK_BOUND))), approximate=True)
+        if not (solved and np.isfinite(x[:size]).all()):
+            return None
+        return np.minimum(np.maximum(x[:size], box.lower[:size]), box.upper[:size])
 
     def _in_box(self, x: np.ndarray) -> bool:
         """True when ``x`` (not empty) is finite and inside ``|x| <= sigma`` to 1e-9 (NaN fails the comparison)."""

@@ -16,7 +16,8 @@ STATUS_OK = 0
 STATUS_LANDING_RELAXED = 1
 STATUS_BRAKING = 2
 STATUS_IDLE = 3
-STATUS_NAMES = ("ok", "landing_relaxed", "braking", "idle")
+STATUS_COLLISIONS_RELAXED = 4
+STATUS_NAMES = ("ok", "landing_relaxed", "braking", "idle", "collisions_relaxed")
 
 
 @dataclass(frozen=True)

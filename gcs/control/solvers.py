@@ -34,6 +34,10 @@ GROUP_VARIABLES = 24
 _FACES = np.array([[-1.0], [1.0]])  # (2, 1): the entering face, then the leaving one
 
 
+#: OSQP statuses whose answer an ``approximate`` solve accepts (its iterate, finite, short of eps)
+APPROXIMATE_STATUSES = ("solved", "solved inaccurate", "maximum iterations reached")
+
+
 class QpBackend(Protocol):
     """A solver for the filter's sub-problems."""
 
@@ -42,8 +46,12 @@ class QpBackend(Protocol):
     margin: float  # rows are tightened by this much before the solve (absolute units of the row)
 
     def solve(self, target: np.ndarray, weights: np.ndarray, A: np.ndarray, lb: np.ndarray,
-              lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Return ``(x, solved)``; ``x`` is meaningless when ``solved`` is False."""
+              lo: np.ndarray, hi: np.ndarray, approximate: bool = False) -> tuple[np.ndarray, bool]:
+        """Return ``(x, solved)``; ``x`` is meaningless when ``solved`` is False.
+
+        ``approximate``: a finite answer short of the solver's tolerance counts as solved (for
+        the always-feasible relaxed fallback, where the nearest answer is good enough).
+        """
         ...
 
     def solve_blocks(self, target: np.ndarray, A: list[np.ndarray], lb: np.ndarray, half_width: np.ndarray,
@@ -105,7 +113,7 @@ class DaqpBackend:
         self.solve_time_s = 0.0
 
     def solve(self, target: np.ndarray, weights: np.ndarray, A: np.ndarray, lb: np.ndarray,
-              lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
+              lo: np.ndarray, hi: np.ndarray, approximate: bool = False) -> tuple[np.ndarray, bool]:
         m = A.shape[0]
         key = (m, weights.tobytes())
         work = self._workspaces.lookup(key) or self._workspaces.insert(key, _DaqpWorkspace(weights, m))
@@ -196,7 +204,7 @@ class OsqpBackend:
         return x, solved
 
     def solve(self, target: np.ndarray, weights: np.ndarray, A: np.ndarray, lb: np.ndarray,
-              lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
+              lo: np.ndarray, hi: np.ndarray, approximate: bool = False) -> tuple[np.ndarray, bool]:
         m = A.shape[0]
         lower = np.concatenate((lb, lo))
         upper = np.concatenate((np.full(m, np.inf), hi))
@@ -204,7 +212,8 @@ class OsqpBackend:
         solver = self._solver(weights, A, -weights * target, lower, upper)
         result = solver.solve(raise_error=False)
         self.solve_time_s += time.perf_counter() - start
-        solved = result.info.status_val == 1 and result.x is not None and bool(np.isfinite(result.x).all())
+        accepted = APPROXIMATE_STATUSES if approximate else ("solved",)
+        solved = result.info.status in accepted and result.x is not None and bool(np.isfinite(result.x).all())
         return (np.asarray(result.x) if solved else np.zeros(A.shape[1])), solved
 
 

@@ -15,7 +15,8 @@ xd, yd, zd / vxd, vyd, vzd : the landing spot of the UAV's own target UGV (pad c
 ux_nom, uy_nom, uz_nom : the nominal command ``u'`` (m/s).
 ux, uy, uz : the filtered (safe) velocity command (m/s).
 h_l : the UAV's landing barrier value (m).
-status : the filter's status for the UAV (``ok``, ``landing_relaxed``, ``braking``, ``idle``).
+status : the filter's status for the UAV (``ok``, ``landing_relaxed``, ``collisions_relaxed``, ``braking``,
+    ``idle``).
 
 Floats are written with ``repr`` (the shortest string that reads back to the same double), so
 :func:`read_ticks` returns bit-identical numbers and a replay can be compared at 1e-12.
