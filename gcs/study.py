@@ -29,8 +29,9 @@ def _row(label: str, config_path: str, overrides: list[str], dynamics: str) -> s
     errors = [v for v in summary["touchdown_error_m"].values() if v is not None]
     times = ", ".join("-" if t is None else f"{t:.1f}" for t in landed.values())
     fallback = sum(summary["qp"].get("fallback_ticks", {}).values())
+    worst_error = f"{max(errors):.3f}" if errors else "-"
     return (f"| {label} | {Path(config_path).stem} | {summary['min_separation_m']:.3f} | "
-            f"{max(dips) if dips else 0.0:.3f} | {times} | {max(errors) if errors else float('nan'):.3f} | {fallback} |")
+            f"{max(dips) if dips else 0.0:.3f} | {times} | {worst_error} | {fallback} |")
 
 
 HEADER = ("| run | scenario | smallest separation (m) | deepest dip below boundary (m) | landing times (s) | "
