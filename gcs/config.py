@@ -295,7 +295,7 @@ class ZenohConfig(Strict):
     access: ZenohAccessConfig | None = None
 
     @model_validator(mode="after")
-    def _access_needs_auth(self) -> "ZenohConfig":
+    def _cross_checks(self) -> "ZenohConfig":
         if self.access is not None and self.auth is None:
             raise _FieldError("access", "access control matches authenticated users: set zenoh.auth too")
         if self.mode == "client" and not self.connect:
@@ -362,8 +362,9 @@ def zenoh_session_settings(cfg: ZenohConfig, role: ZenohRole, with_secrets: bool
     No multicast or gossip scouting. In peer mode the UGV side (the simulator, or real UGVs)
     listens on ``cfg.listen`` and the supervisor connects to those endpoints; both also connect
     to ``cfg.connect``. In client mode both only connect to ``cfg.connect``. The ``router`` role
-    (``safeland router``) listens on ``cfg.connect``, in router mode, and enforces ``cfg.access``. Shared by every Zenoh
-    session of SafeLand so all sides agree on scouting, lease and authentication.
+    (``safeland router``) listens on ``cfg.connect``, in router mode, and enforces ``cfg.access``.
+    Shared by every Zenoh session of SafeLand so all sides agree on scouting, lease and
+    authentication.
     ``with_secrets=False`` leaves out the user and password (what may be printed).
     """
     client = cfg.mode == "client" and role != "router"

@@ -216,14 +216,11 @@ class MavlinkUavLink:
         self._sent(frame)
 
     def _trim_streams(self, uav_id: int, now: float) -> None:
-        """Ask the vehicle to stop the streams the supervisor does not read (see the module docstring)."""
-        uav = self.config.uavs[[u.id for u in self.config.uavs].index(uav_id)]
-        keep = {32} if uav.mavlink.local_origin_enu is not None else set()
-        for message_id in UNUSED_STREAMS:
-            if message_id not in keep:
-                self.send_command(uav_id, CMD_SET_MESSAGE_INTERVAL, (float(message_id), -1.0), now)
-        if uav.mavlink.local_origin_enu is None:
-            self.send_command(uav_id, CMD_SET_MESSAGE_INTERVAL, (32.0, -1.0), now)
+        """Ask the vehicle to stop the streams the supervisor does not read (see the module docstring);
+        LOCAL_POSITION_NED too unless the UAV's positions come from it (``local_origin_enu``)."""
+        unused = UNUSED_STREAMS if uav_id in self._local_origin else (*UNUSED_STREAMS, LOCAL_POSITION_NED_ID)
+        for message_id in unused:
+            self.send_command(uav_id, CMD_SET_MESSAGE_INTERVAL, (float(message_id), -1.0), now)
 
     def send_command(self, uav_id: int, command: int, params: tuple[float, ...], now: float) -> None:
         state = self._states[uav_id]

@@ -238,12 +238,15 @@ class Supervisor:
                                               float(np.min(np.linalg.norm(p[i] - p[j], axis=1))))
 
     def _send_setpoints(self, now: float, velocity: np.ndarray) -> None:
-        """One setpoint to every streaming UAV: the law's ``velocity`` (N, 3) while landing, else zero or the climb."""
+        """One setpoint to every streaming UAV: the law's ``velocity`` (N, 3), or the climb while taking off.
+
+        ``velocity`` is already zero for every UAV the law does not command (not landing or
+        disarming, stale, or before switch-on).
+        """
         streaming = [k for k, m in enumerate(self.missions) if m.phase in STREAMING_PHASES]
         if not streaming:
             return
-        landing = np.array([m.phase in (Phase.LANDING, Phase.DISARM) for m in self.missions])
-        setpoints = np.where(landing[:, None], velocity, 0.0)
+        setpoints = velocity.copy()
         for k in streaming:
             if self.missions[k].phase is Phase.TAKEOFF:
                 setpoints[k] = self._carrier_velocity(k) + np.array([0.0, 0.0, self.cfg.takeoff_speed_mps])
