@@ -26,7 +26,8 @@ from gcs.demo import run_demo
 from gcs.loopback import on_free_ports
 from gcs.scenarios import random_scenario
 
-PX4_LIKE_TAU = [1.5, 0.35]
+PX4_LIKE_TAU = [1.5, 0.35]  # as configs/scenario*-px4.yaml
+PX4_LIKE_TAU_FAST_RATIO = 0.28
 NORMAL = {("wait_link", "stream"), ("stream", "offboard"), ("offboard", "arm"), ("arm", "takeoff"),
           ("takeoff", "ready"), ("ready", "landing"), ("landing", "disarm"), ("disarm", "landed")}
 
@@ -35,7 +36,7 @@ def run_trial(seed: int, n_uavs: int, faults: str | None, speed: float, out_dir:
               spacing_m: float, overrides: list[str] | None = None) -> dict:
     """One trial; returns its record (see the module docstring). ``overrides``: ``--set`` items."""
     config = on_free_ports(random_scenario(n_uavs, seed, spacing_m=spacing_m, dynamics="quadrotor",
-                                           tau_s=PX4_LIKE_TAU))
+                                           tau_s=PX4_LIKE_TAU, tau_fast_ratio=PX4_LIKE_TAU_FAST_RATIO))
     config_path = out_dir / f"trial-{seed}.yaml"
     config_path.write_text(dump_config(config))
     if overrides:

@@ -50,7 +50,10 @@ class BarrierConfig(Strict):
 
     ``order: 1`` is the paper's law (``h' >= -rho h``); ``order: 2`` imposes every barrier at
     relative degree two on the velocity-loop model ``v' = (u - v)/tau``:
-    ``h'' + (k1 + k2) h' + k1 k2 h >= 0``.
+    ``h'' + (k1 + k2) h' + k1 k2 h >= 0``. ``tau_fast_ratio`` (order 2, in ``(0, 1]``): the
+    vehicles' true lag may be as short as this fraction of their ``tau_s`` (a fast rise before
+    a slow creep, as PX4's velocity loop has); every row then holds for any lag in that range
+    (``gcs.control.rows``). 1 trusts ``tau_s`` exactly.
     """
 
     order: Literal[1, 2] = 2
@@ -60,6 +63,7 @@ class BarrierConfig(Strict):
     rho_s: PositiveFloat = 10.0
     k1: PositiveFloat = 3.0
     k2: PositiveFloat = 3.0
+    tau_fast_ratio: Annotated[float, Field(gt=0.0, le=1.0)] = 1.0
     axis_epsilon_m: PositiveFloat = 1e-3
     radius_margin_m: NonNegFloat = 0.0
 

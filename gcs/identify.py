@@ -8,7 +8,11 @@ the velocity, and fits two models to each step:
   (time constant ``tau``, dead time ``L``, steady-state gain ``g``);
 - the law's own model, first order with unit gain and no dead time (``tau`` alone).
 
-It reports both with their RMS fit errors (in units of the step). The vehicle is the simulated
+It reports both with their RMS fit errors (in units of the step), and how much faster the
+vehicle starts than the law's model with the configured ``tau_s``: ``fast ratio = tau / (g
+tau_s)``, the slope ``1 / tau_s`` of the model over the fitted initial slope ``g / tau``. The
+smallest over the fleet is the most the lag-aware law may take for
+``control.barrier.tau_fast_ratio``. The vehicle is the simulated
 one of the config (:class:`sim_bridge.world.World`, exactly the dynamics of ``safeland simulate``),
 or with ``--mavlink`` each configured UAV over its MAVLink link (``safeland sim`` or real PX4):
 OFFBOARD, arm, climb to about 1.5 m (PX4's take-off spool-up and ramp included), hover, step east and up, then MAV_CMD_NAV_LAND.
@@ -38,6 +42,10 @@ class StepFit:
     rmse: float
     first_order_tau_s: float
     first_order_rmse: float
+
+    def fast_ratio(self, model_tau_s: float) -> float:
+        """A unit-gain lag ``model_tau_s``'s initial slope over the fitted one, ``tau / (g model_tau_s)``."""
+        return self.tau_s / (self.gain * model_tau_s)
 
 
 def _first_order_dead_time(t: np.ndarray, tau: float, dead: float, gain: float) -> np.ndarray:
@@ -165,14 +173,20 @@ def run(args: argparse.Namespace) -> int:
     source = "over MAVLink" if args.mavlink else f"offline {config.sim.dynamics}, {config.sim.velocity_loop} loop"
     table = Table(title=f"safeland identify {args.config} ({source})")
     for column in ("UAV", "axis", "tau (s)", "dead time (s)", "gain", "fit rmse", "first-order tau (s)",
-                   "first-order rmse", "configured tau_s"):
+                   "first-order rmse", "fast ratio", "configured tau_s"):
         table.add_column(column, justify="right")
-    for k, uav in enumerate(config.uavs):
+    ratios = []
+    for uav in config.uavs:
+        horizontal, vertical = (uav.tau_s, uav.tau_s) if isinstance(uav.tau_s, float) else uav.tau_s
         for fit in fits[uav.id]:
+            ratios.append(fit.fast_ratio(vertical if fit.axis == "vertical" else horizontal))
             table.add_row(str(uav.id), fit.axis, f"{fit.tau_s:.3f}", f"{fit.dead_time_s:.3f}", f"{fit.gain:.3f}",
                           f"{fit.rmse:.4f}", f"{fit.first_order_tau_s:.3f}", f"{fit.first_order_rmse:.4f}",
-                          str(uav.tau_s))
-    Console().print(table)
+                          f"{ratios[-1]:.3f}", str(uav.tau_s))
+    console = Console()
+    console.print(table)
+    console.print(f"smallest fast ratio {min(ratios):.3f} (configured control.barrier.tau_fast_ratio: "
+                  f"{config.control.barrier.tau_fast_ratio}); the dead time is not in it, so stay below it")
     if args.json is not None:
         args.json.write_text(json.dumps({str(u): [asdict(f) for f in v] for u, v in fits.items()}, indent=2))
     return 0

@@ -42,12 +42,14 @@ def block_derangement(n: int) -> np.ndarray:
 
 
 def random_scenario(n: int, seed: int, spacing_m: float = 3.0, sigma: float = 2.0, duration_s: float = 30.0,
-                    dynamics: str = "kinematic", tau_s: float | list[float] | None = None) -> Config:
+                    dynamics: str = "kinematic", tau_s: float | list[float] | None = None,
+                    tau_fast_ratio: float = 1.0) -> Config:
     """A validated config with ``n`` pairs (see the module docstring for the guarantees).
 
     The law fits the dynamics: the paper's (order 1) for ``kinematic``, the lag-aware one for
     ``quadrotor`` with ``tau_s`` (default the offline quadrotor's ``[0.8, 0.5]``, as in
-    ``configs/scenario*.yaml``; PX4-like vehicles over MAVLink want ``[1.5, 0.35]``).
+    ``configs/scenario*.yaml``; PX4-like vehicles over MAVLink want ``[1.5, 0.35]`` with
+    ``tau_fast_ratio`` 0.28, as in ``configs/scenario*-px4.yaml``).
     """
     rng = np.random.default_rng(seed)
     side = math.ceil(math.sqrt(n))
@@ -80,7 +82,7 @@ def random_scenario(n: int, seed: int, spacing_m: float = 3.0, sigma: float = 2.
             for k in range(n)]
     data = {
         "name": f"random-{n}-seed{seed}",
-        "control": {"sigma_mps": sigma, "barrier": {"order": order}},
+        "control": {"sigma_mps": sigma, "barrier": {"order": order, "tau_fast_ratio": tau_fast_ratio}},
         "sim": {"dynamics": dynamics, "start_time_s": 0.0, "duration_s": duration_s},
         "zenoh": {"listen": ["tcp/127.0.0.1:7447"]},
         "ugvs": ugvs,

@@ -97,9 +97,9 @@ def test_pair_barrier_value_and_gradient(pi, pj, si, sj):
     np.testing.assert_allclose(2 * r[0], numeric, atol=1e-5)
 
 
-def _gains(order, tau=0.5):
+def _gains(order, tau=0.5, tau_fast_ratio=1.0):
     return LawGains(order=order, alpha=ALPHA, beta=BETA, rho_l=10.0, rho_s=10.0, k1=3.0, k2=3.0, sigma=2.0,
-                    tau=per_axis_tau(np.array([tau, tau])))
+                    tau=per_axis_tau(np.array([tau, tau])), tau_fast_ratio=tau_fast_ratio)
 
 
 def _second_derivative(h_of_state, state, dt=1e-4):
@@ -155,3 +155,46 @@ def test_row_dot_and_row_l1_match_their_definitions(rows):
     np.testing.assert_allclose(row_dot(a[:, :2], b[:, :2]), np.einsum("ij,ij->i", a[:, :2], b[:, :2]),
                                rtol=1e-14, atol=1e-14)
     np.testing.assert_allclose(row_l1(a), np.abs(a).sum(axis=1), rtol=1e-14)
+
+
+def _lag_range_cases(count=3000, seed=7):
+    """Random pairs of UAVs and their pads, with commands in the box (sigma = 2), world ENU."""
+    rng = np.random.default_rng(seed)
+    position = rng.uniform(-1.5, 1.5, (count, 2, 3)) + [0.0, 0.0, 1.5]
+    velocity = rng.uniform(-1.5, 1.5, (count, 2, 3))
+    command = rng.uniform(-2.0, 2.0, (count, 2, 3))
+    pad = rng.uniform(-1.5, 1.5, (count, 2, 3)) * [1.0, 1.0, 0.0]
+    pad_velocity = rng.uniform(-0.3, 0.3, (count, 2, 3))
+    return position, velocity, command, pad, pad_velocity
+
+
+def _row_margins(gains, position, velocity, command, pad, pad_velocity):
+    """``a . u - lb`` of UAV 0's landing row and of the pair row, per case (positive: the row holds)."""
+    radius, controlled, i, j = np.array([0.25, 0.25]), np.array([True, True]), np.array([0]), np.array([1])
+    landing, pair = [], []
+    for p, v, u, pad_p, pad_v in zip(position, velocity, command, pad, pad_velocity):
+        rows = landing_rows(gains, p, v, pad_p, pad_v, np.zeros((2, 3)))
+        landing.append(rows.a[0] @ u[0] - rows.lb[0])
+        rows = pair_rows(gains, p, v, radius, controlled, i, j)
+        pair.append(rows.ci[0] @ u[0] + rows.cj[0] @ u[1] - rows.lb[0])
+    return np.array(landing), np.array(pair)
+
+
+def test_order2_rows_with_a_lag_range_hold_for_every_lag_in_it():
+    """A row built for lags in ``[0.3, 1] tau`` holds exactly when the single-lag row holds for every such lag.
+
+    The single-lag row for the lag ``s tau`` is ``h'' + (k1 + k2) h' + k1 k2 h >= 0`` under that lag
+    (checked against finite differences above); its value is affine in ``1 / s``, so sampling ``s``
+    with both ends included finds its least value.
+    """
+    cases = _lag_range_cases()
+    robust_landing, robust_pair = _row_margins(_gains(2, 0.8, tau_fast_ratio=0.3), *cases)
+    per_lag = [_row_margins(_gains(2, 0.8 * s), *cases) for s in np.linspace(0.3, 1.0, 8)]
+    worst_landing = np.min([m[0] for m in per_lag], axis=0)
+    worst_pair = np.min([m[1] for m in per_lag], axis=0)
+    np.testing.assert_array_equal(robust_landing >= -1e-9, worst_landing >= -1e-9)
+    np.testing.assert_array_equal(robust_pair >= -1e-9, worst_pair >= -1e-9)
+    # the range matters: many commands the slow model allows fail under the fast lag
+    slow_landing, slow_pair = per_lag[-1]
+    assert np.count_nonzero((slow_landing >= 0) & (worst_landing < 0)) > 50
+    assert np.count_nonzero((slow_pair >= 0) & (worst_pair < 0)) > 50

@@ -43,7 +43,7 @@ def _all_rows(control, snap, tau):
     """Every row of the full QP (independent of the filter's pruning), as dense A u >= lb."""
     b = control.barrier
     gains = LawGains(order=b.order, alpha=b.alpha, beta=b.beta, rho_l=b.rho_l, rho_s=b.rho_s, k1=b.k1, k2=b.k2,
-                     sigma=control.sigma_mps, tau=per_axis_tau(tau))
+                     sigma=control.sigma_mps, tau=per_axis_tau(tau), tau_fast_ratio=b.tau_fast_ratio)
     n = snap.n_uavs
     landing = landing_rows(gains, snap.position, snap.velocity, snap.pad_position, snap.pad_velocity,
                            snap.pad_acceleration)
@@ -115,17 +115,17 @@ def test_filter_solution_is_the_qp_optimum(order, solver, seed, n):
         np.testing.assert_allclose(u, reference.x, atol=1e-4)
 
 
-@pytest.mark.parametrize("order", [1, 2])
+@pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
 @settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 60))
-def test_pruned_filter_equals_all_pairs_filter(order, seed, n):
+def test_pruned_filter_equals_all_pairs_filter(order, tau_fast_ratio, seed, n):
     rng = np.random.default_rng(seed)
     spread = float(rng.uniform(1.0, 12.0))
     controlled = rng.random(n) > 0.15
     snap = _random_snapshot(rng, n, spread=spread, controlled=controlled)
     tau = np.full(n, 0.5)
-    pruned = SafetyFilter(_control(order=order, pruning=True), tau).step(snap)
-    full = SafetyFilter(_control(order=order, pruning=False), tau).step(snap)
+    pruned = SafetyFilter(_control(order=order, pruning=True, tau_fast_ratio=tau_fast_ratio), tau).step(snap)
+    full = SafetyFilter(_control(order=order, pruning=False, tau_fast_ratio=tau_fast_ratio), tau).step(snap)
     if (full.status[controlled] == STATUS_OK).all():
         np.testing.assert_array_equal(pruned.status, full.status)
         np.testing.assert_allclose(pruned.velocity, full.velocity, atol=1e-6)
@@ -137,8 +137,8 @@ def test_pruned_rows_hold_for_every_command_in_the_box():
     """The pruning bound: a pair row left out holds at all corners of the box (and so everywhere)."""
     rng = np.random.default_rng(3)
     snap = _random_snapshot(rng, 30, spread=8.0)
-    for order in (1, 2):
-        control = _control(order=order)
+    for order, tau_fast_ratio in ((1, 1.0), (2, 1.0), (2, 0.28)):
+        control = _control(order=order, tau_fast_ratio=tau_fast_ratio)
         tau = np.full(30, 0.5)
         kept = {tuple(p) for p in SafetyFilter(control, tau).step(snap).pairs.tolist()}
         A, lb = _all_rows(control, snap, tau)

@@ -117,7 +117,7 @@ class SafetyFilter:
         self.control = control
         self.gains = LawGains(order=barrier.order, alpha=barrier.alpha, beta=barrier.beta, rho_l=barrier.rho_l,
                               rho_s=barrier.rho_s, k1=barrier.k1, k2=barrier.k2, sigma=control.sigma_mps,
-                              tau=per_axis_tau(tau))
+                              tau=per_axis_tau(tau), tau_fast_ratio=barrier.tau_fast_ratio)
         self.n_uavs = int(self.gains.tau.shape[0])
         self.backend = backend if backend is not None else make_backend(control.solver)
         self.pruning = control.pruning if pruning is None else pruning

@@ -15,6 +15,17 @@ Order 2 (lag-aware: velocity loop ``v' = (u - v)/tau``, ``h'' + (k1 + k2) h' + k
 
 so ``a_k = grad / tau_k`` and ``c_i = 2 r / tau_i``, ``c_j = -2 r / tau_j``.
 
+A lag known only within a range (order 2): a real velocity loop is not one first-order lag. PX4's
+rises to about 0.8 of a step within half a second, then creeps to the rest, so a unit-gain fit
+(``tau``, the slow side) understates how fast a command takes effect at first. The law assumes
+the true lag is ``s tau`` for some ``s`` in ``[tau_fast_ratio, 1]``, common to the fleet. Write a
+row as ``L(u) / s >= -rest`` with ``L(u) = c . (u - v)`` (the command's part of ``h''`` for
+``s = 1``) and ``rest`` everything else in ``h'' + (k1 + k2) h' + k1 k2 h``. It holds for every
+such ``s`` exactly when ``L(u) >= -s* rest`` with ``s* = tau_fast_ratio`` if ``rest > 0`` (the
+vehicle may close faster than the model says: closing commands are limited by the fast side)
+and ``s* = 1`` otherwise (it may turn away more slowly: the slow side is the worst case). The
+row stays linear in ``u``: ``lb = c . v - s* rest``.
+
 A UAV that is not controlled (an obstacle) has no decision variable: order 1 assumes it keeps
 its measured velocity, order 2 that its acceleration is zero; its coefficients are zero and its
 known contribution moves into ``lb``.
@@ -41,7 +52,8 @@ class LawGains:
     """Gains of the barrier law (paper ``eq:cbf_form`` and the lag-aware extension).
 
     ``tau`` (N, 3) is each UAV's velocity-loop time constant per world axis x, y, z in seconds
-    (order 2 only): the model is ``v_k' = (u_k - v_k) / tau_k`` axis by axis.
+    (order 2 only): the model is ``v_k' = (u_k - v_k) / tau_k`` axis by axis. The true lag may be
+    as short as ``tau_fast_ratio * tau`` (in ``(0, 1]``; see the module docstring).
     """
 
     order: int
@@ -53,6 +65,7 @@ class LawGains:
     k2: float
     sigma: float
     tau: np.ndarray
+    tau_fast_ratio: float = 1.0
 
     @cached_property
     def inv_tau(self) -> np.ndarray:
@@ -98,11 +111,13 @@ def landing_rows_relative(gains: LawGains, relative_position: np.ndarray, relati
     if gains.order == 1:
         lb = row_dot(grad, pad_velocity) - gains.rho_l * h
         return LandingRows(h=h, axis_distance=d, a=grad, lb=lb)
-    # -lb = h'' without the command + (k1 + k2) h' + k1 k2 h, with h' = grad . (v - p_d')
+    # rest = h'' without L(u) + (k1 + k2) h' + k1 k2 h, with h' = grad . (v - p_d')
+    a = grad * gains.inv_tau
     curvature = landing_quadratic_form_from_profile(e, relative_velocity, d, scaled_decay, c, gains.alpha)
-    first_order = (gains.k1 + gains.k2) * relative_velocity - velocity * gains.inv_tau - pad_acceleration
-    lb = -(curvature + gains.k1 * gains.k2 * h + row_dot(grad, first_order))
-    return LandingRows(h=h, axis_distance=d, a=grad * gains.inv_tau, lb=lb)
+    rest = curvature + gains.k1 * gains.k2 * h + row_dot(grad, (gains.k1 + gains.k2) * relative_velocity
+                                                         - pad_acceleration)
+    lb = lag_robust_bound(row_dot(a, velocity), rest, gains.tau_fast_ratio)
+    return LandingRows(h=h, axis_distance=d, a=a, lb=lb)
 
 
 def pair_rows(gains: LawGains, position: np.ndarray, velocity: np.ndarray, radius: np.ndarray,
@@ -123,12 +138,24 @@ def pair_rows(gains: LawGains, position: np.ndarray, velocity: np.ndarray, radiu
         lb -= row_dot(full, pair_difference(velocity * ~g, i, j))  # an obstacle keeps its velocity: known in h_s'
         return PairRows(i=i, j=j, h=h, ci=full * g.take(i, axis=0), cj=-(full * g.take(j, axis=0)), lb=lb)
     g = gains.inv_tau if every else gains.inv_tau * controlled[:, None]
-    # h_s'' = 2 |dv|^2 + c_i . u_i + c_j . u_j - 2 r . (g_i v_i - g_j v_j), so with w = (k1 + k2 - g) v
-    # per UAV: -lb = 2 |dv|^2 + k1 k2 h + 2 r . (w_i - w_j)
+    # h_s'' = 2 |dv|^2 + L(u) with L(u) = c_i . u_i + c_j . u_j - 2 r . (g_i v_i - g_j v_j), so
+    # rest = 2 |dv|^2 + (k1 + k2) 2 r . dv + k1 k2 h (an obstacle's velocity stays in dv)
     dv = pair_difference(velocity, i, j)
-    first_order = pair_difference(((gains.k1 + gains.k2) - g) * velocity, i, j)
-    lb = -(2.0 * row_dot(dv, dv) + gains.k1 * gains.k2 * h + row_dot(full, first_order))
+    rest = 2.0 * row_dot(dv, dv) + gains.k1 * gains.k2 * h + (gains.k1 + gains.k2) * row_dot(full, dv)
+    known = row_dot(full, pair_difference(g * velocity, i, j))
+    lb = lag_robust_bound(known, rest, gains.tau_fast_ratio)
     return PairRows(i=i, j=j, h=h, ci=full * g.take(i, axis=0), cj=-(full * g.take(j, axis=0)), lb=lb)
+
+
+def lag_robust_bound(known: np.ndarray, rest: np.ndarray, tau_fast_ratio: float) -> np.ndarray:
+    """The order-2 row's ``lb = c . v - s* rest`` for a lag anywhere in ``[tau_fast_ratio, 1] tau``.
+
+    ``known`` is ``c . v`` (the command coefficients times the velocities); ``s*`` is
+    ``tau_fast_ratio`` where ``rest > 0`` and 1 elsewhere (module docstring).
+    """
+    if tau_fast_ratio == 1.0:
+        return known - rest
+    return known - np.where(rest > 0.0, tau_fast_ratio * rest, rest)
 
 
 def rows_that_can_bind(lb: np.ndarray, sigma: float, *coefficients: np.ndarray) -> np.ndarray:
@@ -143,7 +170,8 @@ def candidate_radius(gains: LawGains, max_radius: float, max_speed: float) -> fl
     With ``D = ||r||``, ``||r||_1 <= sqrt(3) D``, ``S = 2 max_radius``, speeds at most ``V``,
     both row orders reduce to the sufficient condition ``a (D^2 - S^2) >= b D``:
     order 1 ``a = rho_s``, ``b = 4 sqrt(3) sigma + 2 V``; order 2 ``a = k1 k2``,
-    ``b = 4 (k1 + k2) V + (4 V + 4 sqrt(3) sigma) / tau_min``. Its root is the radius.
+    ``b = 4 (k1 + k2) V + (4 V + 4 sqrt(3) sigma) / (s tau_min)`` with ``s = tau_fast_ratio``
+    (such a row has ``rest > 0``, so its bound is the fast side's). Its root is the radius.
     """
     reach = 2.0 * max_radius
     root3 = np.sqrt(3.0)
@@ -152,5 +180,6 @@ def candidate_radius(gains: LawGains, max_radius: float, max_speed: float) -> fl
     else:
         tau_min = float(np.min(gains.tau))
         a = gains.k1 * gains.k2
-        b = 4.0 * (gains.k1 + gains.k2) * max_speed + (4.0 * max_speed + 4.0 * root3 * gains.sigma) / tau_min
+        b = 4.0 * (gains.k1 + gains.k2) * max_speed + (4.0 * max_speed + 4.0 * root3 * gains.sigma) / (
+            gains.tau_fast_ratio * tau_min)
     return float((b + np.sqrt(b * b + 4.0 * a * a * reach * reach)) / (2.0 * a))
