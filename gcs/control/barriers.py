@@ -79,13 +79,7 @@ def landing_value_and_gradient(e: np.ndarray, d: np.ndarray, scaled_decay: np.nd
 
 
 def landing_barrier(e: np.ndarray, alpha: float, beta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Value, gradient and axis distance of the landing barrier.
-
-    Parameters
-    ----------
-    e : (N, 3) position relative to the landing spot, world ENU, m.
-    alpha : 1/m, shape of the boundary (peak at ``d = 1/alpha``).
-    beta : m, height scale of the boundary (peak height ``beta / e``).
+    """Value, gradient and axis distance of the landing barrier (parameters as :func:`landing_profile`).
 
     Returns
     -------
