@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.config import dump_config, load_config
+from gcs.config import dump_config, with_overrides
 from gcs.demo import run_demo
 from gcs.loopback import on_free_ports
 from gcs.scenarios import random_scenario
@@ -38,9 +38,7 @@ def run_trial(seed: int, n_uavs: int, faults: str | None, speed: float, out_dir:
     config = on_free_ports(random_scenario(n_uavs, seed, spacing_m=spacing_m, dynamics="quadrotor",
                                            tau_s=PX4_LIKE_TAU, tau_fast_ratio=PX4_LIKE_TAU_FAST_RATIO))
     config_path = out_dir / f"trial-{seed}.yaml"
-    config_path.write_text(dump_config(config))
-    if overrides:
-        config_path.write_text(dump_config(load_config(config_path, overrides)))
+    config_path.write_text(dump_config(with_overrides(config, overrides or [])))
     run_dir = out_dir / f"trial-{seed}"
     status = run_demo(config_path, run_dir, speed, live=False, extra=[], timeout_s=timeout_s, faults=faults,
                       quiet=True)

@@ -541,6 +541,16 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
     return parse_config(data, str(path))
 
 
+def with_overrides(config: Config, overrides: list[str], source: str = "--set") -> Config:
+    """``config`` with ``path=value`` assignments applied (as :func:`load_config`), validated again."""
+    if not overrides:
+        return config
+    data = _plain(config.model_dump(mode="json"))
+    for assignment in overrides:
+        apply_override(data, assignment, source)
+    return parse_config(data, source)
+
+
 def apply_override(data: dict, assignment: str, source: str) -> None:
     """Set one ``path=value`` in the raw config mapping ``data`` (in place)."""
     if "=" not in assignment:
