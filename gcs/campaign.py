@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -33,15 +34,16 @@ NORMAL = {("wait_link", "stream"), ("stream", "offboard"), ("offboard", "arm"), 
 
 
 def run_trial(seed: int, n_uavs: int, faults: str | None, speed: float, out_dir: Path, timeout_s: float,
-              spacing_m: float, overrides: list[str] | None = None) -> dict:
-    """One trial; returns its record (see the module docstring). ``overrides``: ``--set`` items."""
+              spacing_m: float, overrides: list[str] | None = None, stop: threading.Event | None = None) -> dict:
+    """One trial; returns its record (see the module docstring). ``overrides``: ``--set`` items;
+    setting ``stop`` ends the trial early (:func:`gcs.demo.run_demo`)."""
     config = on_free_ports(random_scenario(n_uavs, seed, spacing_m=spacing_m, dynamics="quadrotor",
                                            tau_s=PX4_LIKE_TAU, tau_fast_ratio=PX4_LIKE_TAU_FAST_RATIO))
     config_path = out_dir / f"trial-{seed}.yaml"
     config_path.write_text(dump_config(with_overrides(config, overrides or [])))
     run_dir = out_dir / f"trial-{seed}"
     status = run_demo(config_path, run_dir, speed, live=False, extra=[], timeout_s=timeout_s, faults=faults,
-                      quiet=True)
+                      quiet=True, stop=stop)
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()] \
@@ -111,23 +113,32 @@ def _report(console, record: dict, n_uavs: int) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the trials; Ctrl-C or SIGTERM stops the running ones cleanly and starts no more (exit 130)."""
     from concurrent.futures import ThreadPoolExecutor
 
     from rich.console import Console
 
     console = Console()
+    stop = threading.Event()
     with tempfile.TemporaryDirectory() as scratch:
         out_dir = args.out or Path(scratch)
         out_dir.mkdir(parents=True, exist_ok=True)
 
         def trial(seed: int) -> dict:
             record = run_trial(seed, args.uavs, args.faults or None, args.speed, out_dir, args.timeout,
-                               args.spacing, args.set)
+                               args.spacing, args.set, stop)
             _report(console, record, args.uavs)
             return record
 
-        with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        pool = ThreadPoolExecutor(max_workers=max(1, args.jobs))
+        try:
             trials = list(pool.map(trial, range(args.trials)))
+        except KeyboardInterrupt:
+            stop.set()
+            pool.shutdown(wait=True, cancel_futures=True)
+            console.print("campaign stopped: the running trials were ended, no summary written")
+            return 130
+        pool.shutdown()
     summary = summarize_campaign(trials)
     console.print_json(json.dumps(summary))
     if args.json is not None:

@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from datetime import datetime
 from pathlib import Path
@@ -118,8 +119,13 @@ def _stop(process: subprocess.Popen | None, timeout_s: float = 5.0) -> None:
 
 
 def run_demo(config_path: Path, run_dir: Path, speed: float, live: bool, extra: list[str],
-             timeout_s: float, faults: str | None = None, quiet: bool = False) -> int:
-    """Simulator + supervisor as two processes; returns the supervisor's exit status."""
+             timeout_s: float, faults: str | None = None, quiet: bool = False,
+             stop: threading.Event | None = None) -> int:
+    """Simulator + supervisor as two processes; returns the supervisor's exit status.
+
+    Setting ``stop`` (from another thread) ends the run as Ctrl-C would: the supervisor gets
+    SIGTERM (it commands every airborne UAV to hold and closes its logs), then the simulator.
+    """
     config = load_config(config_path, extra)
     uav_ids = [u.id for u in config.uavs]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -137,7 +143,7 @@ def run_demo(config_path: Path, run_dir: Path, speed: float, live: bool, extra: 
             supervisor = subprocess.Popen(command + ["supervise", str(effective), "--run-dir", str(run_dir), "--speed",
                                                      str(speed), "--duration", str(timeout_s * speed)],
                                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-            status = _watch(supervisor, view, live, timeout_s)
+            status = _watch(supervisor, view, live, timeout_s, stop or threading.Event())
             _, err = supervisor.communicate(timeout=30)
             view.refresh()
         finally:
@@ -150,23 +156,29 @@ def run_demo(config_path: Path, run_dir: Path, speed: float, live: bool, extra: 
     return status
 
 
-def _watch(supervisor: subprocess.Popen, view: RunFolderView, live: bool, timeout_s: float) -> int:
+def _watch(supervisor: subprocess.Popen, view: RunFolderView, live: bool, timeout_s: float,
+           stop: threading.Event) -> int:
+    """Wait for the supervisor's exit status (3 after the timeout, 130 when ``stop`` is set)."""
     deadline = time.monotonic() + timeout_s + 30.0
+
+    def running() -> bool:
+        return supervisor.poll() is None and time.monotonic() < deadline and not stop.is_set()
+
     if live:
         from rich.live import Live
 
         with Live(view.table(), refresh_per_second=4, transient=False) as screen:
-            while supervisor.poll() is None and time.monotonic() < deadline:
+            while running():
                 time.sleep(0.25)
                 view.refresh()
                 screen.update(view.table())
     else:
-        while supervisor.poll() is None and time.monotonic() < deadline:
+        while running():
             time.sleep(0.25)
     if supervisor.poll() is None:
         supervisor.send_signal(signal.SIGTERM)
         supervisor.wait(30)
-        return 3
+        return 130 if stop.is_set() else 3
     return supervisor.returncode
 
 

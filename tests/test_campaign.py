@@ -2,7 +2,10 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
+import time
+from pathlib import Path
 
 import pytest
 import yaml
@@ -30,3 +33,52 @@ def test_one_trial_is_flown_recorded_and_summarized_with_its_overrides(tmp_path)
     assert flown["supervisor"]["latency_margin_max_m"] == 0.1
     assert flown["control"]["barrier"]["tau_fast_ratio"] == 0.28
     assert (out / "trial-0" / "flight.tlog").stat().st_size > 0
+
+
+def _children(pid: int) -> set[int]:
+    """Process ids whose parent is ``pid`` (from /proc)."""
+    found = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.add(int(stat.parent.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["campaign", "demo"])
+def test_sigterm_ends_the_running_flight_cleanly_and_leaves_no_process(tmp_path, command):
+    """SIGTERM to ``safeland campaign`` or ``demo``: its simulator and supervisor stop, no new trial starts, exit 130."""
+    out = tmp_path / "runs"
+    args = (["campaign", "--trials", "3", "--uavs", "2", "--jobs", "1", "--out", str(out)] if command == "campaign"
+            else ["demo", "--no-live", "--out", str(out)])
+    process = subprocess.Popen(CLI + args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    events = out / "trial-0" / "events.jsonl" if command == "campaign" else out / "events.jsonl"
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (events.exists() and '"to":"landing"' in events.read_text()):
+            time.sleep(0.2)
+        assert events.exists(), "the flight never started"
+        time.sleep(1.0)  # a few ticks of the law, so that there is a summary to write
+        children = _children(process.pid)
+        assert len(children) == 2  # the simulator and the supervisor
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(40) == 130, process.stderr.read()[-2000:]
+        assert not any(_alive(pid) for pid in children)
+        if command == "campaign":
+            assert not (out / "trial-1").exists()
+        summary = json.loads(((out / "trial-0") if command == "campaign" else out).joinpath("summary.json").read_text())
+        assert not all(summary["landed"].values())  # stopped mid-landing, and its logs closed on the way out
+    finally:
+        if process.poll() is None:
+            process.kill()
