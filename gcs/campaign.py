@@ -84,9 +84,19 @@ def summarize_campaign(trials: list[dict]) -> dict:
         "rejected_inputs": {
             "uav_dropped": sum(sum(t["inputs"].get("uav_dropped", {}).values()) for t in trials),
             "ugv_rejected": sum(t["inputs"].get("ugv_rejected", 0) for t in trials),
+            "ugv_rejected_why": _sum_counts(t["inputs"].get("ugv_rejected_why", {}) for t in trials),
             "setpoints_blocked": sum(t["inputs"].get("setpoints_blocked", 0) for t in trials),
         },
     }
+
+
+def _sum_counts(counts) -> dict[str, int]:
+    """The sum of several ``{reason: count}`` mappings."""
+    total: dict[str, int] = {}
+    for count in counts:
+        for reason, n in count.items():
+            total[reason] = total.get(reason, 0) + n
+    return total
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -162,6 +162,20 @@ def test_a_uav_without_touchdown_within_the_landing_timeout_is_held_with_the_rea
     assert sorted(u for u, _ in holds) == [1, 2, 3], "each is commanded to AUTO.LOITER"
 
 
+def test_the_landing_timeout_reason_says_how_long_the_ugv_state_was_stale():
+    """A UAV that held above its pad for lack of UGV state says so when it times out; the others do not."""
+    _, fleet, supervisor = _supervisor("scenario2", "supervisor.landing_timeout_s=2.0")
+    _run(supervisor, until=lambda t: supervisor.switch_on_time is not None)
+    switch_on = supervisor.switch_on_time
+    t = _run(supervisor, t0=switch_on, t_max=switch_on + 0.5)
+    fleet.pause_ugv(1)  # UAV 1 lands on UGV 1: stale after ugv_timeout_s = 0.5 s
+    _run(supervisor, t0=t, t_max=switch_on + 3.0)
+    stale = supervisor.missions[0].reason
+    assert stale.startswith("no touchdown within landing_timeout_s = 2 s (its UGV's state stale for ")
+    assert 0.8 <= float(stale.split("for ")[1].split(" s")[0]) <= 1.1  # stale from 1.0 s to the 2.0 s timeout
+    assert supervisor.missions[1].reason == "no touchdown within landing_timeout_s = 2 s"
+
+
 def test_every_log_is_on_disk_at_the_end_of_each_tick(tmp_path):
     """The recorder batches its writes, and the supervisor flushes them once a tick, after the setpoints."""
     from gcs.supervisor.recorder import RunRecorder
@@ -215,6 +229,7 @@ def test_summary_counts_the_links_rejected_inputs(tmp_path):
     t = _run(supervisor, until=lambda t: supervisor.switch_on_time is not None)
     _run(supervisor, t0=t, t_max=t + 0.2)
     fleet.state(2).dropped, fleet.rejected, fleet.received = 5, 2, 40
+    fleet.rejections = {"time stamp too old": 2}
     summary = supervisor.close(plots=False)
     assert summary["inputs"] == {"uav_dropped": {"1": 0, "2": 5, "3": 0}, "ugv_received": 40, "ugv_rejected": 2,
-                                 "setpoints_blocked": 0}
+                                 "ugv_rejected_why": {"time stamp too old": 2}, "setpoints_blocked": 0}

@@ -60,6 +60,9 @@ def test_good_states_arrive_and_bad_ones_are_counted_not_used(pair):
         ugv_side.put(key, payload)
     assert _wait(source, start, lambda: source.rejected >= len(bad))
     np.testing.assert_allclose(source.latest(1).position, [1.0, 2.0, 0.1])
+    assert sum(source.rejections.values()) == source.rejected
+    assert {"time stamp in the future", "position jump beyond the UGV's speed",
+            "sequence number went backwards"} <= set(source.rejections)
     ugv_side.put(key, _state(1, 5, time.monotonic() - start, (1.05, 2.0, 0.1)))
     assert _wait(source, start, lambda: source.latest(1).position[0] == pytest.approx(1.05))
 

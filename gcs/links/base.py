@@ -121,10 +121,14 @@ class UgvObservation:
 
 
 class UgvSource(Protocol):
-    """Where UGV states come from (Zenoh or MAVLink); counts ``received`` and ``rejected`` states."""
+    """Where UGV states come from (Zenoh or MAVLink); counts ``received`` and ``rejected`` states.
+
+    ``rejections`` counts the rejected ones by reason (the same total as ``rejected``).
+    """
 
     received: int
     rejected: int
+    rejections: dict[str, int]
 
     def poll(self, now: float) -> None:
         """Take in what has arrived."""

@@ -38,20 +38,26 @@ class MavlinkUgvSource:
         self._latest: dict[int, UgvObservation] = {}
         self._connections: dict[int, tuple[int, object]] = {}
         self.rejected = 0
+        self.rejections: dict[str, int] = {}
         for ugv in config.ugvs:
             sysid = ugv.mavlink.system_id or ROVER_SYSID_BASE + ugv.id
             url = ugv.mavlink.url or f"udpin:0.0.0.0:{14540 + sysid - 1}"
             self._connections[ugv.id] = (sysid, mavutil.mavlink_connection(
                 url, source_system=GCS_SYSTEM_ID, source_component=GCS_COMPONENT_ID, dialect="common"))
 
+    def _reject(self, reason: str, count: int = 1) -> None:
+        if count:
+            self.rejected += count
+            self.rejections[reason] = self.rejections.get(reason, 0) + count
+
     def poll(self, now: float) -> None:
         for ugv_id, (sysid, connection) in self._connections.items():
             counter = VehicleState(uav_id=ugv_id, system_id=sysid)
             messages = receive(connection, counter)
-            self.rejected += counter.dropped
+            self._reject("unreadable MAVLink", counter.dropped)
             for packet in messages:
                 if packet.system != sysid:
-                    self.rejected += 1
+                    self._reject("not from the UGV's system id")
                     continue
                 if self._tlog is not None:
                     self._tlog.write(packet.raw, time.time())

@@ -61,6 +61,7 @@ class MockFleet:
         self._latest_ugv: dict[int, UgvObservation] = {}
         self.commands: list[tuple[float, int, int, tuple[float, ...]]] = []
         self.received = self.rejected = 0  # UGV states (the mock never rejects one)
+        self.rejections: dict[str, int] = {}
         self.setpoints_sent = 0
 
     # ----------------------------------------------------------------- faults

@@ -111,6 +111,7 @@ class ZenohUgvSource:
         self._queue: deque = deque(maxlen=QUEUE_LIMIT)
         self._lock = threading.Lock()
         self.rejected = 0
+        self.rejections: dict[str, int] = {}
         self.received = 0
         self.log_sink: Callable[[dict], None] | None = None
         self._session = zenoh.open(zenoh_session_config(config.zenoh, "supervisor"))
@@ -138,7 +139,7 @@ class ZenohUgvSource:
         for kind, key, payload, arrived in items:
             ugv_id = _key_id(key)
             if ugv_id is None or ugv_id not in self._max_speed:
-                self.rejected += 1
+                self._reject("not a configured UGV")
                 continue
             if kind == "alive":
                 if ugv_id in self._gone:  # a new incarnation of the UGV: its sequence and clock restart
@@ -148,6 +149,10 @@ class ZenohUgvSource:
                 self._gone.add(ugv_id)
             else:
                 self._take(ugv_id, payload, arrived)
+
+    def _reject(self, reason: str) -> None:
+        self.rejected += 1
+        self.rejections[reason] = self.rejections.get(reason, 0) + 1
 
     def _forget(self, ugv_id: int) -> None:
         """Drop what the checks remember of a UGV (sequence, last position, clock offsets)."""
@@ -165,7 +170,7 @@ class ZenohUgvSource:
             self._check_stamp(ugv_id, t, arrived)
             self._check_jump(ugv_id, t, position)
         except RejectedState as error:
-            self.rejected += 1
+            self._reject(str(error))
             log.debug("UGV %d: state rejected: %s", ugv_id, error)
             return
         self.received += 1

@@ -269,7 +269,7 @@ class Supervisor:
 
     def _advance_missions(self, now: float, states, fresh: np.ndarray,
                           pads: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
-        pad_position, pad_velocity, _ = pads
+        pad_position, pad_velocity, pad_fresh = pads
         for k, (mission, state) in enumerate(zip(self.missions, states)):
             if fresh[k] and not self._was_fresh[k] and self.switch_on_time is not None:
                 mission.telemetry_returned(now)
@@ -281,7 +281,7 @@ class Supervisor:
                 speed = float(np.linalg.norm(state.velocity - pad_velocity[k]))
             before = mission.phase
             mission.update(state, now, bool(fresh[k]), bool(over_pad), height if height is not None else np.inf,
-                           speed if speed is not None else np.inf)
+                           speed if speed is not None else np.inf, bool(pad_fresh[k]))
             if before is Phase.LANDING and mission.phase is Phase.DISARM and self.switch_on_time is not None:
                 offset = state.position - pad_position[k]
                 self.touchdowns[self.uav_ids[k]] = (now - self.switch_on_time, float(np.hypot(offset[0], offset[1])))
@@ -318,7 +318,7 @@ class Supervisor:
         """The ``inputs`` block of summary.json: what the links dropped or rejected, what was blocked."""
         return {"uav_dropped": {str(u): self.uavs.state(u).dropped for u in self.uav_ids},
                 "ugv_received": self.ugvs.received, "ugv_rejected": self.ugvs.rejected,
-                "setpoints_blocked": self.stats.unsafe_setpoints_blocked}
+                "ugv_rejected_why": dict(self.ugvs.rejections), "setpoints_blocked": self.stats.unsafe_setpoints_blocked}
 
     def hold_airborne(self) -> list[int]:
         """Command every airborne UAV to hold (AUTO.LOITER); returns their ids."""

@@ -24,7 +24,8 @@ Phases (``Phase``)::
 - LANDING ends at touchdown: over the pad, lower than ``landed_height_m`` above it and slower
   than ``landed_speed_mps`` relative to it for ``landed_hold_s`` (or PX4's land detector
   reporting ON_GROUND). A UAV without touchdown ``landing_timeout_s`` after the law took it
-  over fails with that reason, and the supervisor commands it to hold (AUTO.LOITER).
+  over fails with that reason (and, if its UGV's state was stale for some of that time, for how
+  long: it was holding above the pad then), and the supervisor commands it to hold (AUTO.LOITER).
 """
 from __future__ import annotations
 
@@ -134,6 +135,8 @@ class Mission:
         self._low_since: float | None = None
         self._takeoff_from: float | None = None
         self._landing_since: float | None = None
+        self._watched_at: float | None = None
+        self.pad_stale_s = 0.0  # time in LANDING with its UGV's state stale or gone, s
 
     def _go(self, phase: Phase, now: float, reason: str = "") -> None:
         before, self.phase, self.phase_since = self.phase, phase, now
@@ -155,8 +158,8 @@ class Mission:
             self._go(Phase.RESUME, now, "telemetry returned")
 
     def update(self, state: VehicleState, now: float, fresh: bool, over_pad: bool, height_above_pad: float,
-               relative_speed: float) -> None:
-        """Advance the phase machine (see the module docstring)."""
+               relative_speed: float, pad_fresh: bool = True) -> None:
+        """Advance the phase machine (see the module docstring); ``pad_fresh``: the UGV's state is usable."""
         if self.phase is Phase.WAIT_LINK:
             if fresh and now - state.heartbeat_time < self.cfg.telemetry_timeout_s * 4:
                 self._go(Phase.STREAM, now)
@@ -176,7 +179,7 @@ class Mission:
         elif self.phase is Phase.RESUME:
             self._resume(state, now)
         elif self.phase is Phase.LANDING:
-            self._watch_landing(state, now, over_pad, height_above_pad, relative_speed)
+            self._watch_landing(state, now, over_pad, height_above_pad, relative_speed, pad_fresh)
         elif self.phase is Phase.DISARM:
             self._run_disarm(state, now)
 
@@ -207,7 +210,11 @@ class Mission:
             self._step = None
             self._go(Phase.LANDING, now, "resuming")
 
-    def _watch_landing(self, state: VehicleState, now: float, over_pad: bool, height: float, speed: float) -> None:
+    def _watch_landing(self, state: VehicleState, now: float, over_pad: bool, height: float, speed: float,
+                       pad_fresh: bool) -> None:
+        if not pad_fresh and self._watched_at is not None:
+            self.pad_stale_s += now - self._watched_at
+        self._watched_at = now
         low = over_pad and height < self.cfg.landed_height_m and speed < self.cfg.landed_speed_mps
         if low and self._low_since is None:
             self._low_since = now
@@ -220,7 +227,8 @@ class Mission:
         elif state.armed and state.mode != "OFFBOARD" and now - state.heartbeat_time < 1.5:
             self.fail(now, f"vehicle left OFFBOARD for {state.mode}")
         elif now - self._landing_since > self.cfg.landing_timeout_s:
-            self.fail(now, f"no touchdown within landing_timeout_s = {self.cfg.landing_timeout_s:g} s")
+            stale = f" (its UGV's state stale for {self.pad_stale_s:.1f} s of it)" if self.pad_stale_s > 0.0 else ""
+            self.fail(now, f"no touchdown within landing_timeout_s = {self.cfg.landing_timeout_s:g} s{stale}")
 
     def _run_disarm(self, state: VehicleState, now: float) -> None:
         outcome = self._step.update(state, now, self._send)
