@@ -9,8 +9,11 @@ Per trial it records: every UAV landed or not (and why not), the smallest separa
 deepest dip below the landing boundary after it first became positive, fallback ticks and
 failsafe events (mission transitions other than the normal sequence), and the largest latency
 margin the supervisor added to a radius (``supervisor.latency_margin``) and the rejected inputs
-(``summary.json`` ``inputs``: MAVLink data dropped, UGV states rejected, setpoints blocked). The summary gives the
-landing success rate and the separation distribution.
+(``summary.json`` ``inputs``: MAVLink data dropped, UGV states rejected, setpoints blocked), and
+the simulator's pace: simulated seconds per supervisor second, from the UGV states' stamps
+against their arrival (1 when the simulator kept up; a loaded machine slows it, and the
+supervisor then rightly rejects the UGV states as too old). The summary gives the landing
+success rate, the separation distribution and how many trials the simulator fell behind in.
 """
 from __future__ import annotations
 
@@ -29,6 +32,7 @@ from gcs.scenarios import random_scenario
 
 PX4_LIKE_TAU = [1.5, 0.35]  # as configs/scenario*-px4.yaml
 PX4_LIKE_TAU_FAST_RATIO = 0.28
+SLOW_PACE = 0.95  # a trial whose simulator ran slower than this times --speed fell behind
 NORMAL = {("wait_link", "stream"), ("stream", "offboard"), ("offboard", "arm"), ("arm", "takeoff"),
           ("takeoff", "ready"), ("ready", "landing"), ("landing", "disarm"), ("disarm", "landed")}
 
@@ -61,15 +65,39 @@ def run_trial(seed: int, n_uavs: int, faults: str | None, speed: float, out_dir:
         "fallback_ticks": summary.get("qp", {}).get("fallback_ticks", {}),
         "max_latency_margin_m": summary.get("qp", {}).get("max_latency_margin_m"),
         "inputs": summary.get("inputs", {}),
+        "simulator_pace": simulator_pace(run_dir / "ugv_states.jsonl"),
         "failsafe_events": failsafes,
         "not_landed": {str(u): {"phase": p, "reason": r} for u, (p, r) in final.items() if p != "landed"},
     }
 
 
-def summarize_campaign(trials: list[dict]) -> dict:
+def simulator_pace(ugv_states: Path, least_span_s: float = 5.0) -> float | None:
+    """Simulated seconds per supervisor-clock second over a run (the slowest UGV), or None.
+
+    From the first and last accepted state of each UGV in ``ugv_states.jsonl`` (stamp ``t`` in
+    simulated time, ``arrived`` on the supervisor's clock) over at least ``least_span_s``.
+    """
+    if not ugv_states.exists():
+        return None
+    ends: dict[int, list[tuple[float, float]]] = {}
+    for line in ugv_states.read_text().splitlines():
+        try:
+            state = json.loads(line)
+            point = (float(state["arrived"]), float(state["t"]))
+        except (ValueError, KeyError, TypeError):
+            continue  # a torn last line
+        first_last = ends.setdefault(state["id"], [point, point])
+        first_last[1] = point
+    paces = [(last[1] - first[1]) / (last[0] - first[0]) for first, last in ends.values()
+             if last[0] - first[0] >= least_span_s]
+    return min(paces) if paces else None
+
+
+def summarize_campaign(trials: list[dict], speed: float = 1.0) -> dict:
     """Landing success rate and separation distribution over the trials."""
     landed = [v for t in trials for v in t["landed"].values()]
     separations = np.array([t["min_separation_m"] for t in trials if t["min_separation_m"] is not None])
+    paces = [t["simulator_pace"] for t in trials if t.get("simulator_pace") is not None]
     return {
         "trials": len(trials),
         "uavs": len(landed),
@@ -81,6 +109,8 @@ def summarize_campaign(trials: list[dict]) -> dict:
         } if separations.size else None,
         "trials_under_0_5_m": int(np.sum(separations < 0.5)),
         "failsafe_events": sum(len(t["failsafe_events"]) for t in trials),
+        "simulator_pace_min": min(paces) if paces else None,
+        "trials_simulator_behind": sum(pace < SLOW_PACE * speed for pace in paces),
         "rejected_inputs": {
             "uav_dropped": sum(sum(t["inputs"].get("uav_dropped", {}).values()) for t in trials),
             "ugv_rejected": sum(t["inputs"].get("ugv_rejected", 0) for t in trials),
@@ -114,11 +144,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, metavar="FILE", help="write trials and summary as JSON")
 
 
-def _report(console, record: dict, n_uavs: int) -> None:
-    separation = record["min_separation_m"]
+def _report(console, record: dict, n_uavs: int, speed: float) -> None:
+    separation, pace = record["min_separation_m"], record["simulator_pace"]
     console.print(f"trial {record['seed']}: landed {sum(record['landed'].values())}/{n_uavs}, smallest separation "
                   f"{separation if separation is None else round(separation, 3)} m, "
                   f"failsafe events {len(record['failsafe_events'])}"
+                  + (f", SIMULATOR BEHIND: pace {pace:.2f}" if pace is not None and pace < SLOW_PACE * speed else "")
                   + (f", not landed {record['not_landed']}" if record["not_landed"] else ""))
 
 
@@ -137,7 +168,7 @@ def run(args: argparse.Namespace) -> int:
         def trial(seed: int) -> dict:
             record = run_trial(seed, args.uavs, args.faults or None, args.speed, out_dir, args.timeout,
                                args.spacing, args.set, stop)
-            _report(console, record, args.uavs)
+            _report(console, record, args.uavs, args.speed)
             return record
 
         pool = ThreadPoolExecutor(max_workers=max(1, args.jobs))
@@ -149,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
             console.print("campaign stopped: the running trials were ended, no summary written")
             return 130
         pool.shutdown()
-    summary = summarize_campaign(trials)
+    summary = summarize_campaign(trials, args.speed)
     console.print_json(json.dumps(summary))
     if args.json is not None:
         args.json.write_text(json.dumps({"faults": args.faults, "overrides": args.set, "trials": trials,

@@ -29,6 +29,9 @@ def test_one_trial_is_flown_recorded_and_summarized_with_its_overrides(tmp_path)
     assert set(trial["inputs"]) >= {"uav_dropped", "ugv_received", "ugv_rejected", "setpoints_blocked"}
     assert campaign["summary"]["trials"] == 1 and campaign["summary"]["landing_success_rate"] == 1.0
     assert campaign["summary"]["min_separation_m"]["min"] == trial["min_separation_m"]
+    assert 0.5 < trial["simulator_pace"] < 1.5  # simulated seconds per supervisor second
+    assert campaign["summary"]["simulator_pace_min"] == trial["simulator_pace"]
+    assert campaign["summary"]["trials_simulator_behind"] == int(trial["simulator_pace"] < 0.95)
     flown = yaml.safe_load((out / "trial-0.yaml").read_text())  # the config the trial flew, overrides in it
     assert flown["supervisor"]["latency_margin_max_m"] == 0.1
     assert flown["control"]["barrier"]["tau_fast_ratio"] == 0.28
@@ -82,3 +85,15 @@ def test_sigterm_ends_the_running_flight_cleanly_and_leaves_no_process(tmp_path,
     finally:
         if process.poll() is None:
             process.kill()
+
+
+def test_simulator_pace_is_simulated_time_over_supervisor_time_for_the_slowest_ugv(tmp_path):
+    from gcs.campaign import simulator_pace
+
+    states = tmp_path / "ugv_states.jsonl"
+    lines = [json.dumps({"arrived": a, "id": 1, "t": 10.0 + a}) for a in (1.0, 4.0, 11.0)]
+    lines += [json.dumps({"arrived": a, "id": 2, "t": 10.0 + 0.7 * a}) for a in (1.0, 11.0)]
+    states.write_text("\n".join(lines) + '\n{"arrived": 12.0, "id"')  # a torn last line
+    assert simulator_pace(states) == pytest.approx(0.7)
+    assert simulator_pace(states, least_span_s=20.0) is None
+    assert simulator_pace(tmp_path / "missing.jsonl") is None
