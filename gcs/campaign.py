@@ -12,8 +12,10 @@ margin the supervisor added to a radius (``supervisor.latency_margin``) and the 
 (``summary.json`` ``inputs``: MAVLink data dropped, UGV states rejected, setpoints blocked), and
 the simulator's pace: simulated seconds per supervisor second, from the UGV states' stamps
 against their arrival (1 when the simulator kept up; a loaded machine slows it, and the
-supervisor then rightly rejects the UGV states as too old). The summary gives the landing
-success rate, the separation distribution and how many trials the simulator fell behind in.
+supervisor then rightly rejects the UGV states as too old). A trial whose simulator fell
+behind is flown again, up to ``--rerun-behind`` times; its record keeps the earlier attempts.
+The summary gives the landing success rate, the separation distribution, how many trials the
+simulator fell behind in (in their last attempt) and what the earlier attempts came to.
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ import json
 import tempfile
 import threading
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -38,14 +41,16 @@ NORMAL = {("wait_link", "stream"), ("stream", "offboard"), ("offboard", "arm"), 
 
 
 def run_trial(seed: int, n_uavs: int, faults: str | None, speed: float, out_dir: Path, timeout_s: float,
-              spacing_m: float, overrides: list[str] | None = None, stop: threading.Event | None = None) -> dict:
+              spacing_m: float, overrides: list[str] | None = None, stop: threading.Event | None = None,
+              attempt: int = 0) -> dict:
     """One trial; returns its record (see the module docstring). ``overrides``: ``--set`` items;
-    setting ``stop`` ends the trial early (:func:`gcs.demo.run_demo`)."""
+    setting ``stop`` ends the trial early (:func:`gcs.demo.run_demo`); ``attempt`` > 0 names the
+    run folder ``trial-<seed>-attempt<attempt>``."""
     config = on_free_ports(random_scenario(n_uavs, seed, spacing_m=spacing_m, dynamics="quadrotor",
                                            tau_s=PX4_LIKE_TAU, tau_fast_ratio=PX4_LIKE_TAU_FAST_RATIO))
     config_path = out_dir / f"trial-{seed}.yaml"
     config_path.write_text(dump_config(with_overrides(config, overrides or [])))
-    run_dir = out_dir / f"trial-{seed}"
+    run_dir = out_dir / (f"trial-{seed}" if attempt == 0 else f"trial-{seed}-attempt{attempt}")
     status = run_demo(config_path, run_dir, speed, live=False, extra=[], timeout_s=timeout_s, faults=faults,
                       quiet=True, stop=stop)
     summary_path = run_dir / "summary.json"
@@ -111,6 +116,10 @@ def summarize_campaign(trials: list[dict], speed: float = 1.0) -> dict:
         "failsafe_events": sum(len(t["failsafe_events"]) for t in trials),
         "simulator_pace_min": min(paces) if paces else None,
         "trials_simulator_behind": sum(pace < SLOW_PACE * speed for pace in paces),
+        "trials_rerun_behind": sum(bool(t.get("earlier_attempts")) for t in trials),
+        "earlier_attempts_min_separation_m": min(
+            (e["min_separation_m"] for t in trials for e in t.get("earlier_attempts", [])
+             if e["min_separation_m"] is not None), default=None),
         "rejected_inputs": {
             "uav_dropped": sum(sum(t["inputs"].get("uav_dropped", {}).values()) for t in trials),
             "ugv_rejected": sum(t["inputs"].get("ugv_rejected", 0) for t in trials),
@@ -118,6 +127,22 @@ def summarize_campaign(trials: list[dict], speed: float = 1.0) -> dict:
             "setpoints_blocked": sum(t["inputs"].get("setpoints_blocked", 0) for t in trials),
         },
     }
+
+
+def fly_until_paced(fly: Callable[[int], dict], reruns: int, speed: float, stop: threading.Event) -> dict:
+    """``fly(attempt)`` again, at most ``reruns`` times, while its simulator fell behind ``speed``.
+
+    Returns the last attempt's record with ``earlier_attempts``: the pace, smallest separation
+    and landings of the attempts before it.
+    """
+    earlier, last = [], max(0, reruns)
+    for number in range(last + 1):
+        record = fly(number)
+        pace = record["simulator_pace"]
+        if stop.is_set() or pace is None or pace >= SLOW_PACE * speed or number == last:
+            break
+        earlier.append({k: record[k] for k in ("simulator_pace", "min_separation_m", "landed")})
+    return dict(record, earlier_attempts=earlier)
 
 
 def _sum_counts(counts) -> dict[str, int]:
@@ -142,6 +167,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override a field of every trial's config, e.g. --set supervisor.latency_margin=false")
     parser.add_argument("--out", type=Path, metavar="DIR", help="keep every trial's run folder here")
     parser.add_argument("--json", type=Path, metavar="FILE", help="write trials and summary as JSON")
+    parser.add_argument("--rerun-behind", type=int, default=1, metavar="N",
+                        help=f"fly a trial again (at most N times) when its simulator ran slower than "
+                             f"{SLOW_PACE:g} x --speed (a loaded machine); default 1")
 
 
 def _report(console, record: dict, n_uavs: int, speed: float) -> None:
@@ -165,11 +193,14 @@ def run(args: argparse.Namespace) -> int:
         out_dir = args.out or Path(scratch)
         out_dir.mkdir(parents=True, exist_ok=True)
 
-        def trial(seed: int) -> dict:
+        def attempt(seed: int, number: int) -> dict:
             record = run_trial(seed, args.uavs, args.faults or None, args.speed, out_dir, args.timeout,
-                               args.spacing, args.set, stop)
+                               args.spacing, args.set, stop, number)
             _report(console, record, args.uavs, args.speed)
             return record
+
+        def trial(seed: int) -> dict:
+            return fly_until_paced(lambda number: attempt(seed, number), args.rerun_behind, args.speed, stop)
 
         pool = ThreadPoolExecutor(max_workers=max(1, args.jobs))
         try:

@@ -97,3 +97,37 @@ def test_simulator_pace_is_simulated_time_over_supervisor_time_for_the_slowest_u
     assert simulator_pace(states) == pytest.approx(0.7)
     assert simulator_pace(states, least_span_s=20.0) is None
     assert simulator_pace(tmp_path / "missing.jsonl") is None
+
+
+@pytest.mark.parametrize("paces, flown, rerun", [([1.0], 1, 0), ([0.7, 1.0], 2, 1), ([0.7, 0.6, 0.9], 2, 1),
+                                                 ([None], 1, 0)])
+def test_a_trial_whose_simulator_fell_behind_is_flown_again_at_most_reruns_times(paces, flown, rerun):
+    import threading
+
+    from gcs.campaign import fly_until_paced
+
+    attempts = []
+
+    def fly(number):
+        attempts.append(number)
+        return {"simulator_pace": paces[number], "min_separation_m": 0.6 + number, "landed": {"1": True}}
+
+    record = fly_until_paced(fly, reruns=1, speed=1.0, stop=threading.Event())
+    assert attempts == list(range(flown))
+    assert record["simulator_pace"] == paces[flown - 1]
+    assert [e["simulator_pace"] for e in record["earlier_attempts"]] == paces[:rerun]
+
+
+def test_the_summary_counts_trials_flown_again_and_what_their_earlier_attempts_came_to():
+    from gcs.campaign import summarize_campaign
+
+    def record(separation, pace, earlier=()):
+        return {"landed": {"1": True}, "min_separation_m": separation, "simulator_pace": pace,
+                "failsafe_events": [], "inputs": {}, "earlier_attempts": list(earlier)}
+
+    trials = [record(0.9, 1.0), record(0.8, 0.99, [{"simulator_pace": 0.7, "min_separation_m": 0.45,
+                                                     "landed": {"1": False}}]), record(0.7, 0.8)]
+    summary = summarize_campaign(trials, speed=1.0)
+    assert summary["min_separation_m"]["min"] == 0.7 and summary["trials_under_0_5_m"] == 0
+    assert summary["trials_rerun_behind"] == 1 and summary["earlier_attempts_min_separation_m"] == 0.45
+    assert summary["trials_simulator_behind"] == 1 and summary["simulator_pace_min"] == 0.8
