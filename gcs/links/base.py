@@ -97,6 +97,10 @@ class UavLink(Protocol):
     def poll(self, now: float) -> None:
         """Read everything that has arrived (non-blocking) and update the states."""
 
+    def wait(self, timeout_s: float) -> None:
+        """Between polls: return within ``timeout_s`` (wall clock, s), taking in what arrives meanwhile
+        if the link can (what the next :meth:`poll` then need not read)."""
+
     def state(self, uav_id: int) -> VehicleState:
         """The state of UAV ``uav_id``."""
 

@@ -21,7 +21,17 @@ Setpoints: SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with type_mask 2
 Received datagrams are cut into frames and checked by :mod:`gcs.links.mavlink_wire` without
 building a pymavlink message per frame: positions are unpacked straight from the payload, only
 the rare types read by field (:data:`DECODED`) go through pymavlink, and the tlog gets each
-frame's bytes as received. Setpoints are packed by a :class:`~gcs.links.mavlink_wire.FrameEncoder`.
+frame's bytes as received (stamped with the Unix time it was read). Setpoints are packed by a
+:class:`~gcs.links.mavlink_wire.FrameEncoder`.
+
+Taking telemetry in is split in two so that the control tick does little of it. Between ticks
+the supervisor calls :meth:`MavlinkUavLink.wait`, which blocks on every UDP socket at once
+(``selectors``) and, as datagrams arrive, cuts, checks, counts, logs and decodes them into each
+vehicle's :class:`TelemetryInbox`; :meth:`MavlinkUavLink.poll`, at the start of the tick, reads
+what is still waiting the same way and then moves every inbox into its
+:class:`~gcs.links.base.VehicleState`, stamped with the poll's ``now``. A state therefore reads
+exactly as if the poll had read every datagram itself (a TIMESYNC round trip still ends at the
+poll that takes the answer in), whoever did the reading.
 
 PX4 streams some 30 message types on its offboard link (ATTITUDE alone at 100 Hz); parsing what
 the supervisor never reads is most of its CPU. On a vehicle's first heartbeat, on its first after
@@ -36,7 +46,10 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 
 import logging
+import selectors
 import time
+from collections import deque
+from dataclasses import dataclass, field
 
 import numpy as np
 from pymavlink import mavutil
@@ -56,6 +69,7 @@ FRAME_LOCAL_NED = 1
 MAX_MESSAGES_PER_POLL = 2000
 RETRIM_AFTER_SILENCE_S = 3.0  # a vehicle silent this long may have restarted: trim its streams again
 MAX_ROUND_TRIP_S = 5.0  # a TIMESYNC answer later than this (or from the future) is not ours
+INBOX_LIMIT = 32  # queued ACKs, STATUSTEXTs and TIMESYNC answers per vehicle between two polls
 CMD_SET_MESSAGE_INTERVAL = 511
 #: PX4 onboard-link streams the supervisor does not read (message ids)
 UNUSED_STREAMS = (30, 31, 105, 331, 83, 36, 132, 74, 24, 141, 85, 29, 230, 12901, 12904, 4, 2, 42, 436, 147)
@@ -84,6 +98,26 @@ def uav_system_id(uav: UavConfig) -> int:
     return uav.mavlink.system_id or uav.id
 
 
+@dataclass
+class TelemetryInbox:
+    """What one vehicle said since the link's last poll, decoded but not yet stamped.
+
+    Positions and velocities (world ENU, m and m/s) and the heartbeat's and EXTENDED_SYS_STATE's
+    fields keep only the newest; ACKs (command, result), STATUSTEXTs (severity, text) and the
+    ``ts1`` of TIMESYNC answers (the supervisor-clock time of the request, s) are queued, at most
+    :data:`INBOX_LIMIT` each.
+    """
+
+    position: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+    heartbeat: tuple[bool, int, int] | None = None
+    """armed, custom_mode, system_status"""
+    landed_state: int | None = None
+    acks: deque = field(default_factory=lambda: deque(maxlen=INBOX_LIMIT))
+    statustexts: deque = field(default_factory=lambda: deque(maxlen=INBOX_LIMIT))
+    timesync_requests_s: deque = field(default_factory=lambda: deque(maxlen=INBOX_LIMIT))
+
+
 class MavlinkUavLink:
     """pymavlink connections to every configured UAV; see the module docstring."""
 
@@ -91,6 +125,7 @@ class MavlinkUavLink:
         self.config = config
         self._tlog = tlog
         self._states: dict[int, VehicleState] = {}
+        self._inboxes: dict[int, TelemetryInbox] = {}
         self._connections: dict[int, object] = {}
         self._local_origin: dict[int, np.ndarray] = {}
         self._last_heartbeat_sent = -np.inf
@@ -103,8 +138,14 @@ class MavlinkUavLink:
                                          initial_timestamp=signing.initial_timestamp())
             self._connections[uav.id] = connection
             self._states[uav.id] = VehicleState(uav_id=uav.id, system_id=uav_system_id(uav))
+            self._inboxes[uav.id] = TelemetryInbox()
             if uav.mavlink.local_origin_enu is not None:
                 self._local_origin[uav.id] = np.array(uav.mavlink.local_origin_enu, dtype=float)
+        self._selector: selectors.BaseSelector | None = None
+        if all(isinstance(c, mavutil.mavudp) for c in self._connections.values()):
+            self._selector = selectors.DefaultSelector()
+            for uav_id, connection in self._connections.items():
+                self._selector.register(connection.port, selectors.EVENT_READ, uav_id)
         self._signing = signing
         self._trim_due: dict[int, list[float]] = {}
         self.sent = 0
@@ -115,7 +156,8 @@ class MavlinkUavLink:
         return self._states[uav_id]
 
     def poll(self, now: float) -> None:
-        """Drain every connection (non-blocking), update states; send the 1 Hz GCS heartbeat."""
+        """Send the 1 Hz GCS heartbeat; take in what has arrived (non-blocking) and stamp everything
+        received since the last poll with ``now`` (supervisor clock, s)."""
         if now - self._last_heartbeat_sent >= 1.0:
             self._last_heartbeat_sent = now
             for uav_id in self._connections:
@@ -123,66 +165,109 @@ class MavlinkUavLink:
                                                                      mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                                                      mavutil.mavlink.MAV_STATE_ACTIVE))
                 self._send(uav_id, lambda mav: mav.timesync_encode(0, int(now * 1e9)))
-        for uav_id, connection in self._connections.items():
-            state = self._states[uav_id]
-            for packet in receive(connection, state, DECODED):
-                self._take(state, packet, now)
+        self._receive(self._ready(0.0))
+        for uav_id, state in self._states.items():
+            self._stamp(state, self._inboxes[uav_id], now)
         for uav_id, due in self._trim_due.items():
             if due and now >= due[0]:
                 due.pop(0)
                 self._trim_streams(uav_id, now)
 
-    def _take(self, state: VehicleState, packet: Packet, now: float) -> None:
+    def wait(self, timeout_s: float) -> None:
+        """Block at most ``timeout_s`` (wall clock, s) for telemetry and take in whatever arrived.
+
+        Called between ticks: the datagrams are cut, checked, logged and decoded as they come,
+        and :meth:`poll` only stamps them (see the module docstring).
+        """
+        self._receive(self._ready(timeout_s))
+
+    def _ready(self, timeout_s: float) -> list[int]:
+        """The UAVs whose connection has data, waiting at most ``timeout_s`` (s); every UAV when a
+        connection cannot be watched (not UDP: pymavlink's stream parser may hold whole messages)."""
+        if self._selector is None:
+            if timeout_s > 0:
+                time.sleep(timeout_s)
+            return list(self._connections)
+        return [key.data for key, _ in self._selector.select(max(timeout_s, 0.0))]
+
+    def _receive(self, uav_ids: list[int]) -> None:
+        for uav_id in uav_ids:
+            state = self._states[uav_id]
+            for packet in receive(self._connections[uav_id], state, DECODED):
+                self._file(state, packet)
+
+    def _file(self, state: VehicleState, packet: Packet) -> None:
+        """Count, log and decode one received frame into the vehicle's inbox (not yet stamped)."""
         if packet.system != state.system_id:
             state.dropped += 1
             return
         self.received += 1
         if self._tlog is not None:
             self._tlog.write(packet.raw, time.time())
+        inbox = self._inboxes[state.uav_id]
         msgid = packet.msgid
         if msgid == GLOBAL_POSITION_INT_ID:
             if state.uav_id not in self._local_origin:
                 _, lat, lon, alt, _, vx, vy, vz, _ = unpack(packet, GLOBAL_POSITION_INT)
-                self._set_position(state, *global_position_int_to_enu(lat, lon, alt, vx, vy, vz, self.config.origin),
-                                   now)
+                self._file_position(state, inbox, *global_position_int_to_enu(lat, lon, alt, vx, vy, vz,
+                                                                              self.config.origin))
             return
         if msgid == LOCAL_POSITION_NED_ID:
             origin = self._local_origin.get(state.uav_id)
             if origin is not None:
                 _, x, y, z, vx, vy, vz = unpack(packet, LOCAL_POSITION_NED)
-                self._set_position(state, origin + ned_to_enu(np.array([x, y, z])), ned_to_enu(np.array([vx, vy, vz])),
-                                   now)
+                self._file_position(state, inbox, origin + ned_to_enu(np.array([x, y, z])),
+                                    ned_to_enu(np.array([vx, vy, vz])))
             return
         if msgid == TIMESYNC_ID:
             tc1, ts1 = unpack(packet, TIMESYNC)[:2]
-            round_trip = now - ts1 * 1e-9
-            if tc1 != 0 and 0.0 <= round_trip <= MAX_ROUND_TRIP_S:  # an answer to one of our requests
-                state.round_trips.append(round_trip)
+            if tc1 != 0:  # an answer (to one of ours if its ts1 is a recent supervisor time: see _stamp)
+                inbox.timesync_requests_s.append(ts1 * 1e-9)
             return
         msg = packet.message
         if msg is None or (msgid == HEARTBEAT_ID and packet.component != 1):
             return
         kind = msg.get_type()
         if kind == "HEARTBEAT":
+            inbox.heartbeat = (bool(msg.base_mode & ARMED_FLAG), int(msg.custom_mode), int(msg.system_status))
+        elif kind == "EXTENDED_SYS_STATE":
+            inbox.landed_state = int(msg.landed_state)
+        elif kind == "COMMAND_ACK":
+            inbox.acks.append((int(msg.command), int(msg.result)))
+        elif kind == "STATUSTEXT":
+            inbox.statustexts.append((int(msg.severity), str(msg.text)))
+
+    @staticmethod
+    def _file_position(state: VehicleState, inbox: TelemetryInbox, position: np.ndarray,
+                       velocity: np.ndarray) -> None:
+        if np.isfinite(position).all() and np.isfinite(velocity).all():
+            inbox.position, inbox.velocity = position, velocity
+        else:
+            state.dropped += 1
+
+    def _stamp(self, state: VehicleState, inbox: TelemetryInbox, now: float) -> None:
+        """Move what ``inbox`` holds into ``state``, everything stamped ``now`` (supervisor clock, s)."""
+        if inbox.position is not None:
+            state.position, state.velocity, state.position_time = inbox.position, inbox.velocity, now
+            inbox.position = inbox.velocity = None
+        if inbox.heartbeat is not None:
             if now - state.heartbeat_time > RETRIM_AFTER_SILENCE_S:  # first heartbeat, or back after a restart
                 self._trim_due[state.uav_id] = [now, now + 1.0]
             state.heartbeat_time = now
-            state.armed = bool(msg.base_mode & ARMED_FLAG)
-            state.custom_mode = int(msg.custom_mode)
-            state.system_status = int(msg.system_status)
-        elif kind == "EXTENDED_SYS_STATE":
-            state.landed_state = int(msg.landed_state)
-        elif kind == "COMMAND_ACK":
-            state.acks.append(CommandAck(command=int(msg.command), result=int(msg.result), time=now))
-        elif kind == "STATUSTEXT":
-            state.statustexts.append((now, int(msg.severity), str(msg.text)))
-
-    @staticmethod
-    def _set_position(state: VehicleState, position: np.ndarray, velocity: np.ndarray, now: float) -> None:
-        if np.isfinite(position).all() and np.isfinite(velocity).all():
-            state.position, state.velocity, state.position_time = position, velocity, now
-        else:
-            state.dropped += 1
+            state.armed, state.custom_mode, state.system_status = inbox.heartbeat
+            inbox.heartbeat = None
+        if inbox.landed_state is not None:
+            state.landed_state, inbox.landed_state = inbox.landed_state, None
+        while inbox.acks:
+            command, result = inbox.acks.popleft()
+            state.acks.append(CommandAck(command=command, result=result, time=now))
+        while inbox.statustexts:
+            severity, text = inbox.statustexts.popleft()
+            state.statustexts.append((now, severity, text))
+        while inbox.timesync_requests_s:
+            round_trip = now - inbox.timesync_requests_s.popleft()
+            if 0.0 <= round_trip <= MAX_ROUND_TRIP_S:  # an answer to one of our requests
+                state.round_trips.append(round_trip)
 
     # ----------------------------------------------------------------- sending
     def _send(self, uav_id: int, build) -> None:
@@ -204,7 +289,7 @@ class MavlinkUavLink:
     def send_velocity(self, uav_id: int, velocity_enu: np.ndarray, yaw_enu_rad: float, now: float) -> None:
         state = self._states[uav_id]
         connection = self._connections[uav_id]
-        east, north, up = (float(x) for x in velocity_enu)  # ENU -> NED: (north, east, -up)
+        east, north, up = np.asarray(velocity_enu, dtype=float).tolist()  # ENU -> NED: (north, east, -up)
         frame = SETPOINT.encode(connection.mav, int(now * 1000) & 0xFFFFFFFF, 0.0, 0.0, 0.0, north, east, -up,
                                 0.0, 0.0, 0.0, yaw_enu_to_ned(yaw_enu_rad), 0.0, MASK_VELOCITY_YAW, state.system_id, 1,
                                 FRAME_LOCAL_NED)
@@ -236,6 +321,9 @@ class MavlinkUavLink:
             except OSError:
                 pass
         self._connections.clear()
+        if self._selector is not None:
+            self._selector.close()
+            self._selector = None
 
 
 def receive(connection, state: VehicleState, decode: frozenset[int] = frozenset()) -> list[Packet]:

@@ -59,6 +59,7 @@ import logging
 import math
 import re
 import threading
+import time
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -271,6 +272,10 @@ class MavsdkUavLink:
     # ----------------------------------------------------------------- receiving
     def state(self, uav_id: int) -> VehicleState:
         return self._states[uav_id]
+
+    def wait(self, timeout_s: float) -> None:
+        """Sleep ``timeout_s`` (s): MAVSDK delivers into the inboxes on its own threads."""
+        time.sleep(max(timeout_s, 0.0))
 
     def poll(self, now: float) -> None:
         """Move what MAVSDK delivered into the states, stamped ``now``; stop silent setpoint resends."""

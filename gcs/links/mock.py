@@ -19,6 +19,8 @@ Faults for failsafe tests: :meth:`pause_telemetry` (UAV positions stop arriving)
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from gcs.config import Config
@@ -145,6 +147,10 @@ class MockFleet:
             if ugv_id not in self._ugv_paused:
                 self._latest_ugv[ugv_id] = UgvObservation(ugv_id, self.ugv_position[k].copy(),
                                                           self.ugv_velocity[k].copy(), now)
+
+    def wait(self, timeout_s: float) -> None:
+        """Sleep ``timeout_s`` (s): the fleet moves at :meth:`poll`."""
+        time.sleep(max(timeout_s, 0.0))
 
     def state(self, uav_id: int) -> VehicleState:
         return self._states[uav_id]

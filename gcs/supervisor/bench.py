@@ -127,7 +127,7 @@ def run_supervisor(config: Config, run_dir: Path, seconds: float) -> dict:
             if law_from is None and supervisor.switch_on_time is not None:
                 law_from = (supervisor.stats.ticks, time.perf_counter(), time.process_time())
             next_tick = max(next_tick + period, now)
-            clock.sleep_until(next_tick)
+            supervisor.idle_until(next_tick, clock, clock.speed)
         wall1, cpu1 = time.perf_counter(), time.process_time()
     finally:
         garbage.stop()

@@ -4,7 +4,9 @@
 a monotonic clock (``gcs.supervisor.main`` runs it live; tests drive it with the mock link). A
 tick:
 
-1. takes in everything the links received (each input stamped with its arrival time);
+1. takes in everything the links received: what :meth:`Supervisor.idle_until` already read and
+   decoded between the ticks, and what is still waiting; UAV telemetry is stamped with the
+   tick's time, UGV states with their arrival time;
 2. builds the snapshot: every UAV's last position and velocity; every pad extrapolated to the
    tick with its velocity. Data older than its timeout is stale and never used as fresh:
 
@@ -43,6 +45,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -107,6 +110,7 @@ class Supervisor:
         pads = {g.id: g for g in config.ugvs}
         self.pad_radius = np.array([pads[u.target_ugv].pad_radius_m for u in config.uavs])
         self._pairs = np.triu_indices(len(self.uav_ids), 1)
+        self._hold_offset = np.array([0.0, 0.0, self.cfg.hold_height_m])
         self.missions = [Mission(u, self.cfg, self._sender(u), self._transition) for u in self.uav_ids]
         self.switch_on_time: float | None = None
         self.in_touchdown = np.zeros(len(self.uav_ids), dtype=bool)
@@ -179,6 +183,18 @@ class Supervisor:
         self.stats.after_seconds.append(time.perf_counter() - sent)
         return command
 
+    def idle_until(self, t: float, clock: Callable[[], float], speed: float = 1.0) -> None:
+        """Between ticks: return at supervisor-clock time ``t`` (s), taking telemetry in as it arrives.
+
+        ``clock`` is the supervisor clock (s), running ``speed`` times faster than the wall clock.
+        The UAV link waits for its datagrams and decodes them as they come
+        (:meth:`~gcs.links.base.UavLink.wait`; the next tick's poll stamps them) and the UGV source
+        takes in its states, so that the next tick's polls find little left to do.
+        """
+        while (delay := (t - clock()) / speed) > 0:
+            self.uavs.wait(delay)
+            self.ugvs.poll(clock())
+
     def _pads(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Pad positions and velocities extrapolated to ``now``, and which are fresh and alive."""
         n = len(self.uav_ids)
@@ -203,8 +219,7 @@ class Supervisor:
         velocity = np.where(fresh[:, None], measured, 0.0)
         sigma = self.config.control.sigma_mps
         radius = self.radius + np.where(fresh, self._latency_margin(states, measured), sigma * age)
-        hold = pad_position + np.array([0.0, 0.0, self.cfg.hold_height_m])
-        target_position = np.where(pad_fresh[:, None], pad_position, hold)
+        target_position = np.where(pad_fresh[:, None], pad_position, pad_position + self._hold_offset)
         target_velocity = np.where(pad_fresh[:, None], pad_velocity, 0.0)
         return Snapshot(
             t=now - self.switch_on_time, position=position, velocity=velocity, pad_position=pad_position,

@@ -40,11 +40,6 @@ class PacedClock:
     def __call__(self) -> float:
         return (time.monotonic() - self._origin) * self.speed
 
-    def sleep_until(self, t: float) -> None:
-        delay = (t - self()) / self.speed
-        if delay > 0:
-            time.sleep(delay)
-
 
 class Stop(Exception):
     """Raised by the signal handler to leave the loop through its cleanup."""
@@ -106,7 +101,7 @@ def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
             if on_tick is not None:
                 on_tick(supervisor)
             next_tick = max(next_tick + period, now)
-            clock.sleep_until(next_tick)
+            supervisor.idle_until(next_tick, clock, clock.speed)
         else:
             status = 0 if supervisor.all_landed else 1
     except Stop as stop:
