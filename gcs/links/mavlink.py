@@ -3,7 +3,8 @@
 Default connection strings follow PX4 SITL's multi-vehicle convention: UAV ``i`` (1-based, in
 config order) on ``udpin:0.0.0.0:14540+i-1``; ``uavs[k].mavlink.url`` overrides it. The
 supervisor speaks as system 255, component 190 (a ground station), sends a GCS HEARTBEAT at
-1 Hz on every link, and writes every message it sends and receives to the tlog.
+1 Hz on every link (the links' phases spread over the second), and writes every message it
+sends and receives to the tlog.
 
 Telemetry used: HEARTBEAT (armed, custom_mode, system_status), GLOBAL_POSITION_INT (position and
 velocity in the world ENU frame through the mission origin; ``alt`` AMSL, never
@@ -67,6 +68,7 @@ GCS_SYSTEM_ID, GCS_COMPONENT_ID = 255, 190
 MASK_VELOCITY_YAW = 2503
 FRAME_LOCAL_NED = 1
 MAX_MESSAGES_PER_POLL = 2000
+HEARTBEAT_PERIOD_S = 1.0  # GCS HEARTBEAT and TIMESYNC request to each vehicle
 RETRIM_AFTER_SILENCE_S = 3.0  # a vehicle silent this long may have restarted: trim its streams again
 MAX_ROUND_TRIP_S = 5.0  # a TIMESYNC answer later than this (or from the future) is not ours
 INBOX_LIMIT = 32  # queued ACKs, STATUSTEXTs and TIMESYNC answers per vehicle between two polls
@@ -128,7 +130,7 @@ class MavlinkUavLink:
         self._inboxes: dict[int, TelemetryInbox] = {}
         self._connections: dict[int, object] = {}
         self._local_origin: dict[int, np.ndarray] = {}
-        self._last_heartbeat_sent = -np.inf
+        self._heartbeat_due: dict[int, float] = {}  # per UAV, supervisor clock (s); phases set at the first poll
         for k, uav in enumerate(config.uavs):
             url = uav.mavlink.url or default_url(k)
             connection = mavutil.mavlink_connection(url, source_system=GCS_SYSTEM_ID,
@@ -158,13 +160,7 @@ class MavlinkUavLink:
     def poll(self, now: float) -> None:
         """Send the 1 Hz GCS heartbeat; take in what has arrived (non-blocking) and stamp everything
         received since the last poll with ``now`` (supervisor clock, s)."""
-        if now - self._last_heartbeat_sent >= 1.0:
-            self._last_heartbeat_sent = now
-            for uav_id in self._connections:
-                self._send(uav_id, lambda mav: mav.heartbeat_encode(mavutil.mavlink.MAV_TYPE_GCS,
-                                                                     mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                                     mavutil.mavlink.MAV_STATE_ACTIVE))
-                self._send(uav_id, lambda mav: mav.timesync_encode(0, int(now * 1e9)))
+        self._send_heartbeats(now)
         self._receive(self._ready(0.0))
         for uav_id, state in self._states.items():
             self._stamp(state, self._inboxes[uav_id], now)
@@ -172,6 +168,23 @@ class MavlinkUavLink:
             if due and now >= due[0]:
                 due.pop(0)
                 self._trim_streams(uav_id, now)
+
+    def _send_heartbeats(self, now: float) -> None:
+        """Each vehicle's GCS HEARTBEAT and TIMESYNC request, every :data:`HEARTBEAT_PERIOD_S`.
+
+        The vehicles' phases are spread over the period from the first poll on, so a poll sends
+        a few of them, not every vehicle's at once.
+        """
+        if not self._heartbeat_due:
+            n = len(self._connections)
+            self._heartbeat_due = {uav_id: now + k * HEARTBEAT_PERIOD_S / n for k, uav_id in enumerate(self._connections)}
+        for uav_id, due in self._heartbeat_due.items():
+            if now >= due:
+                self._heartbeat_due[uav_id] = now + HEARTBEAT_PERIOD_S
+                self._send(uav_id, lambda mav: mav.heartbeat_encode(mavutil.mavlink.MAV_TYPE_GCS,
+                                                                     mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                                     mavutil.mavlink.MAV_STATE_ACTIVE))
+                self._send(uav_id, lambda mav: mav.timesync_encode(0, int(now * 1e9)))
 
     def wait(self, timeout_s: float) -> None:
         """Block at most ``timeout_s`` (wall clock, s) for telemetry and take in whatever arrived.
