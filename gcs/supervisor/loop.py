@@ -285,23 +285,32 @@ class Supervisor:
     def _advance_missions(self, now: float, states, fresh: np.ndarray,
                           pads: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
         pad_position, pad_velocity, _ = pads
+        distance, height, speed = self._pad_geometry(states, pad_position, pad_velocity)
+        is_fresh, was_fresh = fresh.tolist(), self._was_fresh.tolist()
         for k, (mission, state) in enumerate(zip(self.missions, states)):
-            if fresh[k] and not self._was_fresh[k] and self.switch_on_time is not None:
+            if is_fresh[k] and not was_fresh[k] and self.switch_on_time is not None:
                 mission.telemetry_returned(now)
-            over_pad = height = speed = None
-            if state.position is not None:
-                offset = state.position - pad_position[k]
-                over_pad = float(np.hypot(offset[0], offset[1])) <= self.pad_radius[k]
-                height = float(offset[2])
-                speed = float(np.linalg.norm(state.velocity - pad_velocity[k]))
             before = mission.phase
-            mission.update(state, now, bool(fresh[k]), bool(over_pad), height if height is not None else np.inf,
-                           speed if speed is not None else np.inf)
+            mission.update(state, now, is_fresh[k], distance[k] <= self.pad_radius[k], height[k], speed[k])
             if before is Phase.LANDING and mission.phase is Phase.DISARM and self.switch_on_time is not None:
-                offset = state.position - pad_position[k]
-                self.touchdowns[self.uav_ids[k]] = (now - self.switch_on_time, float(np.hypot(offset[0], offset[1])))
+                self.touchdowns[self.uav_ids[k]] = (now - self.switch_on_time, distance[k])
         self._was_fresh = fresh
         self._maybe_switch_on(now)
+
+    @staticmethod
+    def _pad_geometry(states, pad_position: np.ndarray,
+                      pad_velocity: np.ndarray) -> tuple[list[float], list[float], list[float]]:
+        """Per UAV, relative to its pad (world ENU): horizontal distance (m), height above it (m) and
+        speed (m/s); infinite for a UAV with no position yet."""
+        n = len(states)
+        distance, height, speed = np.full(n, np.inf), np.full(n, np.inf), np.full(n, np.inf)
+        known = [k for k, state in enumerate(states) if state.position is not None]
+        if known:
+            offset = np.array([states[k].position for k in known]) - pad_position[known]
+            distance[known] = np.hypot(offset[:, 0], offset[:, 1])
+            height[known] = offset[:, 2]
+            speed[known] = np.linalg.norm(np.array([states[k].velocity for k in known]) - pad_velocity[known], axis=1)
+        return distance.tolist(), height.tolist(), speed.tolist()
 
     def _maybe_switch_on(self, now: float) -> None:
         """The law switches on once every UAV is READY; a UAV that is READY later (it started over

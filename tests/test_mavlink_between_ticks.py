@@ -1,0 +1,89 @@
+"""The MAVLink link reads telemetry between ticks (``wait``) and stamps it at the next poll; heartbeats are spread."""
+import os
+import socket
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.config import load_config
+from gcs.links.mavlink import HEARTBEAT_PERIOD_S, MavlinkUavLink
+from gcs.logs.tlog import TlogWriter, read_tlog
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _config(urls):
+    return load_config("configs/scenario1.yaml", [f"uavs.{k}.mavlink.url={url}" for k, url in enumerate(urls)])
+
+
+def _wait_for(link, predicate, seconds=2.0):
+    deadline = time.monotonic() + seconds
+    while not predicate() and time.monotonic() < deadline:
+        link.wait(0.01)
+
+
+def test_telemetry_read_between_ticks_is_logged_at_once_and_stamped_by_the_next_poll(tmp_path):
+    port = _free_udp_port()
+    tlog = TlogWriter(tmp_path / "flight.tlog")
+    link = MavlinkUavLink(_config([f"udpin:127.0.0.1:{port}", f"udpin:127.0.0.1:{_free_udp_port()}",
+                                   f"udpin:127.0.0.1:{_free_udp_port()}"]), tlog=tlog)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    frames = [mav.heartbeat_encode(2, 12, 29 | 128, 0x00060000, 4).pack(mav),
+              mav.global_position_int_encode(1000, 473977420, 85455940, 488100, 100, 10, -20, 30, 0).pack(mav),
+              mav.timesync_encode(1, int(4.0e9)).pack(mav)]
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for frame in frames:
+            sender.sendto(frame, ("127.0.0.1", port))
+        _wait_for(link, lambda: link.received == len(frames))
+        state = link.state(1)
+        assert link.received == len(frames)
+        assert state.position is None and not state.armed and not state.round_trips, "nothing stamped before a poll"
+        tlog.flush()
+        assert len(list(read_tlog(tmp_path / "flight.tlog"))) == len(frames), "received frames are logged when read"
+        link.poll(4.25)
+        assert state.position_time == 4.25 and state.heartbeat_time == 4.25
+        assert np.isfinite(state.position).all() and state.armed and state.mode == "OFFBOARD"
+        assert list(state.round_trips) == [0.25], "the round trip ends at the poll that takes the answer in"
+    finally:
+        sender.close()
+        link.close()
+        tlog.close()
+
+
+def test_each_vehicle_gets_one_heartbeat_a_period_on_its_own_phase():
+    receivers = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3)]
+    for receiver in receivers:
+        receiver.bind(("127.0.0.1", 0))
+        receiver.setblocking(False)
+    link = MavlinkUavLink(_config([f"udpout:127.0.0.1:{r.getsockname()[1]}" for r in receivers]))
+    parser = mavlink.MAVLink(None)
+    try:
+        per_poll, per_vehicle = [], [0, 0, 0]
+        for tick in range(100):  # two periods at 50 Hz
+            link.poll(tick * 0.02)
+            time.sleep(0.001)
+            vehicles = set()
+            for k, receiver in enumerate(receivers):
+                while True:
+                    try:
+                        datagram = receiver.recv(2048)
+                    except BlockingIOError:
+                        break
+                    if parser.decode(bytearray(datagram)).get_type() == "HEARTBEAT":
+                        per_vehicle[k] += 1
+                        vehicles.add(k)
+            per_poll.append(len(vehicles))
+        assert per_vehicle == [round(2.0 / HEARTBEAT_PERIOD_S)] * 3
+        assert max(per_poll) == 1, "no poll sends more than one vehicle's heartbeat"
+    finally:
+        link.close()
+        for receiver in receivers:
+            receiver.close()
