@@ -47,6 +47,7 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 
 import logging
+import math
 import selectors
 import time
 from collections import deque
@@ -68,6 +69,7 @@ GCS_SYSTEM_ID, GCS_COMPONENT_ID = 255, 190
 MASK_VELOCITY_YAW = 2503
 FRAME_LOCAL_NED = 1
 MAX_MESSAGES_PER_POLL = 2000
+SELECT_RESOLUTION_S = 1e-3  # epoll_wait's time unit
 HEARTBEAT_PERIOD_S = 1.0  # GCS HEARTBEAT and TIMESYNC request to each vehicle
 RETRIM_AFTER_SILENCE_S = 3.0  # a vehicle silent this long may have restarted: trim its streams again
 MAX_ROUND_TRIP_S = 5.0  # a TIMESYNC answer later than this (or from the future) is not ours
@@ -201,7 +203,13 @@ class MavlinkUavLink:
             if timeout_s > 0:
                 time.sleep(timeout_s)
             return list(self._connections)
-        return [key.data for key, _ in self._selector.select(max(timeout_s, 0.0))]
+        if timeout_s < SELECT_RESOLUTION_S:  # the rest of a wait: sleep it exactly, then look
+            if timeout_s > 0:
+                time.sleep(timeout_s)
+            timeout_s = 0.0
+        else:  # epoll counts whole milliseconds and ``selectors`` rounds up: never wait past the deadline
+            timeout_s = math.floor(timeout_s / SELECT_RESOLUTION_S) * SELECT_RESOLUTION_S
+        return [key.data for key, _ in self._selector.select(timeout_s)]
 
     def _receive(self, uav_ids: list[int]) -> None:
         for uav_id in uav_ids:

@@ -6,14 +6,18 @@ port, the Zenoh endpoint); ``safeland sim`` on it as a subprocess at real time (
 port); and, in this process, the real supervisor (:class:`~gcs.supervisor.loop.Supervisor` with
 the links of :func:`gcs.supervisor.main.open_links`: the UAV link ``link``, pymavlink by default, and
 Zenoh for the UGVs; the :class:`~gcs.supervisor.recorder.RunRecorder` writing every log) paced at
-``control.rate_hz`` on the monotonic clock exactly as ``safeland supervise`` paces it, for
+``control.rate_hz`` on the monotonic clock exactly as ``safeland supervise`` paces it (taking
+telemetry in between the ticks), for
 ``seconds`` of wall time or until every UAV has landed (or failed). The UAVs fly their real
 mission: stream, OFFBOARD, arm, take off, then the CBF law from switch-on.
 
 What is measured, per tick (milliseconds), from :class:`~gcs.supervisor.loop.SupervisorStats`:
 
-- ``poll``: the UAV link's and the UGV source's poll (draining and decoding MAVLink, their tlog
-  records, Zenoh samples);
+- ``poll``: the UAV link's and the UGV source's poll at the start of the tick: reading and
+  decoding what is still waiting, and stamping every vehicle's telemetry with the tick's time.
+  Most datagrams and Zenoh samples are read, checked, logged and decoded before, between the
+  ticks (:meth:`~gcs.supervisor.loop.Supervisor.idle_until`, as in ``safeland supervise``): that
+  work is not latency but counts in the CPU;
 - ``processing``: from just after both polls to the last setpoint handed to the link: reading
   the states, the snapshot, the safety filter (``filter``: ``filter.step`` alone), the setpoints and
   their tlog records;
