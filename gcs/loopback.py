@@ -6,6 +6,7 @@ endpoint of a config are replaced by ports that are free on 127.0.0.1 at that mo
 """
 from __future__ import annotations
 
+import contextlib
 import socket
 
 import yaml
@@ -20,12 +21,23 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
         return s.getsockname()[1]
 
 
+def _distinct_free_ports(count: int, kind: int = socket.SOCK_DGRAM) -> list[int]:
+    """``count`` different ports free on 127.0.0.1 right now: each stays bound until all are chosen
+    (one :func:`free_port` after another may return the same port twice)."""
+    with contextlib.ExitStack() as held:
+        sockets = [held.enter_context(socket.socket(socket.AF_INET, kind)) for _ in range(count)]
+        for s in sockets:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in sockets]
+
+
 def on_free_ports(config: Config) -> Config:
     """``config`` with UAV MAVLink URLs ``udpin:127.0.0.1:PORT``, UGV rover ports and a Zenoh listen
-    endpoint on free loopback ports (peer mode); validated again as a whole."""
-    uavs = [u.model_copy(update={"mavlink": u.mavlink.model_copy(update={"url": f"udpin:127.0.0.1:{free_port()}"})})
+    endpoint on free loopback ports (peer mode), all different; validated again as a whole."""
+    ports = iter(_distinct_free_ports(len(config.uavs) + len(config.ugvs)))
+    uavs = [u.model_copy(update={"mavlink": u.mavlink.model_copy(update={"url": f"udpin:127.0.0.1:{next(ports)}"})})
             for u in config.uavs]
-    ugvs = [g.model_copy(update={"mavlink": g.mavlink.model_copy(update={"sim_port": free_port()})})
+    ugvs = [g.model_copy(update={"mavlink": g.mavlink.model_copy(update={"sim_port": next(ports)})})
             for g in config.ugvs]
     zenoh = config.zenoh.model_copy(update={"listen": [f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"]})
     moved = config.model_copy(update={"uavs": uavs, "ugvs": ugvs, "zenoh": zenoh})
