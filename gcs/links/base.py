@@ -98,8 +98,8 @@ class UavLink(Protocol):
         """Read everything that has arrived (non-blocking) and update the states."""
 
     def wait(self, timeout_s: float) -> None:
-        """Between polls: return within ``timeout_s`` (wall clock, s), taking in what arrives meanwhile
-        if the link can (what the next :meth:`poll` then need not read)."""
+        """Between polls: sleep ``timeout_s`` (wall clock, s), then take in what arrived meanwhile if the
+        link can (what the next :meth:`poll` then need not read)."""
 
     def state(self, uav_id: int) -> VehicleState:
         """The state of UAV ``uav_id``."""

@@ -26,10 +26,10 @@ frame's bytes as received (stamped with the Unix time it was read). Setpoints ar
 :class:`~gcs.links.mavlink_wire.FrameEncoder`.
 
 Taking telemetry in is split in two so that the control tick does little of it. Between ticks
-the supervisor calls :meth:`MavlinkUavLink.wait`, which blocks on every UDP socket at once
-(``selectors``) and, as datagrams arrive, cuts, checks, counts, logs and decodes them into each
+the supervisor calls :meth:`MavlinkUavLink.wait`, which sleeps, then reads every UDP socket that
+has data (``selectors``) and cuts, checks, counts, logs and decodes what it finds into each
 vehicle's :class:`TelemetryInbox`; :meth:`MavlinkUavLink.poll`, at the start of the tick, reads
-what is still waiting the same way and then moves every inbox into its
+what came since the same way and then moves every inbox into its
 :class:`~gcs.links.base.VehicleState`, stamped with the poll's ``now``. A state therefore reads
 exactly as if the poll had read every datagram itself (a TIMESYNC round trip still ends at the
 poll that takes the answer in), whoever did the reading.
@@ -47,7 +47,6 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 
 import logging
-import math
 import selectors
 import time
 from collections import deque
@@ -69,7 +68,6 @@ GCS_SYSTEM_ID, GCS_COMPONENT_ID = 255, 190
 MASK_VELOCITY_YAW = 2503
 FRAME_LOCAL_NED = 1
 MAX_MESSAGES_PER_POLL = 2000
-SELECT_RESOLUTION_S = 1e-3  # epoll_wait's time unit
 HEARTBEAT_PERIOD_S = 1.0  # GCS HEARTBEAT and TIMESYNC request to each vehicle
 RETRIM_AFTER_SILENCE_S = 3.0  # a vehicle silent this long may have restarted: trim its streams again
 MAX_ROUND_TRIP_S = 5.0  # a TIMESYNC answer later than this (or from the future) is not ours
@@ -163,7 +161,7 @@ class MavlinkUavLink:
         """Send the 1 Hz GCS heartbeat; take in what has arrived (non-blocking) and stamp everything
         received since the last poll with ``now`` (supervisor clock, s)."""
         self._send_heartbeats(now)
-        self._receive(self._ready(0.0))
+        self._receive(self._ready())
         for uav_id, state in self._states.items():
             self._stamp(state, self._inboxes[uav_id], now)
         for uav_id, due in self._trim_due.items():
@@ -189,27 +187,21 @@ class MavlinkUavLink:
                 self._send(uav_id, lambda mav: mav.timesync_encode(0, int(now * 1e9)))
 
     def wait(self, timeout_s: float) -> None:
-        """Block at most ``timeout_s`` (wall clock, s) for telemetry and take in whatever arrived.
+        """Sleep ``timeout_s`` (wall clock, s), then take in whatever arrived meanwhile.
 
-        Called between ticks: the datagrams are cut, checked, logged and decoded as they come,
-        and :meth:`poll` only stamps them (see the module docstring).
+        Called between ticks: the datagrams are cut, checked, logged and decoded, and the next
+        :meth:`poll` only stamps them (see the module docstring).
         """
-        self._receive(self._ready(timeout_s))
+        if timeout_s > 0:
+            time.sleep(timeout_s)
+        self._receive(self._ready())
 
-    def _ready(self, timeout_s: float) -> list[int]:
-        """The UAVs whose connection has data, waiting at most ``timeout_s`` (s); every UAV when a
-        connection cannot be watched (not UDP: pymavlink's stream parser may hold whole messages)."""
+    def _ready(self) -> list[int]:
+        """The UAVs whose connection has data waiting; every UAV when a connection cannot be
+        watched (not UDP: pymavlink's stream parser may hold whole messages)."""
         if self._selector is None:
-            if timeout_s > 0:
-                time.sleep(timeout_s)
             return list(self._connections)
-        if timeout_s < SELECT_RESOLUTION_S:  # the rest of a wait: sleep it exactly, then look
-            if timeout_s > 0:
-                time.sleep(timeout_s)
-            timeout_s = 0.0
-        else:  # epoll counts whole milliseconds and ``selectors`` rounds up: never wait past the deadline
-            timeout_s = math.floor(timeout_s / SELECT_RESOLUTION_S) * SELECT_RESOLUTION_S
-        return [key.data for key, _ in self._selector.select(timeout_s)]
+        return [key.data for key, _ in self._selector.select(0.0)]
 
     def _receive(self, uav_ids: list[int]) -> None:
         for uav_id in uav_ids:

@@ -59,6 +59,8 @@ from gcs.supervisor.mission import AIRBORNE_PHASES, STREAMING_PHASES, Mission, P
 log = logging.getLogger(__name__)
 
 HOLD_MODE_PARAMS = (129.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0)  # AUTO.LOITER, as MAVSDK's Offboard.stop()
+TAKE_IN_LEAD_S = 0.002
+"""Between ticks, telemetry is taken in this long (wall clock, s) before the next tick."""
 
 
 @dataclass
@@ -184,16 +186,22 @@ class Supervisor:
         return command
 
     def idle_until(self, t: float, clock: Callable[[], float], speed: float = 1.0) -> None:
-        """Between ticks: return at supervisor-clock time ``t`` (s), taking telemetry in as it arrives.
+        """Between ticks: return at supervisor-clock time ``t`` (s), having taken the telemetry in
+        :data:`TAKE_IN_LEAD_S` before.
 
         ``clock`` is the supervisor clock (s), running ``speed`` times faster than the wall clock.
-        The UAV link waits for its datagrams and decodes them as they come
-        (:meth:`~gcs.links.base.UavLink.wait`; the next tick's poll stamps them) and the UGV source
-        takes in its states, so that the next tick's polls find little left to do.
+        The UAV link reads and decodes what arrived since the last tick
+        (:meth:`~gcs.links.base.UavLink.wait`; the next tick's poll stamps it) and the UGV source
+        takes in its states, so the tick's polls find only the last :data:`TAKE_IN_LEAD_S` of
+        traffic. One read a period, not one per datagram: every wake-up costs CPU.
         """
-        while (delay := (t - clock()) / speed) > 0:
-            self.uavs.wait(delay)
+        delay = (t - clock()) / speed
+        if delay > TAKE_IN_LEAD_S:
+            self.uavs.wait(delay - TAKE_IN_LEAD_S)
             self.ugvs.poll(clock())
+            delay = (t - clock()) / speed
+        if delay > 0:
+            time.sleep(delay)
 
     def _pads(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Pad positions and velocities extrapolated to ``now``, and which are fresh and alive."""
