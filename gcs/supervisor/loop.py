@@ -4,7 +4,9 @@
 a monotonic clock (``gcs.supervisor.main`` runs it live; tests drive it with the mock link). A
 tick:
 
-1. takes in everything the links received (each input stamped with its arrival time);
+1. takes in everything the links received: what :meth:`Supervisor.idle_until` already read and
+   decoded between the ticks, and what is still waiting; UAV telemetry is stamped with the
+   tick's time, UGV states with their arrival time;
 2. builds the snapshot: every UAV's last position and velocity; every pad extrapolated to the
    tick with its velocity. Data older than its timeout is stale and never used as fresh:
 
@@ -43,6 +45,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -56,6 +59,8 @@ from gcs.supervisor.mission import AIRBORNE_PHASES, STREAMING_PHASES, Mission, P
 log = logging.getLogger(__name__)
 
 HOLD_MODE_PARAMS = (129.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0)  # AUTO.LOITER, as MAVSDK's Offboard.stop()
+TAKE_IN_LEAD_S = 0.002
+"""Between ticks, telemetry is taken in this long (wall clock, s) before the next tick."""
 
 
 @dataclass
@@ -107,6 +112,7 @@ class Supervisor:
         pads = {g.id: g for g in config.ugvs}
         self.pad_radius = np.array([pads[u.target_ugv].pad_radius_m for u in config.uavs])
         self._pairs = np.triu_indices(len(self.uav_ids), 1)
+        self._hold_offset = np.array([0.0, 0.0, self.cfg.hold_height_m])
         self.missions = [Mission(u, self.cfg, self._sender(u), self._transition) for u in self.uav_ids]
         self.switch_on_time: float | None = None
         self.in_touchdown = np.zeros(len(self.uav_ids), dtype=bool)
@@ -179,6 +185,24 @@ class Supervisor:
         self.stats.after_seconds.append(time.perf_counter() - sent)
         return command
 
+    def idle_until(self, t: float, clock: Callable[[], float], speed: float = 1.0) -> None:
+        """Between ticks: return at supervisor-clock time ``t`` (s), having taken the telemetry in
+        :data:`TAKE_IN_LEAD_S` before.
+
+        ``clock`` is the supervisor clock (s), running ``speed`` times faster than the wall clock.
+        The UAV link reads and decodes what arrived since the last tick
+        (:meth:`~gcs.links.base.UavLink.wait`; the next tick's poll stamps it) and the UGV source
+        takes in its states, so the tick's polls find only the last :data:`TAKE_IN_LEAD_S` of
+        traffic. One read a period, not one per datagram: every wake-up costs CPU.
+        """
+        delay = (t - clock()) / speed
+        if delay > TAKE_IN_LEAD_S:
+            self.uavs.wait(delay - TAKE_IN_LEAD_S)
+            self.ugvs.poll(clock())
+            delay = (t - clock()) / speed
+        if delay > 0:
+            time.sleep(delay)
+
     def _pads(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Pad positions and velocities extrapolated to ``now``, and which are fresh and alive."""
         n = len(self.uav_ids)
@@ -203,8 +227,7 @@ class Supervisor:
         velocity = np.where(fresh[:, None], measured, 0.0)
         sigma = self.config.control.sigma_mps
         radius = self.radius + np.where(fresh, self._latency_margin(states, measured), sigma * age)
-        hold = pad_position + np.array([0.0, 0.0, self.cfg.hold_height_m])
-        target_position = np.where(pad_fresh[:, None], pad_position, hold)
+        target_position = np.where(pad_fresh[:, None], pad_position, pad_position + self._hold_offset)
         target_velocity = np.where(pad_fresh[:, None], pad_velocity, 0.0)
         return Snapshot(
             t=now - self.switch_on_time, position=position, velocity=velocity, pad_position=pad_position,
@@ -270,23 +293,33 @@ class Supervisor:
     def _advance_missions(self, now: float, states, fresh: np.ndarray,
                           pads: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
         pad_position, pad_velocity, pad_fresh = pads
+        distance, height, speed = self._pad_geometry(states, pad_position, pad_velocity)
+        is_fresh, was_fresh, is_pad_fresh = fresh.tolist(), self._was_fresh.tolist(), pad_fresh.tolist()
         for k, (mission, state) in enumerate(zip(self.missions, states)):
-            if fresh[k] and not self._was_fresh[k] and self.switch_on_time is not None:
+            if is_fresh[k] and not was_fresh[k] and self.switch_on_time is not None:
                 mission.telemetry_returned(now)
-            over_pad = height = speed = None
-            if state.position is not None:
-                offset = state.position - pad_position[k]
-                over_pad = float(np.hypot(offset[0], offset[1])) <= self.pad_radius[k]
-                height = float(offset[2])
-                speed = float(np.linalg.norm(state.velocity - pad_velocity[k]))
             before = mission.phase
-            mission.update(state, now, bool(fresh[k]), bool(over_pad), height if height is not None else np.inf,
-                           speed if speed is not None else np.inf, bool(pad_fresh[k]))
+            mission.update(state, now, is_fresh[k], distance[k] <= self.pad_radius[k], height[k], speed[k],
+                           is_pad_fresh[k])
             if before is Phase.LANDING and mission.phase is Phase.DISARM and self.switch_on_time is not None:
-                offset = state.position - pad_position[k]
-                self.touchdowns[self.uav_ids[k]] = (now - self.switch_on_time, float(np.hypot(offset[0], offset[1])))
+                self.touchdowns[self.uav_ids[k]] = (now - self.switch_on_time, distance[k])
         self._was_fresh = fresh
         self._maybe_switch_on(now)
+
+    @staticmethod
+    def _pad_geometry(states, pad_position: np.ndarray,
+                      pad_velocity: np.ndarray) -> tuple[list[float], list[float], list[float]]:
+        """Per UAV, relative to its pad (world ENU): horizontal distance (m), height above it (m) and
+        speed (m/s); infinite for a UAV with no position yet."""
+        n = len(states)
+        distance, height, speed = np.full(n, np.inf), np.full(n, np.inf), np.full(n, np.inf)
+        known = [k for k, state in enumerate(states) if state.position is not None]
+        if known:
+            offset = np.array([states[k].position for k in known]) - pad_position[known]
+            distance[known] = np.hypot(offset[:, 0], offset[:, 1])
+            height[known] = offset[:, 2]
+            speed[known] = np.linalg.norm(np.array([states[k].velocity for k in known]) - pad_velocity[known], axis=1)
+        return distance.tolist(), height.tolist(), speed.tolist()
 
     def _maybe_switch_on(self, now: float) -> None:
         """The law switches on once every UAV is READY; a UAV that is READY later (it started over
