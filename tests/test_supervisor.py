@@ -233,3 +233,27 @@ def test_summary_counts_the_links_rejected_inputs(tmp_path):
     summary = supervisor.close(plots=False)
     assert summary["inputs"] == {"uav_dropped": {"1": 0, "2": 5, "3": 0}, "ugv_received": 40, "ugv_rejected": 2,
                                  "ugv_rejected_why": {"time stamp too old": 2}, "setpoints_blocked": 0}
+
+
+def test_a_vehicle_that_disarms_itself_before_take_off_is_armed_again_and_lands():
+    """As PX4 does a moment after accepting the arm of a vehicle it has just landed (COM_DISARM_LAND)."""
+    _, fleet, supervisor = _supervisor()
+    _run(supervisor, until=lambda t: supervisor.missions[0].phase is Phase.TAKEOFF)
+    fleet.armed[0] = False  # still on its carrier: it has not climbed
+    t = _run(supervisor, until=lambda t: supervisor.missions[0].phase is not Phase.TAKEOFF, t0=fleet.time + DT)
+    assert supervisor.missions[0].phase is Phase.ARM
+    assert supervisor.missions[0].reason == "disarmed by the vehicle before take-off: arming again"
+    _run(supervisor, t0=t)
+    assert _phases(supervisor) == [Phase.LANDED] * 3
+
+
+def test_a_vehicle_that_keeps_disarming_before_take_off_fails_with_the_reason():
+    config, fleet, supervisor = _supervisor()
+    t = 0.0
+    for _ in range(config.supervisor.command_attempts + 1):
+        t = _run(supervisor, until=lambda t: supervisor.missions[0].phase is Phase.TAKEOFF, t0=t)
+        fleet.armed[0] = False
+        t = _run(supervisor, until=lambda t: supervisor.missions[0].phase is not Phase.TAKEOFF, t0=t)
+    assert supervisor.missions[0].phase is Phase.FAILED
+    assert supervisor.missions[0].reason == (f"disarmed by the vehicle before take-off "
+                                             f"{config.supervisor.command_attempts + 1} times")

@@ -18,7 +18,10 @@ Phases (``Phase``)::
   when the plain one is refused.
 - TAKEOFF: PX4 leaves the ground only for a climb setpoint above 0.3 m/s, and ramps it over
   MPC_TKO_RAMP_T, so a UAV climbs ``takeoff_height_m`` off its carrier at
-  ``takeoff_speed_mps`` (moving with the carrier) before the law takes over.
+  ``takeoff_speed_mps`` (moving with the carrier) before the law takes over. A heartbeat that
+  shows the vehicle disarmed again before it climbed (PX4 disarms a vehicle it has just landed,
+  as after an offboard-loss landing, a moment after it accepted the arm) sends the UAV back to
+  ARM, at most ``command_attempts`` times.
 - READY hovers and waits for the others: the supervisor switches the CBF law on for every UAV
   at once.
 - LANDING ends at touchdown: over the pad, lower than ``landed_height_m`` above it and slower
@@ -60,6 +63,9 @@ class Phase(enum.Enum):
 AIRBORNE_PHASES = {Phase.TAKEOFF, Phase.READY, Phase.LANDING, Phase.RESUME, Phase.DISARM}
 STREAMING_PHASES = {Phase.STREAM, Phase.OFFBOARD, Phase.ARM, Phase.TAKEOFF, Phase.READY, Phase.LANDING, Phase.RESUME,
                     Phase.DISARM}
+#: a disarmed heartbeat counts in TAKEOFF only when it arrived this long after the arm was accepted (s):
+#: one sent just before the arm may arrive after its ACK
+REARM_GRACE_S = 0.5
 
 SendCommand = Callable[[int, tuple[float, ...]], None]
 
@@ -135,6 +141,7 @@ class Mission:
         self._low_since: float | None = None
         self._takeoff_from: float | None = None
         self._landing_since: float | None = None
+        self._rearms = 0
         self._watched_at: float | None = None
         self.pad_stale_s = 0.0  # time in LANDING with its UGV's state stale or gone, s
 
@@ -172,6 +179,9 @@ class Mission:
         elif self.phase is Phase.ARM:
             self._run_step(state, now, Phase.TAKEOFF, None)
         elif self.phase is Phase.TAKEOFF:
+            if not state.armed and state.heartbeat_time > self.phase_since + REARM_GRACE_S:
+                self._rearm(now)
+                return
             if self._takeoff_from is None and state.position is not None:
                 self._takeoff_from = float(state.position[2])
             if self._takeoff_from is not None and state.position[2] - self._takeoff_from >= self.cfg.takeoff_height_m:
@@ -182,6 +192,15 @@ class Mission:
             self._watch_landing(state, now, over_pad, height_above_pad, relative_speed, pad_fresh)
         elif self.phase is Phase.DISARM:
             self._run_disarm(state, now)
+
+    def _rearm(self, now: float) -> None:
+        """TAKEOFF -> ARM: the vehicle disarmed itself before it climbed."""
+        self._rearms += 1
+        if self._rearms > self.cfg.command_attempts:
+            self.fail(now, f"disarmed by the vehicle before take-off {self._rearms} times")
+            return
+        self._step, self._takeoff_from = arm_step(self.cfg), None
+        self._go(Phase.ARM, now, "disarmed by the vehicle before take-off: arming again")
 
     def _run_step(self, state: VehicleState, now: float, next_phase: Phase, next_step: CommandStep | None) -> None:
         outcome = self._step.update(state, now, self._send)
