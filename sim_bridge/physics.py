@@ -105,13 +105,14 @@ class QuadrotorBodies:
     Attributes
     ----------
     position : ndarray, shape (N, 3)
-        Centre of mass (the feet, for contact purposes), world ENU, m.
+        Centre of mass (the feet, for contact purposes), world ENU, m (a view: assign into it,
+        do not rebind it).
     velocity : ndarray, shape (N, 3)
-        World ENU, m/s.
+        World ENU, m/s (a view: assign into it).
     rotation : ndarray, shape (N, 3, 3)
         Body-to-world rotation matrices.
     body_rates : ndarray, shape (N, 3)
-        Angular velocity in the body frame, rad/s (a view: assign into it, do not rebind it).
+        Angular velocity in the body frame, rad/s (a view: assign into it).
     rotor_speed : ndarray, shape (N, 4)
         Rotor speeds, rad/s, in the order of ``params.rotor_angles_deg`` (a view: assign into it).
     """
@@ -121,14 +122,21 @@ class QuadrotorBodies:
         self.params = p = params or PelicanParams()
         self.position = np.zeros((count, 3))
         self.velocity = np.zeros((count, 3))
+        self._velocity_row = self.velocity[:, None, :]
+        self._position_change = np.zeros((count, 3))
         self.rotation = np.tile(np.eye(3), (count, 1, 1))
-        # body rates with a constant 1 appended: one product with _rotation_map gives (I + hat(W dt)) / sqrt(2)
-        self._rates_one = np.zeros((count, 4))
-        self._rates_one[:, 3] = 1.0
-        self.body_rates = self._rates_one[:, :3]
-        # rotor state: squared speeds then speeds, so one product gives thrust, moments and drag
-        self._rotor = np.zeros((count, 8))
-        self.rotor_speed = self._rotor[:, 4:]
+        # body rates [W_x, W_y, W_z, W_x, W_y, 1]: columns 1..3 times columns 2..4 are
+        # (W_y W_z, W_z W_x, W_x W_y), and one product with _rotation_map gives (I + hat(W dt)) / sqrt(2)
+        self._rates = np.zeros((count, 6))
+        self._rates[:, 5] = 1.0
+        self.body_rates = self._rates[:, :3]
+        self._rates_copy, self._rates_source = self._rates[:, 3:5], self._rates[:, 0:2]
+        self._rates_next, self._rates_after = self._rates[:, 1:4], self._rates[:, 2:5]
+        # rotor features [speed^2, speed, W_y W_z, W_z W_x, W_x W_y]: one product gives thrust,
+        # drag and the body-rate change (moments and gyroscopic terms)
+        self._rotor = np.zeros((count, 11))
+        self.rotor_speed = self._rotor[:, 4:8]
+        self._speed_sq, self._rate_products = self._rotor[:, :4], self._rotor[:, 8:]
         allocation = p.allocation()
         self._mixer_t = (np.linalg.inv(allocation) / p.k_thrust).T.copy()
         self._allocation_t = (p.k_thrust * allocation).T.copy()
@@ -144,14 +152,15 @@ class QuadrotorBodies:
         self._wrench = np.zeros((count, 4))
         self._speed_cmd = np.zeros((count, 4))
         self._change = np.zeros((count, 4))
-        # per-step response [dv_z body, dw_x, dw_y, dw_z, drag factor] and its column views
-        self._output = np.zeros((count, 5))
-        self._thrust_dv = self._output[:, 0]
-        self._rates_dw = self._output[:, 1:4]
-        self._drag = self._output[:, 4].reshape(count, 1, 1)
+        # per-step response [drag, drag, 0, 0, dv_z body, dw_x, dw_y, dw_z] (see _set_dt): as rows
+        # (N, 1, 3), [drag, drag, 0] scales the body velocity and [0, 0, dv_z] adds the thrust
+        self._output = np.zeros((count, 8))
+        self._drag_scale = self._output[:, None, 0:3]
+        self._thrust_add = self._output[:, None, 2:5]
+        self._thrust_dv = self._output[:, 4]
+        self._rates_dw = self._output[:, 5:8]
         self._body_v = np.zeros((count, 1, 3))  # velocity in body FLU, a row per vehicle
         self._body_v_column = self._body_v.reshape(count, 3, 1)
-        self._body_vz = self._body_v[:, 0, 2]
         self._velocity_change = np.zeros((count, 3))
         self._velocity_change_column = self._velocity_change.reshape(count, 3, 1)
         self._half_identity = 0.5 * np.eye(3)
@@ -159,20 +168,24 @@ class QuadrotorBodies:
     def _set_dt(self, dt: float) -> None:
         """Fold the step into the constant matrices.
 
-        ``[speed^2, speed] @ _response`` is, over one step, the velocity change along body z
-        (m/s), the body-rate change (rad/s) and the drag factor (-, per unit body velocity).
+        ``_rotor @ _response`` is, over one step, the drag factor (-, per unit body velocity),
+        the velocity change along body z (m/s) and the body-rate change (rad/s) from the
+        moments and the gyroscopic terms.
         """
         p = self.params
         self._dt = dt
         self._lag_up = -math.expm1(-dt / p.motor_tau_up_s)
         self._lag_down = -math.expm1(-dt / p.motor_tau_down_s)
         scale = np.concatenate([[dt / p.mass_kg], dt / self._inertia])
-        self._response = np.zeros((8, 5))
-        self._response[:4, :4] = self._allocation_t * scale
-        self._response[4:, 4] = -p.rotor_drag * dt / p.mass_kg
+        response = self._allocation_t * scale  # [speed^2] -> [dv_z, dw_x, dw_y, dw_z]
+        self._response = np.zeros((11, 8))
+        self._response[:4, 4:] = response
+        self._response[4:8, 0:2] = -p.rotor_drag * dt / p.mass_kg
+        self._response[8:, 5:] = np.diag(self._gyro * dt)
         self._gravity_dt = np.array([0.0, 0.0, -p.gravity_mps2 * dt])
-        self._gyro_dt = self._gyro * dt
-        self._rotation_map = np.vstack([HAT_MAP * dt, np.eye(3).reshape(1, 9)]) / math.sqrt(2.0)
+        rotation_map = np.zeros((6, 9))
+        rotation_map[:3], rotation_map[5] = HAT_MAP * dt, np.eye(3).reshape(9)
+        self._rotation_map = rotation_map / math.sqrt(2.0)
 
     @property
     def acceleration(self) -> np.ndarray:
@@ -218,8 +231,8 @@ class QuadrotorBodies:
     def advance(self, dt: float) -> None:
         """Advance every vehicle by ``dt`` seconds towards the rotor speeds last commanded.
 
-        About 25 numpy calls whatever N: rotor lag; one product for thrust, moments and drag;
-        the velocity change ``R [drag R^T v, thrust]`` plus gravity; Euler's equations; the
+        About 20 numpy calls whatever N: rotor lag; one product for thrust, drag and the
+        body-rate change; the velocity change ``R [drag R^T v, thrust]`` plus gravity; the
         rotation increment.
         """
         if dt != self._dt:
@@ -227,29 +240,24 @@ class QuadrotorBodies:
         speed, change = self.rotor_speed, self._change
         np.subtract(self._speed_cmd, speed, out=change)
         speed += self._pick_lag(change * self._lag_up, change * self._lag_down)
-        np.multiply(speed, speed, out=self._rotor[:, :4])
+        np.multiply(speed, speed, out=self._speed_sq)
+        self._rates_copy[...] = self._rates_source
+        np.multiply(self._rates_next, self._rates_after, out=self._rate_products)  # (W_y W_z, W_z W_x, W_x W_y)
         np.matmul(self._rotor, self._response, out=self._output)
 
         # velocity change: thrust along body z, rotor drag on the body-x/y velocity, gravity
-        rotation, v = self.rotation, self.velocity
-        body = np.matmul(v[:, None, :], rotation, out=self._body_v)
-        body *= self._drag
-        self._body_vz[:] = self._thrust_dv
-        dv = self._velocity_change
+        rotation, v, dv = self.rotation, self.velocity, self._velocity_change
+        body = np.matmul(self._velocity_row, rotation, out=self._body_v)
+        body *= self._drag_scale
+        body += self._thrust_add
         np.matmul(rotation, self._body_v_column, out=self._velocity_change_column)
         dv += self._gravity_dt
         v += dv
-        self.position += v * dt
+        self.position += np.multiply(v, dt, out=self._position_change)
 
-        w = self.body_rates
-        gyroscopic = w.take(NEXT_AXIS, axis=1)
-        gyroscopic *= w.take(AFTER_NEXT_AXIS, axis=1)
-        gyroscopic *= self._gyro_dt
-        gyroscopic += self._rates_dw
-        w += gyroscopic
-
-        # exp(S) ~ I + S + S^2/2 = ((I + S)/sqrt 2)^2 + I/2 with S = hat(W dt)
-        half_step = (self._rates_one @ self._rotation_map).reshape(-1, 3, 3)
+        # Euler's equations, then exp(S) ~ I + S + S^2/2 = ((I + S)/sqrt 2)^2 + I/2 with S = hat(W dt)
+        self.body_rates += self._rates_dw
+        half_step = (self._rates @ self._rotation_map).reshape(-1, 3, 3)
         increment = half_step @ half_step
         increment += self._half_identity
         self.rotation = rotation @ increment
