@@ -36,10 +36,20 @@ class PaperVelocityLoop:
 
     def __init__(self, kv_Nspm: float = 2.0, mass_kg: float = 1.0):
         self.gain = kv_Nspm / mass_kg
+        self._setpoint: np.ndarray | float = 0.0  # none held yet: hover
 
     def acceleration(self, velocity_sp: np.ndarray, velocity: np.ndarray, dt: float) -> np.ndarray:
         """Acceleration command (N, 3), m/s^2, world ENU, from setpoint and measured velocity (m/s)."""
-        return (velocity_sp - velocity) * self.gain
+        self.set_setpoint(velocity_sp)
+        return self.track(velocity, dt)
+
+    def set_setpoint(self, velocity_sp: np.ndarray) -> None:
+        """Hold the velocity setpoints (N, 3), m/s, world ENU, that :meth:`track` follows."""
+        self._setpoint = np.array(velocity_sp, dtype=float)
+
+    def track(self, velocity: np.ndarray, dt: float) -> np.ndarray:
+        """Acceleration command (N, 3), m/s^2, towards the held setpoints from the measured velocity (m/s)."""
+        return (self._setpoint - velocity) * self.gain
 
     def reset(self, mask: np.ndarray) -> None:
         """No state to reset (the loop is memoryless)."""
@@ -124,9 +134,16 @@ class Px4VelocityLoop:
         self._fresh = np.ones(count, dtype=bool)
         self._any_fresh = True
         self._dt = math.nan
+        self._setpoint = np.zeros((count, 3))
+        self._error = np.zeros((count, 3))
+        self._windup = np.zeros((count, 3))
+        self._integrating = np.zeros((count, 3), dtype=bool)
         self._acc = np.zeros((count, 3))
         self._acc_x, self._acc_y, self._acc_z = self._acc[:, 0], self._acc[:, 1], self._acc[:, 2]
         self._acc_xy = self._acc[:, :2]
+        self._limit_xy = np.zeros(count)
+        self._norm_xy = np.zeros(count)
+        self._limit_column = self._limit_xy[:, None]
         self._demanded = np.zeros((count, 3))
         self._change = np.zeros((count, 3))
 
@@ -139,11 +156,29 @@ class Px4VelocityLoop:
     def acceleration(self, velocity_sp: np.ndarray, velocity: np.ndarray, dt: float) -> np.ndarray:
         """Acceleration command (N, 3), m/s^2, world ENU, from setpoint and measured velocity (m/s); updates the integrators.
 
+        :meth:`set_setpoint` then :meth:`track`; the result is a buffer overwritten by the next call.
+        """
+        self.set_setpoint(velocity_sp)
+        return self.track(velocity, dt)
+
+    def set_setpoint(self, velocity_sp: np.ndarray) -> None:
+        """Hold velocity setpoints (N, 3), m/s, world ENU, clipped to the velocity limits, for :meth:`track`."""
+        g = self.gains
+        sp = np.minimum(velocity_sp, self._sp_high, out=self._setpoint)
+        np.maximum(sp, self._sp_low, out=sp)
+        speed_xy = np.hypot(sp[:, 0], sp[:, 1])
+        if speed_xy.max() > g.xy_vel_max_mps:
+            sp[:, :2] *= np.minimum(1.0, g.xy_vel_max_mps / speed_xy)[:, None]
+
+    def track(self, velocity: np.ndarray, dt: float) -> np.ndarray:
+        """Acceleration command (N, 3), m/s^2, world ENU, towards the held setpoints from the measured
+        velocity (m/s), ``dt`` s after the previous call; updates the integrators.
+
         The result is a buffer overwritten by the next call.
         """
         if dt != self._dt:
             self._dt, self._d_per_dt, self._i_dt = dt, self.d / dt, self.i * dt
-        error = self._error(velocity_sp, velocity)
+        error = np.subtract(self._setpoint, velocity, out=self._error)
         acc, demanded = self._acc, self._demanded
         self._pid(error, velocity, out=demanded)
         self._saturate(demanded, out=acc)
@@ -151,26 +186,15 @@ class Px4VelocityLoop:
         # anti-windup: x, y integrate the error less the clipped excess (zero when unclipped),
         # z stops integrating while saturated in the direction of its error
         excess = np.subtract(demanded, acc, out=demanded)
-        error -= self._windup_gain * excess
+        error -= np.multiply(self._windup_gain, excess, out=self._windup)
         excess *= error
-        error *= excess <= self._windup_threshold
+        error *= np.less_equal(excess, self._windup_threshold, out=self._integrating)
         error *= self._i_dt
         integral = self.integral
         integral += error
         np.minimum(integral, self._integral_high, out=integral)
         np.maximum(integral, self._integral_low, out=integral)
         return acc
-
-    def _error(self, velocity_sp: np.ndarray, velocity: np.ndarray) -> np.ndarray:
-        """Velocity error (N, 3), m/s, against the setpoint clipped to the velocity limits (a new array)."""
-        g = self.gains
-        sp = np.minimum(velocity_sp, self._sp_high)
-        np.maximum(sp, self._sp_low, out=sp)
-        speed_xy = np.hypot(sp[:, 0], sp[:, 1])
-        if speed_xy.max() > g.xy_vel_max_mps:
-            sp[:, :2] *= np.minimum(1.0, g.xy_vel_max_mps / speed_xy)[:, None]
-        sp -= velocity
-        return sp
 
     def _pid(self, error: np.ndarray, velocity: np.ndarray, out: np.ndarray) -> None:
         """``P e + I - D dv/dt`` into ``out`` (N, 3), m/s^2; remembers the velocity for the next derivative."""
@@ -180,7 +204,7 @@ class Px4VelocityLoop:
             self._fresh[:] = False
             self._any_fresh = False
         change = np.subtract(velocity, previous, out=self._change)
-        previous[:] = velocity
+        previous[...] = velocity
         np.multiply(self.p, error, out=out)
         out += self.integral
         change *= self._d_per_dt
@@ -190,14 +214,14 @@ class Px4VelocityLoop:
         """Clip the vertical command to the thrust range, then the horizontal one to the tilt and acceleration limits."""
         np.minimum(demanded, self._acc_high, out=out)
         np.maximum(out, self._acc_low, out=out)
-        limit_xy = self._acc_z + self.gravity
+        limit_xy = np.add(self._acc_z, self.gravity, out=self._limit_xy)
         limit_xy *= self.tan_tilt
         np.minimum(limit_xy, self.gains.acc_xy_max_mps2, out=limit_xy)
-        norm_xy = np.hypot(self._acc_x, self._acc_y)
+        norm_xy = np.hypot(self._acc_x, self._acc_y, out=self._norm_xy)
         np.maximum(norm_xy, 1e-12, out=norm_xy)
         np.divide(limit_xy, norm_xy, out=limit_xy)
         np.minimum(limit_xy, 1.0, out=limit_xy)
-        self._acc_xy *= limit_xy[:, None]
+        self._acc_xy *= self._limit_column
 
 
 @dataclass(frozen=True)
@@ -261,6 +285,10 @@ class GeometricAttitudeController:
         self._desired_t = np.zeros((count, 3, 3))
         self._rows_column = [self._desired_t[:, k, :, None] for k in range(3)]
         self._second_row = self._desired_t[:, 1, :]
+        self._squares = np.zeros((count, 3, 3))
+        self._norms = np.zeros((count, 3))
+        self._norms_column = self._norms[:, :, None]
+        self._force_norm = self._norms[:, 2]
         self._heading_cross = np.zeros((count, 3, 3))
         # features [Rd^T R (9, row-major), W (3), W_y W_z, W_z W_x, W_x W_y] and their views
         self._features = np.zeros((count, 15))
@@ -268,6 +296,7 @@ class GeometricAttitudeController:
         self._thrust_cosine = self._features[:, 8]
         self._rates = self._features[:, 9:12]
         self._rate_products = self._features[:, 12:15]
+        self._thrust = np.zeros(count)
         self._moment_map = self._moment_matrix(p, self.gains)
         self.set_yaw(np.zeros(count))
 
@@ -320,13 +349,15 @@ class GeometricAttitudeController:
         third[...] = self._force_column
         np.matmul(self._heading_cross, self._force_column, out=second)
         np.matmul((self._second_row @ HAT_MAP).reshape(-1, 3, 3), self._force_column, out=first)
-        norms = np.sqrt((desired_t * desired_t).sum(axis=2))
-        desired_t /= norms[:, :, None]
-        self._force_norm = norms[:, 2]
+        norms = np.add.reduce(np.multiply(desired_t, desired_t, out=self._squares), axis=2, out=self._norms)
+        np.sqrt(norms, out=norms)
+        desired_t /= self._norms_column
         return force, desired_t.transpose(0, 2, 1)
 
     def control(self, acc_cmd: np.ndarray, rotation: np.ndarray, body_rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Collective thrust (N,), N, and body moments (N, 3), N m, for the held yaw setpoints.
+
+        The thrust is a buffer overwritten by the next call.
 
         Parameters
         ----------
@@ -340,7 +371,7 @@ class GeometricAttitudeController:
         self.desired_rotation(acc_cmd)
         np.matmul(self._desired_t, rotation, out=self._product)  # Rd^T R
         # f_des . R e3 = |f_des| (b3d . R e3) = |f_des| (Rd^T R)[2, 2]
-        thrust = self._thrust_cosine * self._force_norm
+        thrust = np.multiply(self._thrust_cosine, self._force_norm, out=self._thrust)
         thrust *= self.params.mass_kg
         self._rates[...] = body_rates
         np.multiply(body_rates.take(NEXT_AXIS, axis=1), body_rates.take(AFTER_NEXT_AXIS, axis=1), out=self._rate_products)

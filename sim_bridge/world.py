@@ -250,11 +250,13 @@ class World:
         if velocity.shape != (self.n_uav, 3) or yaw.shape != (self.n_uav,):
             raise ValueError(f"expected velocity ({self.n_uav}, 3) and yaw ({self.n_uav},), got {velocity.shape} and {yaw.shape}")
         self._velocity_sp[:] = velocity
+        self._velocity_loop.set_setpoint(self._velocity_sp)
         self._set_yaw(yaw)
 
     def set_velocity_setpoint(self, index: int, velocity_enu: np.ndarray, yaw_rad: float) -> None:
         """Hold new setpoints for UAV ``index`` only: velocity (3,), m/s world ENU, and yaw, rad."""
         self._velocity_sp[index] = velocity_enu
+        self._velocity_loop.set_setpoint(self._velocity_sp)
         yaw = self._yaw_sp.copy()
         yaw[index] = yaw_rad
         self._set_yaw(yaw)
@@ -295,7 +297,7 @@ class World:
         if self._steps % self._decimation == 0:
             if self._rest_armed and self.velocity_loop == "px4":
                 self._velocity_loop.reset(~self._airborne)
-            acc_cmd = self._velocity_loop.acceleration(self._velocity_sp, b.velocity, self._control_dt)
+            acc_cmd = self._velocity_loop.track(b.velocity, self._control_dt)
             thrust, moment = self._attitude.control(acc_cmd, b.rotation, b.body_rates)
             if not self._all_armed:
                 thrust *= self._armed_gain
