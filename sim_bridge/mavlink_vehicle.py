@@ -200,8 +200,13 @@ class FleetTelemetry:
         self.max_thrust_N = max_thrust_N
         self.boot_geodetic = np.stack(self.frame.to_geodetic(boot_enu), axis=1)
         n = len(boot_enu)
-        self._enu = np.zeros((n, 15))
-        self._block = np.zeros((n, 21))
+        self._enu = enu = np.zeros((n, 15))
+        self._block = block = np.zeros((n, 21))
+        # column views of the two blocks (_col_*), named for what update() writes into them
+        self._col_reported, self._col_true, self._col_velocity = enu[:, 0:3], enu[:, 3:6], enu[:, 6:9]
+        self._col_surface_velocity, self._col_rates = enu[:, 9:12], enu[:, 12:15]
+        self._col_vectors, self._col_roll_yaw = block[:, :15], block[:, 15:17]
+        self._col_pitch, self._col_thrust, self._col_resting, self._col_clearance = block[:, 17], block[:, 18], block[:, 19], block[:, 20]
         self._surface_vel = np.zeros((0, 3))
         self.rows: list[list[float]] = []
 
@@ -221,31 +226,30 @@ class FleetTelemetry:
         rot += 0.0  # zeros +0.0, as the matrix products gave them (the sign of a zero pitch shows on the wire)
         self._world, self._rot, self._reported = world, rot, reported
         self._geodetic = self._quaternions = self._imu = None
-        enu, block = self._enu, self._block
-        np.subtract(reported, self.boot_enu, out=enu[:, 0:3])
-        np.subtract(p, self.boot_enu, out=enu[:, 3:6])
-        enu[:, 6:9] = world.uav_velocity
+        np.subtract(reported, self.boot_enu, out=self._col_reported)
+        np.subtract(p, self.boot_enu, out=self._col_true)
+        self._col_velocity[...] = world.uav_velocity
         # the surface a UAV rests on by its contact index: pads, then the ground and "airborne" (both still)
         if len(self._surface_vel) != len(ugv_vel_enu) + 2:
             self._surface_vel = np.zeros((len(ugv_vel_enu) + 2, 3))
         self._surface_vel[:-2] = ugv_vel_enu
-        self._surface_vel.take(contact, axis=0, out=enu[:, 9:12])
-        enu[:, 12:15] = world.uav_body_rates
-        np.multiply(enu.take(self._VECTOR_ORDER, axis=1), self._VECTOR_SIGNS, out=block[:, :15])
+        self._surface_vel.take(contact, axis=0, out=self._col_surface_velocity)
+        self._col_rates[...] = world.uav_body_rates
+        np.multiply(self._enu.take(self._VECTOR_ORDER, axis=1), self._VECTOR_SIGNS, out=self._col_vectors)
         flat = rot.reshape(-1, 9)
-        np.arctan2(flat[:, 7:2:-4], flat[:, 8::-8], out=block[:, 15:17])  # roll (r21, r22), yaw (r10, r00)
-        pitch = block[:, 17]
+        np.arctan2(flat[:, 7:2:-4], flat[:, 8::-8], out=self._col_roll_yaw)  # roll (r21, r22), yaw (r10, r00)
+        pitch = self._col_pitch
         np.minimum(flat[:, 6], 1.0, out=pitch)
         np.maximum(pitch, -1.0, out=pitch)
         np.arcsin(pitch, out=pitch)
         np.negative(pitch, out=pitch)
-        thrust = block[:, 18]
+        thrust = self._col_thrust
         np.divide(world.thrust_N, self.max_thrust_N, out=thrust)
         np.minimum(thrust, 1.0, out=thrust)
         np.maximum(thrust, 0.0, out=thrust)
-        np.not_equal(contact, -2, out=block[:, 19])
-        block[:, 20] = _clearance(p, pad_enu, pad_radius)
-        self.rows = block.tolist()
+        np.not_equal(contact, -2, out=self._col_resting)
+        self._col_clearance[...] = _clearance(p, pad_enu, pad_radius)
+        self.rows = self._block.tolist()
 
     def geodetic(self) -> tuple[list[int], list[int], list[float]]:
         """Reported positions as (lat 1e-7 deg, lon 1e-7 deg, alt m AMSL)."""
@@ -283,12 +287,17 @@ class FleetTelemetry:
 
 def _clearance(p: np.ndarray, pad_enu: np.ndarray, pad_radius: np.ndarray) -> np.ndarray:
     """Height (m) of each UAV above the highest surface below it (pad or ground, z = 0)."""
-    surface = np.zeros(len(p))
-    if len(pad_enu):
-        d_sq = ((p[:, None, :2] - pad_enu[None, :, :2]) ** 2).sum(axis=2)
-        below = (d_sq <= pad_radius[None, :] ** 2) & (pad_enu[None, :, 2] <= p[:, None, 2] + 1e-6)
-        surface = np.maximum(0.0, np.where(below, pad_enu[None, :, 2], 0.0).max(axis=1))
-    return np.maximum(0.0, p[:, 2] - surface)
+    height = p[:, 2]
+    if not len(pad_enu):
+        return np.maximum(0.0, height)
+    offset = p[:, None, :2] - pad_enu[None, :, :2]
+    offset *= offset
+    below = np.add.reduce(offset, axis=2) <= pad_radius * pad_radius
+    pad_z = pad_enu[:, 2]
+    below &= pad_z <= (height + 1e-6)[:, None]
+    surface = np.where(below, pad_z, 0.0).max(axis=1)
+    np.maximum(surface, 0.0, out=surface)
+    return np.maximum(0.0, height - surface)
 
 
 class Signer:

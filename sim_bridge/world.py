@@ -296,7 +296,7 @@ class World:
         b = self.bodies
         if self._steps % self._decimation == 0:
             if self._rest_armed and self.velocity_loop == "px4":
-                self._velocity_loop.reset(~self._airborne)
+                self._velocity_loop.reset(self._resting)
             acc_cmd = self._velocity_loop.track(b.velocity, self._control_dt)
             thrust, moment = self._attitude.control(acc_cmd, b.rotation, b.body_rates)
             if not self._all_armed:
@@ -397,7 +397,8 @@ class World:
     def _resting_changed(self) -> None:
         """Rebuild the cached index of the resting UAVs after a touchdown, a lift-off or (dis)arming."""
         self._airborne = self._contact == AIRBORNE
-        self._rest_index = np.flatnonzero(~self._airborne)
+        self._resting = ~self._airborne
+        self._rest_index = np.flatnonzero(self._resting)
         # rows of the resting UAVs and of their surfaces (slices when consecutive, as when each rests on its own pad)
         self._rest_rows, self._rest_surface_rows = _rows(self._rest_index), _rows(self._contact[self._rest_index])
         self._rest_offset = self._offset[self._rest_index]
