@@ -400,7 +400,7 @@ def _crc16_python(data: bytes) -> int:
 
 
 #: CRC-16/MCRF4XX of MAVLink: the fastcrc extension when pymavlink found it, else pymavlink's own
-_crc16 = (lambda data: _mcrf4xx(data, 0xFFFF)) if _mcrf4xx is not None else _crc16_python
+_crc16 = _mcrf4xx if _mcrf4xx is not None else _crc16_python  # fastcrc starts from 0xFFFF by default
 
 
 @dataclass(slots=True)
