@@ -371,8 +371,11 @@ class Framer:
                                    payload_with_arrays if arrays else payload)
         return spec
 
-    def _encoder(self, name: str) -> Callable[[tuple], bytes]:
+    def encoder(self, name: str) -> Callable[[tuple], bytes]:
         """The frame builder of message ``name`` for this system: fields (encode order) -> frame bytes."""
+        encoder = self._encoders.get(name)
+        if encoder is not None:
+            return encoder
         lo, hi, crc_extra, payload_of = self._spec(name)
         header_pack, crc_pack = self._header.pack, self._crc_tail.pack
         sysid, compid, signer = self.sysid, self.compid, self.signer
@@ -391,8 +394,7 @@ class Framer:
 
     def encode(self, name: str, *fields) -> bytes:
         """One frame of message ``name`` (e.g. "ATTITUDE")."""
-        encoder = self._encoders.get(name) or self._encoder(name)
-        return encoder(fields)
+        return self.encoder(name)(fields)
 
 
 def _crc16_python(data: bytes) -> int:
@@ -405,11 +407,19 @@ _crc16 = _mcrf4xx if _mcrf4xx is not None else _crc16_python  # fastcrc starts f
 
 @dataclass(slots=True)
 class _Stream:
+    """One periodic message: ``encode(fields(t, i))`` is its frame at simulated ``t`` for UAV index ``i``."""
+
     name: str
     msgid: int
     period: float  # s; <= 0: off
     next_t: float
-    build: Callable[[float, int], bytes | None]
+    fields: Callable[[float, int], tuple | None]  # None: nothing to send now
+    encode: Callable[[tuple], bytes]
+
+    def build(self, t: float, i: int) -> bytes | None:
+        """The frame at simulated ``t`` (s) for UAV index ``i``, None when there is nothing to send."""
+        fields = self.fields(t, i)
+        return None if fields is None else self.encode(fields)
 
 
 @dataclass
@@ -466,7 +476,8 @@ class MavlinkVehicle:
         self.sock.bind((bind_host, 0))
         self.address = self.sock.getsockname()
         self.signer = Signer(signing.secret, signing.initial_timestamp()) if signing is not None else None
-        self.frame = Framer(sysid, 1, self.signer).encode
+        self.framer = Framer(sysid, 1, self.signer)
+        self.frame = self.framer.encode
         self._rx = mavlink.MAVLink(None)
         self._rx.robust_parsing = True
         if signing is not None:
@@ -851,24 +862,25 @@ class MavlinkVehicle:
         return volts, int(amps * 100), int(round(remaining * 100))
 
     def _make_streams(self, t0: float) -> list[_Stream]:
-        f, clock, c = self.frame, self.clock, self.commander
+        """Every PX4 stream at its default rate; each builder gives its message's fields in encode order."""
+        clock, c = self.clock, self.commander
         T = FleetTelemetry
         POS, VEL, RATES, ROLL, PITCH, YAW = T.POS, T.VEL, T.RATES, T.ROLL, T.PITCH, T.YAW
         THRUST, CLEARANCE = T.THRUST, T.CLEARANCE
 
         def heartbeat(t, i):
-            return f("HEARTBEAT", mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, c.base_mode,
-                                      c.custom_mode, c.system_status(t), 3)
+            return (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, c.base_mode,
+                    c.custom_mode, c.system_status(t), 3)
 
         def attitude(t, i):
             row = self.tel.rows[i]
             r = row[RATES]
-            return f("ATTITUDE", self._ms, row[ROLL], row[PITCH], row[YAW], r[0], r[1], r[2])
+            return (self._ms, row[ROLL], row[PITCH], row[YAW], r[0], r[1], r[2])
 
         def attitude_quaternion(t, i):
             tel = self.tel
             r = tel.rows[i][RATES]
-            return f("ATTITUDE_QUATERNION", self._ms, *tel.quaternions()[i], r[0], r[1], r[2], _ZEROS_4)
+            return (self._ms, *tel.quaternions()[i], r[0], r[1], r[2], _ZEROS_4)
 
         def global_position_int(t, i):
             tel = self.tel
@@ -876,9 +888,8 @@ class MavlinkVehicle:
             row = tel.rows[i]
             v = row[VEL]
             home_alt = self._home_geodetic()[2]
-            return f("GLOBAL_POSITION_INT",
-                     self._ms, lat_e7[i], lon_e7[i], int(alt_m[i] * 1000),
-                     int((alt_m[i] - home_alt) * 1000), _cm(v[0]), _cm(v[1]), _cm(v[2]), _cdeg(row[YAW]))
+            return (self._ms, lat_e7[i], lon_e7[i], int(alt_m[i] * 1000),
+                    int((alt_m[i] - home_alt) * 1000), _cm(v[0]), _cm(v[1]), _cm(v[2]), _cdeg(row[YAW]))
 
         def highres_imu(t, i):
             tel = self.tel
@@ -886,13 +897,13 @@ class MavlinkVehicle:
             accel, mag = tel.imu()
             a, g, mg = accel[i], tel.rows[i][RATES], mag[i]
             press = _pressure_hpa(alt_m[i])
-            return f("HIGHRES_IMU", self._us, a[0], a[1], a[2], g[0], g[1], g[2], mg[0], mg[1], mg[2],
-                                        press, 0.0, alt_m[i], 25.0, 0x1FFF, 0)
+            return (self._us, a[0], a[1], a[2], g[0], g[1], g[2], mg[0], mg[1], mg[2],
+                    press, 0.0, alt_m[i], 25.0, 0x1FFF, 0)
 
         def local_position_ned(t, i):
             row = self.tel.rows[i]
             p, v = row[POS], row[VEL]
-            return f("LOCAL_POSITION_NED", self._ms, p[0], p[1], p[2], v[0], v[1], v[2])
+            return (self._ms, p[0], p[1], p[2], v[0], v[1], v[2])
 
         def odometry(t, i):
             tel = self.tel
@@ -902,9 +913,9 @@ class MavlinkVehicle:
             cy, sy = math.cos(yaw), math.sin(yaw)
             vb = (cy * v[0] + sy * v[1], -sy * v[0] + cy * v[1], v[2])
             r = row[RATES]
-            return f("ODOMETRY", self._us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
-                                     p[0], p[1], p[2], q, vb[0], vb[1], vb[2], r[0], r[1], r[2],
-                                     _ZEROS_21, _ZEROS_21, 0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
+            return (self._us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                    p[0], p[1], p[2], q, vb[0], vb[1], vb[2], r[0], r[1], r[2],
+                    _ZEROS_21, _ZEROS_21, 0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
 
         def altitude(t, i):
             tel = self.tel
@@ -912,30 +923,30 @@ class MavlinkVehicle:
             amsl = alt_m[i]
             row = tel.rows[i]
             local, clearance = -row[POS][2], row[CLEARANCE]
-            return f("ALTITUDE", self._us, amsl, amsl, local, amsl - self._home_geodetic()[2],
-                                     amsl - clearance, clearance)
+            return (self._us, amsl, amsl, local, amsl - self._home_geodetic()[2],
+                    amsl - clearance, clearance)
 
         def attitude_target(t, i):
             tel = self.tel
-            return f("ATTITUDE_TARGET", self._ms, 0, tel.quaternions()[i], 0.0, 0.0, 0.0, tel.rows[i][THRUST])
+            return (self._ms, 0, tel.quaternions()[i], 0.0, 0.0, 0.0, tel.rows[i][THRUST])
 
         def distance_sensor(t, i):
             cm = int(min(max(self.tel.rows[i][CLEARANCE], 0.1), 40.0) * 100)
-            return f("DISTANCE_SENSOR", self._ms, 10, 4000, cm, mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
-                                            mavlink.MAV_SENSOR_ROTATION_PITCH_270, 0)
+            return (self._ms, 10, 4000, cm, mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
+                    mavlink.MAV_SENSOR_ROTATION_PITCH_270, 0)
 
         def position_target_local_ned(t, i):
             g = self.guidance
-            return f("POSITION_TARGET_LOCAL_NED", self._ms, FRAME_LOCAL_NED, 0b0000_1100_0000_0111,
-                                                      0.0, 0.0, 0.0, g.vel[0], g.vel[1], g.vel[2],
-                                                      0.0, 0.0, 0.0, _finite_or(g.yaw, 0.0), 0.0)
+            return (self._ms, FRAME_LOCAL_NED, 0b0000_1100_0000_0111,
+                    0.0, 0.0, 0.0, g.vel[0], g.vel[1], g.vel[2],
+                    0.0, 0.0, 0.0, _finite_or(g.yaw, 0.0), 0.0)
 
         def servo_output_raw(t, i):
             pwm = int(1000 + 1000 * self.tel.rows[i][THRUST]) if c.armed else 900
-            return f("SERVO_OUTPUT_RAW", self._us & 0xFFFFFFFF, 0, pwm, pwm, pwm, pwm, 0, 0, 0, 0)
+            return (self._us & 0xFFFFFFFF, 0, pwm, pwm, pwm, pwm, 0, 0, 0, 0)
 
         def timesync(t, i):
-            return f("TIMESYNC", 0, self._us * 1000)
+            return (0, self._us * 1000)
 
         def vfr_hud(t, i):
             tel = self.tel
@@ -943,8 +954,8 @@ class MavlinkVehicle:
             row = tel.rows[i]
             v = row[VEL]
             speed = math.hypot(v[0], v[1])
-            return f("VFR_HUD", speed, speed, int(math.degrees(row[YAW])) % 360, int(100 * row[THRUST]),
-                                    alt_m[i], -v[2])
+            return (speed, speed, int(math.degrees(row[YAW])) % 360, int(100 * row[THRUST]),
+                    alt_m[i], -v[2])
 
         def gps_raw_int(t, i):
             tel = self.tel
@@ -952,23 +963,23 @@ class MavlinkVehicle:
             v = tel.rows[i][VEL]
             speed = math.hypot(v[0], v[1])
             cog = _cdeg(math.atan2(v[1], v[0])) if speed > 0.1 else 0
-            return f("GPS_RAW_INT", self._us, 3, lat_e7[i], lon_e7[i], int(alt_m[i] * 1000),
-                                        70, 90, _cm(speed) & 0xFFFF, cog, 10, int(alt_m[i] * 1000), 300, 500, 100, 0, 0)
+            return (self._us, 3, lat_e7[i], lon_e7[i], int(alt_m[i] * 1000),
+                    70, 90, _cm(speed) & 0xFFFF, cog, 10, int(alt_m[i] * 1000), 300, 500, 100, 0, 0)
 
         def extended_sys_state(t, i):
-            return f("EXTENDED_SYS_STATE", 0, c.landed_state)
+            return (0, c.landed_state)
 
         def sys_status(t, i):
             volts, centiamps, remaining = self._battery()
             health = _SENSORS | (_PREARM_CHECK if c.system_status(t) != 0 or c.armed else 0)
-            return f("SYS_STATUS", _SENSORS | _PREARM_CHECK, _SENSORS | _PREARM_CHECK, health, 250,
-                                       int(volts * 1000), centiamps, remaining, 0, 0, 0, 0, 0, 0)
+            return (_SENSORS | _PREARM_CHECK, _SENSORS | _PREARM_CHECK, health, 250,
+                    int(volts * 1000), centiamps, remaining, 0, 0, 0, 0, 0, 0)
 
         def estimator_status(t, i):
-            return f("ESTIMATOR_STATUS", self._us, 0x3FF, 0.01, 0.01, 0.01, 0.01, 0.01, 0.0, 0.3, 0.5)
+            return (self._us, 0x3FF, 0.01, 0.01, 0.01, 0.01, 0.01, 0.0, 0.3, 0.5)
 
         def mission_current(t, i):
-            return f("MISSION_CURRENT", 0, 0, mavlink.MISSION_STATE_NO_MISSION, 0)
+            return (0, 0, mavlink.MISSION_STATE_NO_MISSION, 0)
 
         def open_drone_id_location(t, i):
             tel = self.tel
@@ -979,46 +990,46 @@ class MavlinkVehicle:
             direction = _cdeg(math.atan2(v[1], v[0])) // 100 if speed > 0.1 else 361
             height = alt_m[i] - self._home_geodetic()[2]
             stamp = ((clock.unix_us(t) / 1e6) % 3600.0)
-            return f("OPEN_DRONE_ID_LOCATION", 0, 0, [0] * 20, airborne, direction, _cm(speed) & 0xFFFF,
-                                                   _cm(-v[2]), lat_e7[i], lon_e7[i], alt_m[i], alt_m[i],
-                                                   0, height, 10, 4, 3, 3, stamp, 1)
+            return (0, 0, [0] * 20, airborne, direction, _cm(speed) & 0xFFFF,
+                    _cm(-v[2]), lat_e7[i], lon_e7[i], alt_m[i], alt_m[i],
+                    0, height, 10, 4, 3, 3, stamp, 1)
 
         def open_drone_id_system(t, i):
             home = self._home_geodetic()
-            return f("OPEN_DRONE_ID_SYSTEM", 0, 0, [0] * 20, 1, 0, int(home[0] * 1e7), int(home[1] * 1e7), 1, 0,
-                                                 -1000.0, -1000.0, 0, 0, home[2], int(clock.unix_us(t) / 1e6) - 1546300800)
+            return (0, 0, [0] * 20, 1, 0, int(home[0] * 1e7), int(home[1] * 1e7), 1, 0,
+                    -1000.0, -1000.0, 0, 0, home[2], int(clock.unix_us(t) / 1e6) - 1546300800)
 
         def ping(t, i):
             self._ping_seq = (self._ping_seq + 1) & 0xFFFFFFFF
-            return f("PING", self._us, self._ping_seq, 0, 0)
+            return (self._us, self._ping_seq, 0, 0)
 
         def scaled_pressure(t, i):
-            return f("SCALED_PRESSURE", self._ms, _pressure_hpa(self.tel.geodetic()[2][i]), 0.0, 2500)
+            return (self._ms, _pressure_hpa(self.tel.geodetic()[2][i]), 0.0, 2500)
 
         def system_time(t, i):
-            return f("SYSTEM_TIME", clock.unix_us(t), self._ms)
+            return (clock.unix_us(t), self._ms)
 
         def battery_status(t, i):
             volts, centiamps, remaining = self._battery()
             cell = int(volts * 1000 / _CELLS)
-            return f("BATTERY_STATUS", 0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767,
-                                           [cell] * _CELLS + [65535] * 6, centiamps, int(self._mah_used), -1, remaining)
+            return (0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767,
+                    [cell] * _CELLS + [65535] * 6, centiamps, int(self._mah_used), -1, remaining)
 
         def current_mode(t, i):
             mode = Mode(c.custom_mode)
-            return f("CURRENT_MODE", _STANDARD_MODE.get(mode, 0), c.custom_mode, c.custom_mode)
+            return (_STANDARD_MODE.get(mode, 0), c.custom_mode, c.custom_mode)
 
         def home_position(t, i):
             lat, lon, alt = self._home_geodetic()
             h = c.home
-            return f("HOME_POSITION", int(round(lat * 1e7)), int(round(lon * 1e7)), int(alt * 1000),
-                                          h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._us)
+            return (int(round(lat * 1e7)), int(round(lon * 1e7)), int(alt * 1000),
+                    h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._us)
 
         def vibration(t, i):
-            return f("VIBRATION", self._us, 0.01, 0.01, 0.01, 0, 0, 0)
+            return (self._us, 0.01, 0.01, 0.01, 0, 0, 0)
 
         builders = locals()
-        return [_Stream(name, MSG_IDS[name], 1.0 / hz, t0, builders[name.lower()])
+        return [_Stream(name, MSG_IDS[name], 1.0 / hz, t0, builders[name.lower()], self.framer.encoder(name))
                 for name, hz in DEFAULT_RATES_HZ.items()]
 
     def _home_geodetic(self) -> tuple[float, float, float]:
