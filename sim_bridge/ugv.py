@@ -154,6 +154,15 @@ class _WaypointGroup:
         a[self.index] = 0.0
 
 
+def _climb_bound(motion: ConstantMotion | SinusoidMotion | WaypointMotion) -> float:
+    """A bound on the vertical speed (m/s) of a pad driven by ``motion``."""
+    if isinstance(motion, ConstantMotion):
+        return abs(motion.velocity[2])
+    if isinstance(motion, SinusoidMotion):
+        return abs(motion.c[2]) + abs(motion.a[2])
+    return motion.speed_mps
+
+
 class UgvFleet:
     """All UGVs of a scenario, evaluated in closed form at any simulated time.
 
@@ -170,6 +179,8 @@ class UgvFleet:
         Pad radii, m.
     max_speed : ndarray, shape (M,)
         Configured speed limits, m/s (informational; the motions are not clipped).
+    max_climb_mps : float
+        Bound on every pad's vertical speed, m/s, from the motions themselves (0 for level ones).
     """
 
     def __init__(self, configs: list[UgvConfig], start_time_s: float = 0.0):
@@ -178,6 +189,7 @@ class UgvFleet:
         self.pad_radius = np.array([c.pad_radius_m for c in configs], dtype=float)
         self.max_speed = np.array([c.max_speed_mps for c in configs], dtype=float)
         starts = np.array([c.start for c in configs], dtype=float).reshape(-1, 3)
+        self.max_climb_mps = max((_climb_bound(c.motion) for c in configs), default=0.0)
         self._groups: list[_ConstantGroup | _SinusoidGroup | _WaypointGroup] = []
         for kind, group in ((ConstantMotion, _ConstantGroup), (SinusoidMotion, _SinusoidGroup), (WaypointMotion, _WaypointGroup)):
             members = [k for k, c in enumerate(configs) if isinstance(c.motion, kind)]

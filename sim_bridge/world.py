@@ -153,6 +153,11 @@ class World:
         self._pads = (self._surface_p[:m], self._surface_v[:m], self._surface_a[:m])  # views of the pad rows
         self.fleet.evaluate_into(self.start_time_s, *self._pads)
         self._pad_radius_sq = self.fleet.pad_radius**2
+        # the surfaces are evaluated lazily (_refresh_surfaces): at substep _surfaces_step, when the
+        # highest was _highest_surface; between evaluations no pad climbs faster than _max_climb
+        self._surfaces_step = 0
+        self._highest_surface = max(self._surface_p[:, 2].tolist())
+        self._max_climb = self.fleet.max_climb_mps
 
         self.bodies = QuadrotorBodies(n, self.params)
         if self.velocity_loop == "paper":
@@ -306,7 +311,6 @@ class World:
             b.rotor_speed_command(thrust, moment)
         b.advance(self.dt)
         self._steps += 1
-        self._advance_surfaces()
         self._resolve_contact()
 
     def _substep_kinematic(self) -> None:
@@ -319,11 +323,18 @@ class World:
         b.velocity[:] = velocity
         b.position += velocity * self.dt
         self._steps += 1
-        self._advance_surfaces()
         self._resolve_contact()
 
-    def _advance_surfaces(self) -> None:
-        self.fleet.evaluate_into(self.t, *self._pads, refresh_constant=False)
+    def _refresh_surfaces(self) -> None:
+        """Evaluate the pads at the current substep, unless done already (every reader calls this first)."""
+        if self._surfaces_step != self._steps:
+            self.fleet.evaluate_into(self.t, *self._pads, refresh_constant=False)
+            self._surfaces_step = self._steps
+            self._highest_surface = max(self._surface_p[:, 2].tolist())
+
+    def _highest_surface_bound(self) -> float:
+        """An upper bound (m) on the highest surface now, without evaluating the pads (1 nm to spare for rounding)."""
+        return self._highest_surface + self._max_climb * (self._steps - self._surfaces_step) * self.dt + 1e-9
 
     # ------------------------------------------------------------------ contact
 
@@ -344,6 +355,7 @@ class World:
         second order in ``dt``.
         """
         if self._rest_index.size:
+            self._refresh_surfaces()
             if self._rest_armed:
                 lifting = self._lifting()
                 if lifting.any():
@@ -352,12 +364,16 @@ class World:
             self._carry()
         z = self.bodies.position[:, 2]
         # builtin max / min of short lists: cheaper than numpy's reductions at these sizes
-        highest = max(self._surface_p[:, 2].tolist())
         if self._rest_index.size:
-            if not (self._airborne & (z < highest)).any():
+            if not (self._airborne & (z < self._highest_surface)).any():
                 return
-        elif min(z.tolist()) >= highest:
-            return
+        else:
+            lowest = min(z.tolist())
+            if lowest >= self._highest_surface_bound():
+                return  # every UAV above every surface: the pads need no evaluating
+            self._refresh_surfaces()
+            if lowest >= self._highest_surface:
+                return
         airborne = self._airborne
         m = self.n_ugv
         p = self.bodies.position
@@ -434,6 +450,7 @@ class World:
             Horizontal distance from the UAV to that pad's centre, m (whatever the contact).
         """
         ugv_index = np.asarray(ugv_index, dtype=int)
+        self._refresh_surfaces()
         delta = self.bodies.position[:, :2] - self._surface_p[ugv_index, :2]
         distance = np.hypot(delta[:, 0], delta[:, 1])
         landed = (self._contact == ugv_index) & (distance <= max_radius_m) & (np.abs(self._impact_speed) <= max_rel_vz_mps)
@@ -462,6 +479,7 @@ class World:
         """UAV accelerations over the last substep (N, 3), world ENU, m/s^2 (a resting UAV's is its surface's)."""
         acc = self._kinematic_acceleration.copy() if self.dynamics == "kinematic" else self.bodies.acceleration
         resting = self._contact != AIRBORNE
+        self._refresh_surfaces()
         acc[resting] = self._surface_a[self._contact[resting]]
         return acc
 
@@ -500,14 +518,17 @@ class World:
     @property
     def ugv_position(self) -> np.ndarray:
         """Pad centres (M, 3) on the pads' top surfaces, world ENU, m."""
+        self._refresh_surfaces()
         return self._surface_p[: self.n_ugv].copy()
 
     @property
     def ugv_velocity(self) -> np.ndarray:
         """Pad-centre velocities (M, 3), world ENU, m/s."""
+        self._refresh_surfaces()
         return self._surface_v[: self.n_ugv].copy()
 
     @property
     def ugv_acceleration(self) -> np.ndarray:
         """Pad-centre accelerations (M, 3), world ENU, m/s^2."""
+        self._refresh_surfaces()
         return self._surface_a[: self.n_ugv].copy()
