@@ -11,7 +11,8 @@ thrust and body moments for the mixer. Two velocity loops are offered:
   gains, setpoint limits, tilt and horizontal acceleration limits and anti-windup.
 
 Frames: world ENU (z up) for velocities and accelerations, body FLU for moments and rates.
-SI units; arrays shaped (N, 3).
+SI units; arrays shaped (N, 3). As in :mod:`sim_bridge.physics`, the per-step work is in place
+on preallocated buffers with numpy outputs passed positionally (cheaper per call than ``out=``).
 """
 from __future__ import annotations
 
@@ -178,17 +179,17 @@ class Px4VelocityLoop:
         """
         if dt != self._dt:
             self._dt, self._d_per_dt, self._i_dt = dt, self.d / dt, self.i * dt
-        error = np.subtract(self._setpoint, velocity, out=self._error)
+        error = np.subtract(self._setpoint, velocity, self._error)
         acc, demanded = self._acc, self._demanded
         self._pid(error, velocity, out=demanded)
         self._saturate(demanded, out=acc)
 
         # anti-windup: x, y integrate the error less the clipped excess (zero when unclipped),
         # z stops integrating while saturated in the direction of its error
-        excess = np.subtract(demanded, acc, out=demanded)
-        error -= np.multiply(self._windup_gain, excess, out=self._windup)
+        excess = np.subtract(demanded, acc, demanded)
+        error -= np.multiply(self._windup_gain, excess, self._windup)
         excess *= error
-        error *= np.less_equal(excess, self._windup_threshold, out=self._integrating)
+        error *= np.less_equal(excess, self._windup_threshold, self._integrating)
         error *= self._i_dt
         integral = self.integral
         integral += error
@@ -203,9 +204,9 @@ class Px4VelocityLoop:
             previous[self._fresh] = velocity[self._fresh]
             self._fresh[:] = False
             self._any_fresh = False
-        change = np.subtract(velocity, previous, out=self._change)
+        change = np.subtract(velocity, previous, self._change)
         previous[...] = velocity
-        np.multiply(self.p, error, out=out)
+        np.multiply(self.p, error, out)
         out += self.integral
         change *= self._d_per_dt
         out -= change
@@ -214,12 +215,12 @@ class Px4VelocityLoop:
         """Clip the vertical command to the thrust range, then the horizontal one to the tilt and acceleration limits."""
         np.minimum(demanded, self._acc_high, out=out)
         np.maximum(out, self._acc_low, out=out)
-        limit_xy = np.add(self._acc_z, self.gravity, out=self._limit_xy)
+        limit_xy = np.add(self._acc_z, self.gravity, self._limit_xy)
         limit_xy *= self.tan_tilt
         np.minimum(limit_xy, self.gains.acc_xy_max_mps2, out=limit_xy)
-        norm_xy = np.hypot(self._acc_x, self._acc_y, out=self._norm_xy)
+        norm_xy = np.hypot(self._acc_x, self._acc_y, self._norm_xy)
         np.maximum(norm_xy, 1e-12, out=norm_xy)
-        np.divide(limit_xy, norm_xy, out=limit_xy)
+        np.divide(limit_xy, norm_xy, limit_xy)
         np.minimum(limit_xy, 1.0, out=limit_xy)
         self._acc_xy *= self._limit_column
 
@@ -323,8 +324,8 @@ class GeometricAttitudeController:
         c, s = np.cos(self.yaw), np.sin(self.yaw)
         cross = self._heading_cross.reshape(-1, 9)
         cross[:, 5], cross[:, 6] = c, s
-        np.negative(s, out=cross[:, 2])
-        np.negative(c, out=cross[:, 7])
+        np.negative(s, cross[:, 2])
+        np.negative(c, cross[:, 7])
 
     def desired_rotation(self, acc_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Desired specific thrust vector (N, 3), m/s^2 world ENU, and desired rotations (N, 3, 3) body-to-world.
@@ -341,16 +342,16 @@ class GeometricAttitudeController:
         desired : ndarray, shape (N, 3, 3)
             ``Rd``, a transposed view of a buffer overwritten by the next call.
         """
-        force = np.add(acc_cmd, self._gravity, out=self._force)
+        force = np.add(acc_cmd, self._gravity, self._force)
         np.maximum(self._force_z, self.min_vertical, out=self._force_z)
         # Rows of Rd^T before normalization: (f x b1c) x f, f x b1c, f (all non-zero, as f_z > 0).
         desired_t = self._desired_t
         first, second, third = self._rows_column
         third[...] = self._force_column
-        np.matmul(self._heading_cross, self._force_column, out=second)
-        np.matmul((self._second_row @ HAT_MAP).reshape(-1, 3, 3), self._force_column, out=first)
-        norms = np.add.reduce(np.multiply(desired_t, desired_t, out=self._squares), axis=2, out=self._norms)
-        np.sqrt(norms, out=norms)
+        np.matmul(self._heading_cross, self._force_column, second)
+        np.matmul((self._second_row @ HAT_MAP).reshape(-1, 3, 3), self._force_column, first)
+        norms = np.add.reduce(np.multiply(desired_t, desired_t, self._squares), axis=2, out=self._norms)
+        np.sqrt(norms, norms)
         desired_t /= self._norms_column
         return force, desired_t.transpose(0, 2, 1)
 
@@ -369,12 +370,12 @@ class GeometricAttitudeController:
             Current body angular velocities, rad/s.
         """
         self.desired_rotation(acc_cmd)
-        np.matmul(self._desired_t, rotation, out=self._product)  # Rd^T R
+        np.matmul(self._desired_t, rotation, self._product)  # Rd^T R
         # f_des . R e3 = |f_des| (b3d . R e3) = |f_des| (Rd^T R)[2, 2]
-        thrust = np.multiply(self._thrust_cosine, self._force_norm, out=self._thrust)
+        thrust = np.multiply(self._thrust_cosine, self._force_norm, self._thrust)
         thrust *= self.params.mass_kg
         self._rates[...] = body_rates
-        np.multiply(body_rates.take(NEXT_AXIS, axis=1), body_rates.take(AFTER_NEXT_AXIS, axis=1), out=self._rate_products)
+        np.multiply(body_rates.take(NEXT_AXIS, axis=1), body_rates.take(AFTER_NEXT_AXIS, axis=1), self._rate_products)
         return thrust, self._features @ self._moment_map
 
 

@@ -133,7 +133,7 @@ def _quaternions(r: np.ndarray) -> np.ndarray:
     squares += diagonal[:, 1:2] * _DIAGONAL_SIGNS[1]
     squares += diagonal[:, 2:3] * _DIAGONAL_SIGNS[2]
     q = 0.5 * np.sqrt(np.maximum(0.0, squares))
-    np.copysign(q[:, 1:], flat.take(_SKEW_PLUS, axis=1) - flat.take(_SKEW_MINUS, axis=1), out=q[:, 1:])
+    np.copysign(q[:, 1:], flat.take(_SKEW_PLUS, axis=1) - flat.take(_SKEW_MINUS, axis=1), q[:, 1:])
     return q / np.sqrt((q * q).sum(axis=1))[:, None]
 
 
@@ -226,8 +226,8 @@ class FleetTelemetry:
         rot += 0.0  # zeros +0.0, as the matrix products gave them (the sign of a zero pitch shows on the wire)
         self._world, self._rot, self._reported = world, rot, reported
         self._geodetic = self._quaternions = self._imu = None
-        np.subtract(reported, self.boot_enu, out=self._col_reported)
-        np.subtract(p, self.boot_enu, out=self._col_true)
+        np.subtract(reported, self.boot_enu, self._col_reported)
+        np.subtract(p, self.boot_enu, self._col_true)
         self._col_velocity[...] = world.uav_velocity
         # the surface a UAV rests on by its contact index: pads, then the ground and "airborne" (both still)
         if len(self._surface_vel) != len(ugv_vel_enu) + 2:
@@ -235,19 +235,19 @@ class FleetTelemetry:
         self._surface_vel[:-2] = ugv_vel_enu
         self._surface_vel.take(contact, axis=0, out=self._col_surface_velocity)
         self._col_rates[...] = world.uav_body_rates
-        np.multiply(self._enu.take(self._VECTOR_ORDER, axis=1), self._VECTOR_SIGNS, out=self._col_vectors)
+        np.multiply(self._enu.take(self._VECTOR_ORDER, axis=1), self._VECTOR_SIGNS, self._col_vectors)
         flat = rot.reshape(-1, 9)
-        np.arctan2(flat[:, 7:2:-4], flat[:, 8::-8], out=self._col_roll_yaw)  # roll (r21, r22), yaw (r10, r00)
+        np.arctan2(flat[:, 7:2:-4], flat[:, 8::-8], self._col_roll_yaw)  # roll (r21, r22), yaw (r10, r00)
         pitch = self._col_pitch
         np.minimum(flat[:, 6], 1.0, out=pitch)
         np.maximum(pitch, -1.0, out=pitch)
-        np.arcsin(pitch, out=pitch)
-        np.negative(pitch, out=pitch)
+        np.arcsin(pitch, pitch)
+        np.negative(pitch, pitch)
         thrust = self._col_thrust
-        np.divide(world.thrust_N, self.max_thrust_N, out=thrust)
+        np.divide(world.thrust_N, self.max_thrust_N, thrust)
         np.minimum(thrust, 1.0, out=thrust)
         np.maximum(thrust, 0.0, out=thrust)
-        np.not_equal(contact, -2, out=self._col_resting)
+        np.not_equal(contact, -2, self._col_resting)
         self._col_clearance[...] = _clearance(p, pad_enu, pad_radius)
         self.rows = self._block.tolist()
 

@@ -8,6 +8,11 @@ then translational velocity and position, then body rates and the attitude, whic
 advanced by the second-order truncation ``I + S + S^2/2`` of the exponential map of the new
 body rates (``S = hat(W dt)``; orthogonal to ``|W dt|^4 / 4`` per step); a cheap polar
 correction every ``orthonormalize_every`` steps removes the accumulated drift.
+
+The step is bound by numpy's per-call overhead (the arrays are tiny), so it works in place on
+preallocated buffers and their prebuilt views, and passes outputs positionally
+(``np.add(a, b, out)``: the ``out=`` keyword costs some 10 % more per call at these sizes;
+``np.minimum`` and ``np.maximum`` keep the keyword, their positional form is deprecated).
 """
 from __future__ import annotations
 
@@ -208,10 +213,10 @@ class QuadrotorBodies:
         wrench = self._wrench
         wrench[:, 0] = thrust_N
         wrench[:, 1:] = moment_Nm
-        speed_sq = np.matmul(wrench, self._mixer_t, out=self._speed_cmd)
+        speed_sq = np.matmul(wrench, self._mixer_t, self._speed_cmd)
         np.maximum(speed_sq, 0.0, out=speed_sq)
         np.minimum(speed_sq, self._max_speed_sq, out=speed_sq)
-        return np.sqrt(speed_sq, out=speed_sq)
+        return np.sqrt(speed_sq, speed_sq)
 
     def step(self, dt: float, thrust_N: np.ndarray, moment_Nm: np.ndarray) -> None:
         """Command thrust and body moments (:meth:`rotor_speed_command`), then :meth:`advance` by ``dt``.
@@ -238,22 +243,22 @@ class QuadrotorBodies:
         if dt != self._dt:
             self._set_dt(dt)
         speed, change = self.rotor_speed, self._change
-        np.subtract(self._speed_cmd, speed, out=change)
+        np.subtract(self._speed_cmd, speed, change)
         speed += self._pick_lag(change * self._lag_up, change * self._lag_down)
-        np.multiply(speed, speed, out=self._speed_sq)
+        np.multiply(speed, speed, self._speed_sq)
         self._rates_copy[...] = self._rates_source
-        np.multiply(self._rates_next, self._rates_after, out=self._rate_products)  # (W_y W_z, W_z W_x, W_x W_y)
-        np.matmul(self._rotor, self._response, out=self._output)
+        np.multiply(self._rates_next, self._rates_after, self._rate_products)  # (W_y W_z, W_z W_x, W_x W_y)
+        np.matmul(self._rotor, self._response, self._output)
 
         # velocity change: thrust along body z, rotor drag on the body-x/y velocity, gravity
         rotation, v, dv = self.rotation, self.velocity, self._velocity_change
-        body = np.matmul(self._velocity_row, rotation, out=self._body_v)
+        body = np.matmul(self._velocity_row, rotation, self._body_v)
         body *= self._drag_scale
         body += self._thrust_add
-        np.matmul(rotation, self._body_v_column, out=self._velocity_change_column)
+        np.matmul(rotation, self._body_v_column, self._velocity_change_column)
         dv += self._gravity_dt
         v += dv
-        self.position += np.multiply(v, dt, out=self._position_change)
+        self.position += np.multiply(v, dt, self._position_change)
 
         # Euler's equations, then exp(S) ~ I + S + S^2/2 = ((I + S)/sqrt 2)^2 + I/2 with S = hat(W dt)
         self.body_rates += self._rates_dw
