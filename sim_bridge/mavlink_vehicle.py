@@ -133,7 +133,7 @@ def _quaternions(r: np.ndarray) -> np.ndarray:
     squares += diagonal[:, 1:2] * _DIAGONAL_SIGNS[1]
     squares += diagonal[:, 2:3] * _DIAGONAL_SIGNS[2]
     q = 0.5 * np.sqrt(np.maximum(0.0, squares))
-    np.copysign(q[:, 1:], flat.take(_SKEW_PLUS, axis=1) - flat.take(_SKEW_MINUS, axis=1), out=q[:, 1:])
+    np.copysign(q[:, 1:], flat.take(_SKEW_PLUS, axis=1) - flat.take(_SKEW_MINUS, axis=1), q[:, 1:])
     return q / np.sqrt((q * q).sum(axis=1))[:, None]
 
 
@@ -200,8 +200,13 @@ class FleetTelemetry:
         self.max_thrust_N = max_thrust_N
         self.boot_geodetic = np.stack(self.frame.to_geodetic(boot_enu), axis=1)
         n = len(boot_enu)
-        self._enu = np.zeros((n, 15))
-        self._block = np.zeros((n, 21))
+        self._enu = enu = np.zeros((n, 15))
+        self._block = block = np.zeros((n, 21))
+        # column views of the two blocks (_col_*), named for what update() writes into them
+        self._col_reported, self._col_true, self._col_velocity = enu[:, 0:3], enu[:, 3:6], enu[:, 6:9]
+        self._col_surface_velocity, self._col_rates = enu[:, 9:12], enu[:, 12:15]
+        self._col_vectors, self._col_roll_yaw = block[:, :15], block[:, 15:17]
+        self._col_pitch, self._col_thrust, self._col_resting, self._col_clearance = block[:, 17], block[:, 18], block[:, 19], block[:, 20]
         self._surface_vel = np.zeros((0, 3))
         self.rows: list[list[float]] = []
 
@@ -221,31 +226,30 @@ class FleetTelemetry:
         rot += 0.0  # zeros +0.0, as the matrix products gave them (the sign of a zero pitch shows on the wire)
         self._world, self._rot, self._reported = world, rot, reported
         self._geodetic = self._quaternions = self._imu = None
-        enu, block = self._enu, self._block
-        np.subtract(reported, self.boot_enu, out=enu[:, 0:3])
-        np.subtract(p, self.boot_enu, out=enu[:, 3:6])
-        enu[:, 6:9] = world.uav_velocity
+        np.subtract(reported, self.boot_enu, self._col_reported)
+        np.subtract(p, self.boot_enu, self._col_true)
+        self._col_velocity[...] = world.uav_velocity
         # the surface a UAV rests on by its contact index: pads, then the ground and "airborne" (both still)
         if len(self._surface_vel) != len(ugv_vel_enu) + 2:
             self._surface_vel = np.zeros((len(ugv_vel_enu) + 2, 3))
         self._surface_vel[:-2] = ugv_vel_enu
-        self._surface_vel.take(contact, axis=0, out=enu[:, 9:12])
-        enu[:, 12:15] = world.uav_body_rates
-        np.multiply(enu.take(self._VECTOR_ORDER, axis=1), self._VECTOR_SIGNS, out=block[:, :15])
+        self._surface_vel.take(contact, axis=0, out=self._col_surface_velocity)
+        self._col_rates[...] = world.uav_body_rates
+        np.multiply(self._enu.take(self._VECTOR_ORDER, axis=1), self._VECTOR_SIGNS, self._col_vectors)
         flat = rot.reshape(-1, 9)
-        np.arctan2(flat[:, 7:2:-4], flat[:, 8::-8], out=block[:, 15:17])  # roll (r21, r22), yaw (r10, r00)
-        pitch = block[:, 17]
+        np.arctan2(flat[:, 7:2:-4], flat[:, 8::-8], self._col_roll_yaw)  # roll (r21, r22), yaw (r10, r00)
+        pitch = self._col_pitch
         np.minimum(flat[:, 6], 1.0, out=pitch)
         np.maximum(pitch, -1.0, out=pitch)
-        np.arcsin(pitch, out=pitch)
-        np.negative(pitch, out=pitch)
-        thrust = block[:, 18]
-        np.divide(world.thrust_N, self.max_thrust_N, out=thrust)
+        np.arcsin(pitch, pitch)
+        np.negative(pitch, pitch)
+        thrust = self._col_thrust
+        np.divide(world.thrust_N, self.max_thrust_N, thrust)
         np.minimum(thrust, 1.0, out=thrust)
         np.maximum(thrust, 0.0, out=thrust)
-        np.not_equal(contact, -2, out=block[:, 19])
-        block[:, 20] = _clearance(p, pad_enu, pad_radius)
-        self.rows = block.tolist()
+        np.not_equal(contact, -2, self._col_resting)
+        self._col_clearance[...] = _clearance(p, pad_enu, pad_radius)
+        self.rows = self._block.tolist()
 
     def geodetic(self) -> tuple[list[int], list[int], list[float]]:
         """Reported positions as (lat 1e-7 deg, lon 1e-7 deg, alt m AMSL)."""
@@ -283,12 +287,17 @@ class FleetTelemetry:
 
 def _clearance(p: np.ndarray, pad_enu: np.ndarray, pad_radius: np.ndarray) -> np.ndarray:
     """Height (m) of each UAV above the highest surface below it (pad or ground, z = 0)."""
-    surface = np.zeros(len(p))
-    if len(pad_enu):
-        d_sq = ((p[:, None, :2] - pad_enu[None, :, :2]) ** 2).sum(axis=2)
-        below = (d_sq <= pad_radius[None, :] ** 2) & (pad_enu[None, :, 2] <= p[:, None, 2] + 1e-6)
-        surface = np.maximum(0.0, np.where(below, pad_enu[None, :, 2], 0.0).max(axis=1))
-    return np.maximum(0.0, p[:, 2] - surface)
+    height = p[:, 2]
+    if not len(pad_enu):
+        return np.maximum(0.0, height)
+    offset = p[:, None, :2] - pad_enu[None, :, :2]
+    offset *= offset
+    below = np.add.reduce(offset, axis=2) <= pad_radius * pad_radius
+    pad_z = pad_enu[:, 2]
+    below &= pad_z <= (height + 1e-6)[:, None]
+    surface = np.where(below, pad_z, 0.0).max(axis=1)
+    np.maximum(surface, 0.0, out=surface)
+    return np.maximum(0.0, height - surface)
 
 
 class Signer:
@@ -362,8 +371,11 @@ class Framer:
                                    payload_with_arrays if arrays else payload)
         return spec
 
-    def _encoder(self, name: str) -> Callable[[tuple], bytes]:
+    def encoder(self, name: str) -> Callable[[tuple], bytes]:
         """The frame builder of message ``name`` for this system: fields (encode order) -> frame bytes."""
+        encoder = self._encoders.get(name)
+        if encoder is not None:
+            return encoder
         lo, hi, crc_extra, payload_of = self._spec(name)
         header_pack, crc_pack = self._header.pack, self._crc_tail.pack
         sysid, compid, signer = self.sysid, self.compid, self.signer
@@ -382,8 +394,7 @@ class Framer:
 
     def encode(self, name: str, *fields) -> bytes:
         """One frame of message ``name`` (e.g. "ATTITUDE")."""
-        encoder = self._encoders.get(name) or self._encoder(name)
-        return encoder(fields)
+        return self.encoder(name)(fields)
 
 
 def _crc16_python(data: bytes) -> int:
@@ -391,16 +402,24 @@ def _crc16_python(data: bytes) -> int:
 
 
 #: CRC-16/MCRF4XX of MAVLink: the fastcrc extension when pymavlink found it, else pymavlink's own
-_crc16 = (lambda data: _mcrf4xx(data, 0xFFFF)) if _mcrf4xx is not None else _crc16_python
+_crc16 = _mcrf4xx if _mcrf4xx is not None else _crc16_python  # fastcrc starts from 0xFFFF by default
 
 
 @dataclass(slots=True)
 class _Stream:
+    """One periodic message: ``encode(fields(t, i))`` is its frame at simulated ``t`` for UAV index ``i``."""
+
     name: str
     msgid: int
     period: float  # s; <= 0: off
     next_t: float
-    build: Callable[[float, int], bytes | None]
+    fields: Callable[[float, int], tuple | None]  # None: nothing to send now
+    encode: Callable[[tuple], bytes]
+
+    def build(self, t: float, i: int) -> bytes | None:
+        """The frame at simulated ``t`` (s) for UAV index ``i``, None when there is nothing to send."""
+        fields = self.fields(t, i)
+        return None if fields is None else self.encode(fields)
 
 
 @dataclass
@@ -457,7 +476,8 @@ class MavlinkVehicle:
         self.sock.bind((bind_host, 0))
         self.address = self.sock.getsockname()
         self.signer = Signer(signing.secret, signing.initial_timestamp()) if signing is not None else None
-        self.frame = Framer(sysid, 1, self.signer).encode
+        self.framer = Framer(sysid, 1, self.signer)
+        self.frame = self.framer.encode
         self._rx = mavlink.MAVLink(None)
         self._rx.robust_parsing = True
         if signing is not None:
@@ -842,24 +862,25 @@ class MavlinkVehicle:
         return volts, int(amps * 100), int(round(remaining * 100))
 
     def _make_streams(self, t0: float) -> list[_Stream]:
-        f, clock, c = self.frame, self.clock, self.commander
+        """Every PX4 stream at its default rate; each builder gives its message's fields in encode order."""
+        clock, c = self.clock, self.commander
         T = FleetTelemetry
         POS, VEL, RATES, ROLL, PITCH, YAW = T.POS, T.VEL, T.RATES, T.ROLL, T.PITCH, T.YAW
         THRUST, CLEARANCE = T.THRUST, T.CLEARANCE
 
         def heartbeat(t, i):
-            return f("HEARTBEAT", mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, c.base_mode,
-                                      c.custom_mode, c.system_status(t), 3)
+            return (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, c.base_mode,
+                    c.custom_mode, c.system_status(t), 3)
 
         def attitude(t, i):
             row = self.tel.rows[i]
             r = row[RATES]
-            return f("ATTITUDE", self._ms, row[ROLL], row[PITCH], row[YAW], r[0], r[1], r[2])
+            return (self._ms, row[ROLL], row[PITCH], row[YAW], r[0], r[1], r[2])
 
         def attitude_quaternion(t, i):
             tel = self.tel
             r = tel.rows[i][RATES]
-            return f("ATTITUDE_QUATERNION", self._ms, *tel.quaternions()[i], r[0], r[1], r[2], _ZEROS_4)
+            return (self._ms, *tel.quaternions()[i], r[0], r[1], r[2], _ZEROS_4)
 
         def global_position_int(t, i):
             tel = self.tel
@@ -867,9 +888,8 @@ class MavlinkVehicle:
             row = tel.rows[i]
             v = row[VEL]
             home_alt = self._home_geodetic()[2]
-            return f("GLOBAL_POSITION_INT",
-                     self._ms, lat_e7[i], lon_e7[i], int(alt_m[i] * 1000),
-                     int((alt_m[i] - home_alt) * 1000), _cm(v[0]), _cm(v[1]), _cm(v[2]), _cdeg(row[YAW]))
+            return (self._ms, lat_e7[i], lon_e7[i], int(alt_m[i] * 1000),
+                    int((alt_m[i] - home_alt) * 1000), _cm(v[0]), _cm(v[1]), _cm(v[2]), _cdeg(row[YAW]))
 
         def highres_imu(t, i):
             tel = self.tel
@@ -877,13 +897,13 @@ class MavlinkVehicle:
             accel, mag = tel.imu()
             a, g, mg = accel[i], tel.rows[i][RATES], mag[i]
             press = _pressure_hpa(alt_m[i])
-            return f("HIGHRES_IMU", self._us, a[0], a[1], a[2], g[0], g[1], g[2], mg[0], mg[1], mg[2],
-                                        press, 0.0, alt_m[i], 25.0, 0x1FFF, 0)
+            return (self._us, a[0], a[1], a[2], g[0], g[1], g[2], mg[0], mg[1], mg[2],
+                    press, 0.0, alt_m[i], 25.0, 0x1FFF, 0)
 
         def local_position_ned(t, i):
             row = self.tel.rows[i]
             p, v = row[POS], row[VEL]
-            return f("LOCAL_POSITION_NED", self._ms, p[0], p[1], p[2], v[0], v[1], v[2])
+            return (self._ms, p[0], p[1], p[2], v[0], v[1], v[2])
 
         def odometry(t, i):
             tel = self.tel
@@ -893,9 +913,9 @@ class MavlinkVehicle:
             cy, sy = math.cos(yaw), math.sin(yaw)
             vb = (cy * v[0] + sy * v[1], -sy * v[0] + cy * v[1], v[2])
             r = row[RATES]
-            return f("ODOMETRY", self._us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
-                                     p[0], p[1], p[2], q, vb[0], vb[1], vb[2], r[0], r[1], r[2],
-                                     _ZEROS_21, _ZEROS_21, 0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
+            return (self._us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                    p[0], p[1], p[2], q, vb[0], vb[1], vb[2], r[0], r[1], r[2],
+                    _ZEROS_21, _ZEROS_21, 0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
 
         def altitude(t, i):
             tel = self.tel
@@ -903,30 +923,30 @@ class MavlinkVehicle:
             amsl = alt_m[i]
             row = tel.rows[i]
             local, clearance = -row[POS][2], row[CLEARANCE]
-            return f("ALTITUDE", self._us, amsl, amsl, local, amsl - self._home_geodetic()[2],
-                                     amsl - clearance, clearance)
+            return (self._us, amsl, amsl, local, amsl - self._home_geodetic()[2],
+                    amsl - clearance, clearance)
 
         def attitude_target(t, i):
             tel = self.tel
-            return f("ATTITUDE_TARGET", self._ms, 0, tel.quaternions()[i], 0.0, 0.0, 0.0, tel.rows[i][THRUST])
+            return (self._ms, 0, tel.quaternions()[i], 0.0, 0.0, 0.0, tel.rows[i][THRUST])
 
         def distance_sensor(t, i):
             cm = int(min(max(self.tel.rows[i][CLEARANCE], 0.1), 40.0) * 100)
-            return f("DISTANCE_SENSOR", self._ms, 10, 4000, cm, mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
-                                            mavlink.MAV_SENSOR_ROTATION_PITCH_270, 0)
+            return (self._ms, 10, 4000, cm, mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
+                    mavlink.MAV_SENSOR_ROTATION_PITCH_270, 0)
 
         def position_target_local_ned(t, i):
             g = self.guidance
-            return f("POSITION_TARGET_LOCAL_NED", self._ms, FRAME_LOCAL_NED, 0b0000_1100_0000_0111,
-                                                      0.0, 0.0, 0.0, g.vel[0], g.vel[1], g.vel[2],
-                                                      0.0, 0.0, 0.0, _finite_or(g.yaw, 0.0), 0.0)
+            return (self._ms, FRAME_LOCAL_NED, 0b0000_1100_0000_0111,
+                    0.0, 0.0, 0.0, g.vel[0], g.vel[1], g.vel[2],
+                    0.0, 0.0, 0.0, _finite_or(g.yaw, 0.0), 0.0)
 
         def servo_output_raw(t, i):
             pwm = int(1000 + 1000 * self.tel.rows[i][THRUST]) if c.armed else 900
-            return f("SERVO_OUTPUT_RAW", self._us & 0xFFFFFFFF, 0, pwm, pwm, pwm, pwm, 0, 0, 0, 0)
+            return (self._us & 0xFFFFFFFF, 0, pwm, pwm, pwm, pwm, 0, 0, 0, 0)
 
         def timesync(t, i):
-            return f("TIMESYNC", 0, self._us * 1000)
+            return (0, self._us * 1000)
 
         def vfr_hud(t, i):
             tel = self.tel
@@ -934,8 +954,8 @@ class MavlinkVehicle:
             row = tel.rows[i]
             v = row[VEL]
             speed = math.hypot(v[0], v[1])
-            return f("VFR_HUD", speed, speed, int(math.degrees(row[YAW])) % 360, int(100 * row[THRUST]),
-                                    alt_m[i], -v[2])
+            return (speed, speed, int(math.degrees(row[YAW])) % 360, int(100 * row[THRUST]),
+                    alt_m[i], -v[2])
 
         def gps_raw_int(t, i):
             tel = self.tel
@@ -943,23 +963,23 @@ class MavlinkVehicle:
             v = tel.rows[i][VEL]
             speed = math.hypot(v[0], v[1])
             cog = _cdeg(math.atan2(v[1], v[0])) if speed > 0.1 else 0
-            return f("GPS_RAW_INT", self._us, 3, lat_e7[i], lon_e7[i], int(alt_m[i] * 1000),
-                                        70, 90, _cm(speed) & 0xFFFF, cog, 10, int(alt_m[i] * 1000), 300, 500, 100, 0, 0)
+            return (self._us, 3, lat_e7[i], lon_e7[i], int(alt_m[i] * 1000),
+                    70, 90, _cm(speed) & 0xFFFF, cog, 10, int(alt_m[i] * 1000), 300, 500, 100, 0, 0)
 
         def extended_sys_state(t, i):
-            return f("EXTENDED_SYS_STATE", 0, c.landed_state)
+            return (0, c.landed_state)
 
         def sys_status(t, i):
             volts, centiamps, remaining = self._battery()
             health = _SENSORS | (_PREARM_CHECK if c.system_status(t) != 0 or c.armed else 0)
-            return f("SYS_STATUS", _SENSORS | _PREARM_CHECK, _SENSORS | _PREARM_CHECK, health, 250,
-                                       int(volts * 1000), centiamps, remaining, 0, 0, 0, 0, 0, 0)
+            return (_SENSORS | _PREARM_CHECK, _SENSORS | _PREARM_CHECK, health, 250,
+                    int(volts * 1000), centiamps, remaining, 0, 0, 0, 0, 0, 0)
 
         def estimator_status(t, i):
-            return f("ESTIMATOR_STATUS", self._us, 0x3FF, 0.01, 0.01, 0.01, 0.01, 0.01, 0.0, 0.3, 0.5)
+            return (self._us, 0x3FF, 0.01, 0.01, 0.01, 0.01, 0.01, 0.0, 0.3, 0.5)
 
         def mission_current(t, i):
-            return f("MISSION_CURRENT", 0, 0, mavlink.MISSION_STATE_NO_MISSION, 0)
+            return (0, 0, mavlink.MISSION_STATE_NO_MISSION, 0)
 
         def open_drone_id_location(t, i):
             tel = self.tel
@@ -970,46 +990,46 @@ class MavlinkVehicle:
             direction = _cdeg(math.atan2(v[1], v[0])) // 100 if speed > 0.1 else 361
             height = alt_m[i] - self._home_geodetic()[2]
             stamp = ((clock.unix_us(t) / 1e6) % 3600.0)
-            return f("OPEN_DRONE_ID_LOCATION", 0, 0, [0] * 20, airborne, direction, _cm(speed) & 0xFFFF,
-                                                   _cm(-v[2]), lat_e7[i], lon_e7[i], alt_m[i], alt_m[i],
-                                                   0, height, 10, 4, 3, 3, stamp, 1)
+            return (0, 0, [0] * 20, airborne, direction, _cm(speed) & 0xFFFF,
+                    _cm(-v[2]), lat_e7[i], lon_e7[i], alt_m[i], alt_m[i],
+                    0, height, 10, 4, 3, 3, stamp, 1)
 
         def open_drone_id_system(t, i):
             home = self._home_geodetic()
-            return f("OPEN_DRONE_ID_SYSTEM", 0, 0, [0] * 20, 1, 0, int(home[0] * 1e7), int(home[1] * 1e7), 1, 0,
-                                                 -1000.0, -1000.0, 0, 0, home[2], int(clock.unix_us(t) / 1e6) - 1546300800)
+            return (0, 0, [0] * 20, 1, 0, int(home[0] * 1e7), int(home[1] * 1e7), 1, 0,
+                    -1000.0, -1000.0, 0, 0, home[2], int(clock.unix_us(t) / 1e6) - 1546300800)
 
         def ping(t, i):
             self._ping_seq = (self._ping_seq + 1) & 0xFFFFFFFF
-            return f("PING", self._us, self._ping_seq, 0, 0)
+            return (self._us, self._ping_seq, 0, 0)
 
         def scaled_pressure(t, i):
-            return f("SCALED_PRESSURE", self._ms, _pressure_hpa(self.tel.geodetic()[2][i]), 0.0, 2500)
+            return (self._ms, _pressure_hpa(self.tel.geodetic()[2][i]), 0.0, 2500)
 
         def system_time(t, i):
-            return f("SYSTEM_TIME", clock.unix_us(t), self._ms)
+            return (clock.unix_us(t), self._ms)
 
         def battery_status(t, i):
             volts, centiamps, remaining = self._battery()
             cell = int(volts * 1000 / _CELLS)
-            return f("BATTERY_STATUS", 0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767,
-                                           [cell] * _CELLS + [65535] * 6, centiamps, int(self._mah_used), -1, remaining)
+            return (0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767,
+                    [cell] * _CELLS + [65535] * 6, centiamps, int(self._mah_used), -1, remaining)
 
         def current_mode(t, i):
             mode = Mode(c.custom_mode)
-            return f("CURRENT_MODE", _STANDARD_MODE.get(mode, 0), c.custom_mode, c.custom_mode)
+            return (_STANDARD_MODE.get(mode, 0), c.custom_mode, c.custom_mode)
 
         def home_position(t, i):
             lat, lon, alt = self._home_geodetic()
             h = c.home
-            return f("HOME_POSITION", int(round(lat * 1e7)), int(round(lon * 1e7)), int(alt * 1000),
-                                          h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._us)
+            return (int(round(lat * 1e7)), int(round(lon * 1e7)), int(alt * 1000),
+                    h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._us)
 
         def vibration(t, i):
-            return f("VIBRATION", self._us, 0.01, 0.01, 0.01, 0, 0, 0)
+            return (self._us, 0.01, 0.01, 0.01, 0, 0, 0)
 
         builders = locals()
-        return [_Stream(name, MSG_IDS[name], 1.0 / hz, t0, builders[name.lower()])
+        return [_Stream(name, MSG_IDS[name], 1.0 / hz, t0, builders[name.lower()], self.framer.encoder(name))
                 for name, hz in DEFAULT_RATES_HZ.items()]
 
     def _home_geodetic(self) -> tuple[float, float, float]:
