@@ -36,13 +36,15 @@ def test_ctrl_c_stops_cleanly(tmp_path):
     assert proc.wait(5.0) == 0
 
 
-def test_duration_at_max_speed_runs_faster_than_real_time(tmp_path):
+def test_duration_at_max_speed_is_not_paced_to_the_wall_clock(tmp_path):
+    """``--speed max`` never sleeps: 20 simulated seconds end before 20 wall seconds (start-up included),
+    which a run paced to real time cannot do, however loaded the machine."""
     config = write_config(tmp_path, scenario(2, [free_port(), free_port()]))
     started = time.monotonic()
     out = subprocess.run([SAFELAND, "sim", str(config), "--only", "uavs", "--speed", "max", "--duration", "20",
-                          "--gcs-port", "0"], capture_output=True, text=True, timeout=30)
+                          "--gcs-port", "0"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert "stopped at t=20.00 s" in out.stdout and time.monotonic() - started < 15.0
+    assert "stopped at t=20.00 s" in out.stdout and time.monotonic() - started < 20.0
 
 
 @pytest.mark.parametrize("args, message", [(["--faults", "loss=3"], "--faults"), (["--speed", "-1"], "speed")])
