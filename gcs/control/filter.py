@@ -235,8 +235,10 @@ class SafetyFilter:
         label = connected_labels(n, *kept.links())
         row_label = kept.row_labels(label)
         row_count = np.bincount(row_label, minlength=n)
-        needs_qp = row_count > 0
-        single = np.flatnonzero((np.bincount(label, minlength=n)[row_label] == 1) & (row_count[row_label] == 1))
+        # a component whose rows all hold at its box-clipped nominal commands (``velocity`` now) is solved
+        needs_qp = np.bincount(row_label, weights=kept.gaps(velocity) < self.backend.margin, minlength=n) > 0
+        single = np.flatnonzero((np.bincount(label, minlength=n)[row_label] == 1) & (row_count[row_label] == 1)
+                                & needs_qp[row_label])
         if single.size:
             end = kept.an_end[single]
             uav = kept.end_uav[end]
@@ -272,6 +274,10 @@ class SafetyFilter:
         code and its row gaps ``A x - lb``.
         """
         size = target.size
+        x = np.minimum(np.maximum(target, box.lower[:size]), box.upper[:size])
+        gaps = A @ x - lb
+        if np.minimum.reduce(gaps) >= self.backend.margin:  # the box's nearest point satisfies every row
+            return x, STATUS_OK, gaps
         x, solved = self.backend.solve(target, self._unit_weights[:size], A, lb + self.backend.margin,
                                        box.inner_lower[:size], box.inner_upper[:size])
         if solved and self._in_box(x):
@@ -401,6 +407,14 @@ def _worst_violation(gaps: np.ndarray) -> float:
     return float(max(0.0, -np.minimum.reduce(gaps))) if gaps.size else 0.0
 
 
+def _end_gaps(end_row: np.ndarray, end_of: np.ndarray, end_coefficient: np.ndarray, lb: np.ndarray,
+              x: np.ndarray) -> np.ndarray:
+    """``A x - lb`` of rows stored by their ends: end ``e`` adds ``end_coefficient[e] . x[end_of[e]]`` to row
+    ``end_row[e]`` (``x`` (M, 3), one command per member)."""
+    values = row_dot(end_coefficient, x[end_of])
+    return np.bincount(end_row, weights=values, minlength=lb.size) - lb
+
+
 @dataclass(frozen=True)
 class _Blocks:
     """The dense QPs of several components, back to back; landing rows first in each block.
@@ -428,8 +442,7 @@ class _Blocks:
 
     def gaps(self, x: np.ndarray) -> np.ndarray:
         """``A x - lb`` of every row of every block for the stacked commands ``x``."""
-        values = row_dot(self.end_coefficient, x.reshape(-1, 3)[self.end_member])
-        return np.bincount(self.end_row, weights=values, minlength=self.lb.size) - self.lb
+        return _end_gaps(self.end_row, self.end_member, self.end_coefficient, self.lb, x.reshape(-1, 3))
 
 
 @dataclass(frozen=True)
@@ -467,6 +480,10 @@ class _KeptRows:
             end_uav=np.concatenate((l_rows, i[i_on], j[j_on])),
             end_coefficient=np.concatenate((landing.a[l_rows], pairs.ci[p_rows[i_on]], pairs.cj[p_rows[j_on]])),
             an_end=an_end, link_i=i[both], link_j=j[both])
+
+    def gaps(self, velocity: np.ndarray) -> np.ndarray:
+        """``a . u - lb`` of every row for the commands ``velocity`` (N, 3) of every UAV."""
+        return _end_gaps(self.end_row, self.end_uav, self.end_coefficient, self.lb, velocity)
 
     def row_labels(self, label: np.ndarray) -> np.ndarray:
         """The component label of each row (the one of its ends, which agree)."""
