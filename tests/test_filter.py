@@ -1,4 +1,6 @@
 """The safety filter against independent checks: KKT certificates, a dense SLSQP solve, pruning."""
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -6,7 +8,7 @@ from hypothesis import strategies as st
 from scipy.optimize import minimize, nnls
 
 from gcs.config import ControlConfig
-from gcs.control.filter import SafetyFilter, connected_labels, per_axis_tau
+from gcs.control.filter import SCALAR_UP_TO, SafetyFilter, connected_labels, per_axis_tau
 from gcs.control.rows import LawGains, landing_rows, pair_rows
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_LANDING_RELAXED, STATUS_OK,
                                   Snapshot)
@@ -131,6 +133,89 @@ def test_pruned_filter_equals_all_pairs_filter(order, tau_fast_ratio, seed, n):
         np.testing.assert_allclose(pruned.velocity, full.velocity, atol=1e-6)
     else:  # the all-pairs QP fails as a whole; the split one only in the failing component
         assert (pruned.status[controlled] != STATUS_OK).any()
+
+
+def _fleet_near_touchdown(rng, n, order):
+    """A random snapshot with every feature the rows have: UAVs low over their pads (touchdown zone,
+    with and without last tick's flag), some on the pad axis, obstacles, dropped landing rows, held targets."""
+    snap = _random_snapshot(rng, n, spread=1.5, controlled=rng.random(n) > 0.2)
+    position, velocity = snap.position.copy(), snap.velocity.copy()
+    near = rng.random(n) < 0.4
+    position[near] = snap.pad_position[near] + rng.uniform(-0.2, 0.2, (near.sum(), 3))
+    position[near, 2] = snap.pad_position[near, 2] + rng.uniform(0.0, 0.35, near.sum())
+    velocity[near] = snap.pad_velocity[near] + rng.uniform(-0.15, 0.15, (near.sum(), 3))
+    on_axis = rng.random(n) < 0.1
+    position[on_axis, :2] = snap.pad_position[on_axis, :2]
+    target = snap.pad_position.copy()
+    target[rng.random(n) < 0.2, 2] += 1.0
+    return dataclasses.replace(snap, position=position, velocity=velocity, target_position=target,
+                               landing=rng.random(n) > 0.1, touchdown=rng.random(n) < 0.4,
+                               radius=rng.uniform(0.2, 0.3, n))
+
+
+@pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
+def test_small_fleet_float_path_equals_vectorized_path(order, tau_fast_ratio):
+    """Fleets up to SCALAR_UP_TO build their QP on floats (gcs.control.small_fleet); the all-pairs
+    filter builds the same fixed-shape QP with numpy. Every output must agree, commands to 1e-9."""
+    rng = np.random.default_rng(order * 100 + int(10 * tau_fast_ratio))
+    fallbacks = 0
+    for case in range(300):
+        n = 1 + case % SCALAR_UP_TO
+        snap = _fleet_near_touchdown(rng, n, order)
+        tau = [np.full(n, 0.5), rng.uniform(0.3, 0.9, (n, 2)), rng.uniform(0.3, 0.9, (n, 3))][case % 3]
+        barrier = dict(tau_fast_ratio=tau_fast_ratio, radius_margin_m=[0.0, 0.1][case % 2])
+        floats = SafetyFilter(_control(order=order, **barrier), tau)
+        assert floats._scalar is not None  # the path under test
+        vectorized = SafetyFilter(_control(order=order, pruning=False, **barrier), tau)
+        a, b = floats.step(snap), vectorized.step(snap)
+        np.testing.assert_array_equal(a.status, b.status)
+        np.testing.assert_allclose(a.velocity, b.velocity, atol=1e-9, rtol=0)
+        for name in ("nominal", "h_landing", "h_pairs"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=1e-12, rtol=0)
+        np.testing.assert_array_equal(a.in_touchdown_zone, b.in_touchdown_zone)
+        np.testing.assert_array_equal(a.pairs, b.pairs)
+        assert a.active_rows == b.active_rows and a.max_violation == pytest.approx(b.max_violation, abs=1e-9)
+        fallbacks += int(not a.all_ok)
+    assert 0 < fallbacks < 300  # both the QP and the fallback chain were exercised
+
+
+def test_small_fleet_float_path_brakes_on_non_finite_snapshots():
+    """The float path's finiteness test (a finite sum) leaves anything else to the exact test."""
+    rng = np.random.default_rng(5)
+    for value in (np.inf, -np.inf, np.nan):
+        snap = _random_snapshot(rng, 3)
+        pad_acceleration = snap.pad_acceleration.copy()
+        pad_acceleration[1, 2] = value
+        command = SafetyFilter(_control(order=2), np.full(3, 0.5)).step(
+            dataclasses.replace(snap, pad_acceleration=pad_acceleration))
+        assert (command.status == STATUS_BRAKING).all() and np.all(command.velocity == 0.0)
+    huge = _random_snapshot(rng, 3)  # finite, but its sum overflows: decided as the vectorized path decides
+    position = huge.position.copy()
+    position[:, 0] = [1e308, 1e308, -1e308]
+    huge = dataclasses.replace(huge, position=position)
+    with np.errstate(all="ignore"):
+        floats = SafetyFilter(_control(order=1), np.full(3, 0.5)).step(huge)
+        vectorized = SafetyFilter(_control(order=1, pruning=False), np.full(3, 0.5)).step(huge)
+    np.testing.assert_array_equal(floats.status, vectorized.status)
+    np.testing.assert_array_equal(floats.velocity, vectorized.velocity)
+
+
+@pytest.mark.parametrize("n", [3, 30])
+def test_nominal_command_inside_every_row_is_returned_without_a_solve(n):
+    """When the box-clipped nominal command satisfies every row it is the QP's optimum: no backend call."""
+    rng = np.random.default_rng(n)
+    position = np.stack((np.arange(n) * 4.0, np.zeros(n), np.full(n, 1.5)), axis=1)  # far apart, high above
+    pad = position - [0.0, 0.0, 1.4]
+    snap = Snapshot.landing_fleet(0.0, position, rng.uniform(-0.2, 0.2, (n, 3)), pad, np.zeros((n, 3)),
+                                  np.full(n, 0.25))
+    snap = dataclasses.replace(snap, target_position=pad + rng.uniform(-3.0, 3.0, (n, 3)) * [1, 1, 0])
+    filter_ = SafetyFilter(_control(order=2), np.full(n, 0.5))
+    command = filter_.step(snap)
+    assert (command.status == STATUS_OK).all() and command.solve_time_s == 0.0
+    np.testing.assert_array_equal(command.velocity, np.clip(command.nominal, -SIGMA, SIGMA))
+    assert np.abs(command.nominal).max() > SIGMA  # the box did clip
+    A, lb = _all_rows(_control(order=2), snap, np.full(n, 0.5))
+    assert np.min(A @ command.velocity.ravel() - lb) > 0.0
 
 
 def test_pruned_rows_hold_for_every_command_in_the_box():

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-_D_FLOOR = 1e-12
+AXIS_DISTANCE_FLOOR = 1e-12  # m: below it, a UAV counts as on its pad axis (the gradient uses this floor)
 _ONES = np.ones(3)
 _FEW_ROWS = 64
 
@@ -66,7 +66,7 @@ def landing_profile(e: np.ndarray, alpha: float, beta: float) -> tuple[np.ndarra
     """
     d = np.hypot(e[:, 0], e[:, 1])
     scaled_decay = (alpha * beta) * np.exp(-alpha * d)
-    c = (alpha * d - 1.0) * scaled_decay / np.maximum(d, _D_FLOOR)
+    c = (alpha * d - 1.0) * scaled_decay / np.maximum(d, AXIS_DISTANCE_FLOOR)
     return d, scaled_decay, c
 
 
@@ -106,7 +106,7 @@ def landing_curvature_terms(e: np.ndarray, alpha: float, beta: float) -> tuple[n
     vector away from the axis (``[1, 0]`` on the axis).
     """
     d, scaled_decay, c = landing_profile(e, alpha, beta)
-    n = np.where(d[:, None] > _D_FLOOR, e[:, :2] / np.maximum(d, _D_FLOOR)[:, None], np.array([1.0, 0.0]))
+    n = np.where(d[:, None] > AXIS_DISTANCE_FLOOR, e[:, :2] / np.maximum(d, AXIS_DISTANCE_FLOOR)[:, None], np.array([1.0, 0.0]))
     return _radial_curvature(d, scaled_decay, alpha), c, n
 
 
@@ -131,7 +131,7 @@ def landing_quadratic_form_from_profile(e: np.ndarray, w: np.ndarray, d: np.ndar
     ``radial along^2 + c (|w_xy|^2 - along^2)`` with ``along = n . w_xy`` (``w_x`` on the axis).
     """
     w_xy = w[:, :2]
-    along = np.where(d > _D_FLOOR, row_dot(e[:, :2], w_xy) / np.maximum(d, _D_FLOOR), w[:, 0])
+    along = np.where(d > AXIS_DISTANCE_FLOOR, row_dot(e[:, :2], w_xy) / np.maximum(d, AXIS_DISTANCE_FLOOR), w[:, 0])
     along_sq = along * along
     return (_radial_curvature(d, scaled_decay, alpha) - c) * along_sq + c * row_dot(w_xy, w_xy)
 

@@ -57,6 +57,7 @@ from gcs.control.rows import (LandingRows, LawGains, PairRows, candidate_radius,
                               rows_that_can_bind)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_IDLE, STATUS_LANDING_RELAXED,
                                   STATUS_NAMES, STATUS_OK, Command, Snapshot)
+from gcs.control.small_fleet import ScalarLaw, ScalarTick
 from gcs.control.solvers import QpBackend, make_backend, project_halfspace_box
 
 ROW_TOLERANCE = 1e-6
@@ -67,6 +68,7 @@ LANDING_SLACK_WEIGHT_BESIDE_COLLISIONS = 1e2
 SLACK_BOUND = 1e6
 ALL_PAIRS_UP_TO = 40
 ONE_QP_UP_TO = {"daqp": 20, "osqp": 8}
+SCALAR_UP_TO = 6  # fleets this small build their rows on floats (gcs.control.small_fleet), faster there
 _ONE_QP_UP_TO_OTHER = 8  # for a backend not in ONE_QP_UP_TO
 _NO_BOUND = -1e30
 _INNER = 1.0 - 1e-12  # the solver sees the box shrunk by this factor, so its answer is inside the true box
@@ -127,6 +129,8 @@ class SafetyFilter:
             self._all_i, self._all_j = np.triu_indices(self.n_uavs, k=1)
         if self._one_qp_fleet:
             self._one_qp = _OneQpLayout(self.n_uavs, self._all_i, self._all_j, self.gains.sigma)
+        self._scalar = (ScalarLaw(control, self.gains, _NO_BOUND) if self.pruning and self.n_uavs <= SCALAR_UP_TO
+                        else None)
         self._box = _Box.around(np.full(3 * self.n_uavs, self.gains.sigma))
         self._unit_weights = np.ones(3 * self.n_uavs)
 
@@ -139,6 +143,9 @@ class SafetyFilter:
     def step(self, snap: Snapshot) -> Command:
         """The safe velocity setpoints for ``snap`` (world ENU, m/s)."""
         solve_before = self.backend.solve_time_s
+        scalar = self._scalar.tick(snap) if self._scalar is not None else None
+        if scalar is not None:
+            return self._step_scalar(snap, scalar, solve_before)
         if not snap.is_finite():
             return self._braking_everyone(snap)
         rows = self._tick_rows(snap)
@@ -146,11 +153,27 @@ class SafetyFilter:
             solution = self._solve_one_qp(rows, snap.controlled)
         else:
             solution = self._solve_pruned(rows, snap.controlled)
+        return self._command(solution, rows.nominal, rows.landing.h, rows.zone, rows.pairs.h[solution.kept],
+                             solve_before)
+
+    def _step_scalar(self, snap: Snapshot, tick: ScalarTick, solve_before: float) -> Command:
+        """:meth:`step` for a small fleet from the rows :class:`ScalarLaw` built."""
+        fleet = self._one_qp.masked(snap.controlled.tobytes())
+        if fleet.any_controlled:
+            solution = self._solve_fixed_qp(fleet, np.array(tick.target), self._one_qp.fill(tick.coefficients),
+                                            np.array(tick.lb), np.array(tick.held))
+        else:
+            solution = self._idle(fleet)
+        return self._command(solution, np.array(tick.nominal).reshape(-1, 3), np.array(tick.h_landing),
+                             np.array(tick.zone), np.array(tick.h_pairs)[solution.kept], solve_before)
+
+    def _command(self, solution: _Solution, nominal: np.ndarray, h_landing: np.ndarray, zone: np.ndarray,
+                 h_pairs: np.ndarray, solve_before: float) -> Command:
+        """The tick's :class:`Command` (``solve_before``: the backend's solve time before the tick, s)."""
         return Command(
-            velocity=solution.velocity, nominal=rows.nominal, status=solution.status, h_landing=rows.landing.h,
-            in_touchdown_zone=rows.zone, pairs=solution.pairs, h_pairs=rows.pairs.h[solution.kept],
-            active_rows=solution.active_rows, max_violation=solution.max_violation,
-            solve_time_s=self.backend.solve_time_s - solve_before,
+            velocity=solution.velocity, nominal=nominal, status=solution.status, h_landing=h_landing,
+            in_touchdown_zone=zone, pairs=solution.pairs, h_pairs=h_pairs, active_rows=solution.active_rows,
+            max_violation=solution.max_violation, solve_time_s=self.backend.solve_time_s - solve_before,
         )
 
     def _tick_rows(self, snap: Snapshot) -> _TickRows:
@@ -178,16 +201,25 @@ class SafetyFilter:
     def _solve_one_qp(self, rows: _TickRows, controlled: np.ndarray) -> _Solution:
         """Every UAV and row in one fixed-shape QP (rows that are off get no lower bound)."""
         fleet = self._one_qp.masked(controlled.tobytes())
-        n = controlled.shape[0]
         if not fleet.any_controlled:
-            return _Solution(velocity=np.zeros((n, 3)), status=fleet.status[STATUS_IDLE].copy(),
-                             max_violation=0.0, active_rows=0, kept=fleet.kept, pairs=fleet.kept_pairs)
+            return self._idle(fleet)
         landing, pairs = rows.landing, rows.pairs
         A = self._one_qp.assemble(landing.a, pairs.ci, pairs.cj)
         held = np.concatenate((rows.landing_on, fleet.pair_on))
         lb = np.where(held, np.concatenate((landing.lb, pairs.lb)), _NO_BOUND)
         target = rows.nominal.ravel() if fleet.all_controlled else np.where(fleet.controlled_axes,
                                                                               rows.nominal.ravel(), 0.0)
+        return self._solve_fixed_qp(fleet, target, A, lb, held)
+
+    def _idle(self, fleet: _MaskedFleet) -> _Solution:
+        """The one QP's answer when no UAV is controlled: zero commands, every UAV idle."""
+        return _Solution(velocity=np.zeros((self.n_uavs, 3)), status=fleet.status[STATUS_IDLE].copy(),
+                         max_violation=0.0, active_rows=0, kept=fleet.kept, pairs=fleet.kept_pairs)
+
+    def _solve_fixed_qp(self, fleet: _MaskedFleet, target: np.ndarray, A: np.ndarray, lb: np.ndarray,
+                        held: np.ndarray) -> _Solution:
+        """Solve and check the fixed-shape QP (``lb`` is ``_NO_BOUND`` where a row is not ``held``)."""
+        n = self.n_uavs
         x, code, gaps = self._solve_with_fallback(target, A, lb, fleet.box, n)
         gaps = gaps[held]
         return _Solution(
@@ -561,22 +593,30 @@ class _OneQpLayout:
     def __init__(self, n: int, i: np.ndarray, j: np.ndarray, sigma: float):
         cols = 3 * n
         span = np.arange(3)
-        self.shape = (n + i.size, cols)
+        self._A = np.zeros((n + i.size, cols))
+        self._flat = self._A.reshape(-1)
         self.landing_at = ((np.arange(n) * cols)[:, None] + 3 * np.arange(n)[:, None] + span).ravel()
         pair_rows_at = ((n + np.arange(i.size)) * cols)[:, None]
         self.pair_i_at = (pair_rows_at + 3 * i[:, None] + span).ravel()
         self.pair_j_at = (pair_rows_at + 3 * j[:, None] + span).ravel()
+        self._coefficients_at = np.concatenate((self.landing_at, self.pair_i_at, self.pair_j_at))
         self._i, self._j, self._sigma = i, j, sigma
         self.masked = functools.lru_cache(maxsize=16)(self._masked)
 
     def assemble(self, a: np.ndarray, ci: np.ndarray, cj: np.ndarray) -> np.ndarray:
-        """The dense ``A`` from the landing coefficients ``a`` (N, 3) and pair coefficients (P, 3)."""
-        A = np.zeros(self.shape)
-        flat = A.reshape(-1)
-        flat[self.landing_at] = a.ravel()
-        flat[self.pair_i_at] = ci.ravel()
-        flat[self.pair_j_at] = cj.ravel()
-        return A
+        """The dense ``A`` from the landing coefficients ``a`` (N, 3) and pair coefficients (P, 3).
+
+        ``A`` is one buffer, rewritten by the next call (its other entries stay zero): use it within the tick.
+        """
+        self._flat[self.landing_at] = a.ravel()
+        self._flat[self.pair_i_at] = ci.ravel()
+        self._flat[self.pair_j_at] = cj.ravel()
+        return self._A
+
+    def fill(self, coefficients: list[float]) -> np.ndarray:
+        """:meth:`assemble` from the flat list of :class:`~gcs.control.small_fleet.ScalarTick`."""
+        self._flat[self._coefficients_at] = coefficients
+        return self._A
 
     def _masked(self, controlled_bytes: bytes) -> _MaskedFleet:
         """The constants for ``controlled`` given as ``controlled.tobytes()`` (hashable, for the cache)."""
