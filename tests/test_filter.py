@@ -9,7 +9,8 @@ from scipy.optimize import minimize, nnls
 
 from gcs.config import ControlConfig
 from gcs.control.filter import SCALAR_UP_TO, SafetyFilter, connected_labels, per_axis_tau
-from gcs.control.rows import LawGains, landing_rows, pair_rows
+from gcs.control.rows import (LawGains, candidate_points, candidate_radius, landing_rows, pair_rows,
+                              rows_that_can_bind)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_LANDING_RELAXED, STATUS_OK,
                                   Snapshot)
 from gcs.control.solvers import project_halfspace_box
@@ -216,6 +217,31 @@ def test_nominal_command_inside_every_row_is_returned_without_a_solve(n):
     assert np.abs(command.nominal).max() > SIGMA  # the box did clip
     A, lb = _all_rows(_control(order=2), snap, np.full(n, 0.5))
     assert np.min(A @ command.velocity.ravel() - lb) > 0.0
+
+
+@pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
+def test_pairs_beyond_the_candidate_radius_cannot_bind(order, tau_fast_ratio):
+    """The k-d tree's radius (in the space of ``candidate_points``) is exact: no pair farther apart has a
+    row that can bind, for any speeds, lags per axis, obstacles and radii."""
+    rng = np.random.default_rng(order + int(10 * tau_fast_ratio))
+    far_pairs = 0
+    for _ in range(40):
+        n = 60
+        snap = _random_snapshot(rng, n, spread=float(rng.uniform(2.0, 30.0)), controlled=rng.random(n) > 0.2)
+        velocity = rng.uniform(-1.0, 1.0, (n, 3)) * rng.uniform(0.0, 3.0)
+        radius = rng.uniform(0.15, 0.35, n)
+        tau = rng.uniform(0.3, 1.0, (n, 3))
+        b = _control(order=order).barrier
+        gains = LawGains(order=order, alpha=b.alpha, beta=b.beta, rho_l=b.rho_l, rho_s=b.rho_s, k1=b.k1, k2=b.k2,
+                         sigma=SIGMA, tau=tau, tau_fast_ratio=tau_fast_ratio)
+        i, j = np.triu_indices(n, 1)
+        rows = pair_rows(gains, snap.position, velocity, radius, snap.controlled, i, j)
+        points = candidate_points(gains, snap.position, velocity)
+        reach = candidate_radius(gains, float(radius.max()), float(np.linalg.norm(velocity, axis=1).max()))
+        far = np.linalg.norm(points[i] - points[j], axis=1) > reach
+        assert not rows_that_can_bind(rows.lb, SIGMA, rows.ci, rows.cj)[far].any()
+        far_pairs += np.count_nonzero(far)
+    assert far_pairs > 10000
 
 
 def test_pruned_rows_hold_for_every_command_in_the_box():

@@ -53,8 +53,8 @@ from scipy.spatial import cKDTree
 from gcs.config import Config, ControlConfig
 from gcs.control.barriers import row_dot
 from gcs.control.nominal import apply_touchdown_descent, nominal_command, touchdown_zone
-from gcs.control.rows import (LandingRows, LawGains, PairRows, candidate_radius, landing_rows_relative, pair_rows,
-                              rows_that_can_bind)
+from gcs.control.rows import (LandingRows, LawGains, PairRows, candidate_points, candidate_radius, landing_rows_relative,
+                              pair_rows, rows_that_can_bind)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_IDLE, STATUS_LANDING_RELAXED,
                                   STATUS_NAMES, STATUS_OK, Command, Snapshot)
 from gcs.control.small_fleet import ScalarLaw, ScalarTick
@@ -251,8 +251,9 @@ class SafetyFilter:
         if not self.pruning or self.n_uavs <= ALL_PAIRS_UP_TO:
             return self._all_i, self._all_j
         speed = float(np.sqrt(np.max(row_dot(snap.velocity, snap.velocity))))
-        reach = candidate_radius(self.gains, float(np.max(radius)), max(speed, self.gains.sigma))
-        found = cKDTree(snap.position).query_pairs(reach, output_type="ndarray")
+        reach = candidate_radius(self.gains, float(np.max(radius)), speed)
+        points = candidate_points(self.gains, snap.position, snap.velocity)
+        found = cKDTree(points).query_pairs(reach, output_type="ndarray")
         if found.shape[0] == 0:
             return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
         return found[:, 0], found[:, 1]

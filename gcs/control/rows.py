@@ -164,22 +164,41 @@ def rows_that_can_bind(lb: np.ndarray, sigma: float, *coefficients: np.ndarray) 
     return lb > -sigma * least
 
 
-def candidate_radius(gains: LawGains, max_radius: float, max_speed: float) -> float:
-    """Centre distance beyond which no pair row can bind, for any pair of this fleet (m).
+def candidate_points(gains: LawGains, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """(N, 3) points, m, whose distance decides which pairs may bind (:func:`candidate_radius`).
 
-    With ``D = ||r||``, ``||r||_1 <= sqrt(3) D``, ``S = 2 max_radius``, speeds at most ``V``,
-    both row orders reduce to the sufficient condition ``a (D^2 - S^2) >= b D``:
-    order 1 ``a = rho_s``, ``b = 4 sqrt(3) sigma + 2 V``; order 2 ``a = k1 k2``,
-    ``b = 4 (k1 + k2) V + (4 V + 4 sqrt(3) sigma) / (s tau_min)`` with ``s = tau_fast_ratio``
-    (such a row has ``rest > 0``, so its bound is the fast side's). Its root is the radius.
+    Order 1: the positions. Order 2: ``q = p + lambda v`` with ``lambda = (k1 + k2) / (k1 k2)`` (s),
+    where a pair's ``rest`` is ``k1 k2 (|q_i - q_j|^2 - S^2) - mu |v_i - v_j|^2`` with
+    ``mu = (k1 + k2)^2 / (k1 k2) - 2`` (>= 2): the term ``2 (k1 + k2) r . dv`` of closing pairs is in
+    the distance of their ``q`` points.
+    """
+    if gains.order == 1:
+        return position
+    return position + ((gains.k1 + gains.k2) / (gains.k1 * gains.k2)) * velocity
+
+
+def candidate_radius(gains: LawGains, max_radius: float, max_speed: float) -> float:
+    """Distance of :func:`candidate_points` beyond which no pair row can bind, for any pair of this fleet (m).
+
+    With ``S = 2 max_radius``, speeds at most ``V``, ``r = p_i - p_j`` and ``||r||_1 <= sqrt(3) |r|``,
+    both orders reduce to the sufficient condition ``a D^2 - b D - c >= 0`` on the points' distance
+    ``D``; its positive root is the radius. Order 1 (``D = |r|``): ``a = rho_s``,
+    ``b = 4 sqrt(3) sigma + 2 V``, ``c = rho_s S^2``. Order 2 (``D = |q_i - q_j|``, so
+    ``|r| <= D + 2 lambda V``, ``c . v <= 4 V |r| / tau_min`` and the box term at most
+    ``4 sqrt(3) sigma |r| / tau_min``): the row holds when
+    ``s (k1 k2 (D^2 - S^2) - 4 mu V^2) >= (D + 2 lambda V) b`` with ``b = (4 V + 4 sqrt(3) sigma) / tau_min``
+    and ``s = tau_fast_ratio`` (such a row has ``rest > 0``, so its bound is the fast side's):
+    ``a = s k1 k2``, ``c = s (k1 k2 S^2 + 4 mu V^2) + 2 lambda V b``.
     """
     reach = 2.0 * max_radius
     root3 = np.sqrt(3.0)
     if gains.order == 1:
         a, b = gains.rho_s, 4.0 * root3 * gains.sigma + 2.0 * max_speed
+        c = a * reach * reach
     else:
-        tau_min = float(np.min(gains.tau))
-        a = gains.k1 * gains.k2
-        b = 4.0 * (gains.k1 + gains.k2) * max_speed + (4.0 * max_speed + 4.0 * root3 * gains.sigma) / (
-            gains.tau_fast_ratio * tau_min)
-    return float((b + np.sqrt(b * b + 4.0 * a * a * reach * reach)) / (2.0 * a))
+        k_product, k_sum, s = gains.k1 * gains.k2, gains.k1 + gains.k2, gains.tau_fast_ratio
+        lag, mu = k_sum / k_product, k_sum * k_sum / k_product - 2.0
+        a = s * k_product
+        b = (4.0 * max_speed + 4.0 * root3 * gains.sigma) / float(np.min(gains.tau))
+        c = s * (k_product * reach * reach + 4.0 * mu * max_speed * max_speed) + 2.0 * lag * max_speed * b
+    return float((b + np.sqrt(b * b + 4.0 * a * c)) / (2.0 * a))
