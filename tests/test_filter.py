@@ -9,8 +9,8 @@ from scipy.optimize import minimize, nnls
 
 from gcs.config import ControlConfig
 from gcs.control.filter import SCALAR_UP_TO, SafetyFilter, connected_labels, per_axis_tau
-from gcs.control.rows import (LawGains, candidate_points, candidate_radius, landing_rows, pair_rows,
-                              rows_that_can_bind)
+from gcs.control.rows import (LawGains, candidate_points, candidate_radius, landing_rows, pair_candidate_radius,
+                              pair_rows, rows_that_can_bind)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_LANDING_RELAXED, STATUS_OK,
                                   Snapshot)
 from gcs.control.solvers import project_halfspace_box
@@ -238,7 +238,13 @@ def test_pairs_beyond_the_candidate_radius_cannot_bind(order, tau_fast_ratio):
         rows = pair_rows(gains, snap.position, velocity, radius, snap.controlled, i, j)
         points = candidate_points(gains, snap.position, velocity)
         reach = candidate_radius(gains, float(radius.max()), float(np.linalg.norm(velocity, axis=1).max()))
-        far = np.linalg.norm(points[i] - points[j], axis=1) > reach
+        distance = np.linalg.norm(points[i] - points[j], axis=1)
+        far = distance > reach
+        if order == 2:  # each pair's own radius from its radii and speeds, tighter still
+            speed = np.linalg.norm(velocity, axis=1)
+            own = pair_candidate_radius(gains, radius[i] + radius[j], speed[i] + speed[j])
+            assert np.all(own <= reach + 1e-9)
+            far |= distance > own
         assert not rows_that_can_bind(rows.lb, SIGMA, rows.ci, rows.cj)[far].any()
         far_pairs += np.count_nonzero(far)
     assert far_pairs > 10000

@@ -51,10 +51,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from gcs.config import Config, ControlConfig
-from gcs.control.barriers import row_dot
+from gcs.control.barriers import pair_difference, row_dot
 from gcs.control.nominal import apply_touchdown_descent, nominal_command, touchdown_zone
 from gcs.control.rows import (LandingRows, LawGains, PairRows, candidate_points, candidate_radius, landing_rows_relative,
-                              pair_rows, rows_that_can_bind)
+                              pair_candidate_radius, pair_rows, rows_that_can_bind)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_IDLE, STATUS_LANDING_RELAXED,
                                   STATUS_NAMES, STATUS_OK, Command, Snapshot)
 from gcs.control.small_fleet import ScalarLaw, ScalarTick
@@ -250,13 +250,20 @@ class SafetyFilter:
         """Pairs that might bind: all pairs for small fleets, a k-d tree query otherwise."""
         if not self.pruning or self.n_uavs <= ALL_PAIRS_UP_TO:
             return self._all_i, self._all_j
-        speed = float(np.sqrt(np.max(row_dot(snap.velocity, snap.velocity))))
-        reach = candidate_radius(self.gains, float(np.max(radius)), speed)
+        speed = np.sqrt(row_dot(snap.velocity, snap.velocity))
+        reach = candidate_radius(self.gains, float(radius.max()), float(speed.max()))
         points = candidate_points(self.gains, snap.position, snap.velocity)
         found = cKDTree(points).query_pairs(reach, output_type="ndarray")
         if found.shape[0] == 0:
             return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
-        return found[:, 0], found[:, 1]
+        i, j = np.ascontiguousarray(found[:, 0]), np.ascontiguousarray(found[:, 1])
+        if self.gains.order == 1:
+            return i, j
+        # the radius of each found pair from its own speeds and radii (order 2's is tens of metres for a fast fleet)
+        difference = pair_difference(points, i, j)
+        near = row_dot(difference, difference) <= pair_candidate_radius(
+            self.gains, radius.take(i) + radius.take(j), speed.take(i) + speed.take(j)) ** 2
+        return i[near], j[near]
 
     def _solve_split(self, nominal: np.ndarray, kept: _KeptRows, velocity: np.ndarray, status: np.ndarray) -> None:
         """Solve the connected components of the kept rows independently (exactly equivalent).

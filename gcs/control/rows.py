@@ -72,6 +72,11 @@ class LawGains:
         """``1 / tau`` (N, 3), 1/s."""
         return 1.0 / self.tau
 
+    @cached_property
+    def tau_min(self) -> float:
+        """The shortest time constant of the fleet, s."""
+        return float(np.min(self.tau))
+
 
 @dataclass(frozen=True)
 class LandingRows:
@@ -181,24 +186,35 @@ def candidate_radius(gains: LawGains, max_radius: float, max_speed: float) -> fl
     """Distance of :func:`candidate_points` beyond which no pair row can bind, for any pair of this fleet (m).
 
     With ``S = 2 max_radius``, speeds at most ``V``, ``r = p_i - p_j`` and ``||r||_1 <= sqrt(3) |r|``,
-    both orders reduce to the sufficient condition ``a D^2 - b D - c >= 0`` on the points' distance
-    ``D``; its positive root is the radius. Order 1 (``D = |r|``): ``a = rho_s``,
-    ``b = 4 sqrt(3) sigma + 2 V``, ``c = rho_s S^2``. Order 2 (``D = |q_i - q_j|``, so
-    ``|r| <= D + 2 lambda V``, ``c . v <= 4 V |r| / tau_min`` and the box term at most
-    ``4 sqrt(3) sigma |r| / tau_min``): the row holds when
-    ``s (k1 k2 (D^2 - S^2) - 4 mu V^2) >= (D + 2 lambda V) b`` with ``b = (4 V + 4 sqrt(3) sigma) / tau_min``
-    and ``s = tau_fast_ratio`` (such a row has ``rest > 0``, so its bound is the fast side's):
-    ``a = s k1 k2``, ``c = s (k1 k2 S^2 + 4 mu V^2) + 2 lambda V b``.
+    order 1 reduces to the sufficient condition ``a D^2 - b D - c >= 0`` on ``D = |r|``, with
+    ``a = rho_s``, ``b = 4 sqrt(3) sigma + 2 V``, ``c = rho_s S^2``; its positive root is the radius.
+    Order 2: :func:`pair_candidate_radius` with ``S`` and ``w = 2 V``.
     """
-    reach = 2.0 * max_radius
-    root3 = np.sqrt(3.0)
-    if gains.order == 1:
-        a, b = gains.rho_s, 4.0 * root3 * gains.sigma + 2.0 * max_speed
-        c = a * reach * reach
-    else:
-        k_product, k_sum, s = gains.k1 * gains.k2, gains.k1 + gains.k2, gains.tau_fast_ratio
-        lag, mu = k_sum / k_product, k_sum * k_sum / k_product - 2.0
-        a = s * k_product
-        b = (4.0 * max_speed + 4.0 * root3 * gains.sigma) / float(np.min(gains.tau))
-        c = s * (k_product * reach * reach + 4.0 * mu * max_speed * max_speed) + 2.0 * lag * max_speed * b
-    return float((b + np.sqrt(b * b + 4.0 * a * c)) / (2.0 * a))
+    if gains.order == 2:
+        return float(pair_candidate_radius(gains, 2.0 * max_radius, 2.0 * max_speed))
+    a, b = gains.rho_s, 4.0 * np.sqrt(3.0) * gains.sigma + 2.0 * max_speed
+    return _positive_root(a, b, a * (2.0 * max_radius) ** 2)
+
+
+def pair_candidate_radius(gains: LawGains, reach: np.ndarray | float,
+                          closing_speed: np.ndarray | float) -> np.ndarray | float:
+    """Order 2: distance of :func:`candidate_points` beyond which a pair's row cannot bind (m).
+
+    ``reach`` is ``S >= s_i + s_j`` (m) and ``closing_speed`` is ``w >= |v_i| + |v_j|`` (m/s), per
+    pair or for the whole fleet. With ``D = |q_i - q_j|``: ``|v_i - v_j| <= w``, ``|r| <= D + lambda w``,
+    ``c . v <= 2 w |r| / tau_min`` and the box term is at most ``4 sqrt(3) sigma |r| / tau_min``, so the
+    row holds in the whole box when ``s (k1 k2 (D^2 - S^2) - mu w^2) >= (D + lambda w) b`` with
+    ``b = (2 w + 4 sqrt(3) sigma) / tau_min`` and ``s = tau_fast_ratio`` (such a row has ``rest > 0``,
+    so its bound is the fast side's): ``a D^2 - b D - c >= 0`` with ``a = s k1 k2`` and
+    ``c = s (k1 k2 S^2 + mu w^2) + lambda w b``; its positive root is the radius.
+    """
+    k_product, k_sum, s = gains.k1 * gains.k2, gains.k1 + gains.k2, gains.tau_fast_ratio
+    lag, mu = k_sum / k_product, k_sum * k_sum / k_product - 2.0
+    b = (2.0 * closing_speed + 4.0 * np.sqrt(3.0) * gains.sigma) / gains.tau_min
+    c = s * (k_product * reach * reach + mu * closing_speed * closing_speed) + lag * closing_speed * b
+    return _positive_root(s * k_product, b, c)
+
+
+def _positive_root(a: float, b: np.ndarray | float, c: np.ndarray | float) -> np.ndarray | float:
+    """The positive root of ``a D^2 - b D - c`` (``a > 0``, ``c >= 0``)."""
+    return (b + np.sqrt(b * b + 4.0 * a * c)) / (2.0 * a)
