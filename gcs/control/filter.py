@@ -7,22 +7,28 @@ the box ``|u_k| <= sigma`` (paper ``eq:cbf_form``; rows in :mod:`gcs.control.row
 How a tick is solved (``pruning: true``, the default):
 
 1. Rows that cannot bind anywhere in the box are left out (exact, see ``rows``); candidate
-   pairs come from all pairs for small fleets and from a k-d tree query with the radius of
-   :func:`~gcs.control.rows.candidate_radius` for large ones.
+   pairs come from all pairs for small fleets and for large ones from a k-d tree query over
+   :func:`~gcs.control.rows.candidate_points` with the radius of
+   :func:`~gcs.control.rows.candidate_radius`, each found pair then held to its own radius
+   (order 2, :func:`~gcs.control.rows.pair_candidate_radius`).
 2. UAVs that share no kept row are independent: the QP splits into the connected components
-   of the kept pair rows, each solved alone. A UAV with no row gets its nominal command
-   clipped to the box; a UAV with one row gets the exact closed form
-   (:func:`~gcs.control.solvers.project_halfspace_box`); larger components go to the backend.
+   of the kept pair rows, each solved alone. A component whose rows all hold at its nominal
+   commands clipped to the box has that point as its exact optimum and needs no solve; a UAV
+   with one row gets the exact closed form (:func:`~gcs.control.solvers.project_halfspace_box`);
+   larger components go to the backend.
 
 Fleets of at most ``ONE_QP_UP_TO[backend]`` UAVs, and every fleet with ``pruning: false`` (the
 paper's formulation), are solved as one QP with a fixed shape (3N variables, N landing rows, every
 pair row): rows that are dropped or cannot bind get no lower bound, UAVs that are not
 controlled get the bounds ``[0, 0]`` and zero coefficients. For small fleets the split costs more
 than it saves, and the answer is the same while every row holds; when the QP fails, the one QP
-falls back as a whole. With DAQP the one QP is the faster path up to about 20 UAVs (timed on the
-states of ``safeland bench filter``). With OSQP the split is already faster from about 4 UAVs (its
-one-QP pattern has N (N + 1) / 2 dense rows), but it stays at 8: OSQP answers to its tolerance
-only, so moving the threshold would move its commands by up to 1e-6.
+falls back as a whole; it too needs no solve when every row holds at the clipped nominal
+command. Up to ``SCALAR_UP_TO`` UAVs its rows are built on Python floats
+(:mod:`gcs.control.small_fleet`): numpy's cost per call dominates there. With DAQP the one QP is
+the faster path up to about 20 UAVs (timed on the states of ``safeland bench filter``). With
+OSQP the split is already faster from about 4 UAVs (its one-QP pattern has N (N + 1) / 2 dense
+rows), but it stays at 8: OSQP answers to its tolerance only, so moving the threshold would move
+its commands by up to 1e-6.
 
 Every command is checked before it is returned: the box to 1e-9 on the solver's answer, then
 each kept row to 1e-6 on the command as returned (clipped to the box). Larger components are
