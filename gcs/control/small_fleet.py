@@ -78,7 +78,7 @@ class ScalarLaw:
                              + sum(radius)):
             return None  # a finite sum has finite terms; a non-finite one is left to the exact test
         controlled, landing, was_in_zone = snap.controlled.tolist(), snap.landing.tolist(), snap.touchdown.tolist()
-        nominal, target, coefficients, lb, held, h_landing, zone = [], [], [], [], [], [], []
+        tick = ScalarTick(nominal=[], target=[], coefficients=[], lb=[], held=[], h_landing=[], zone=[], h_pairs=[])
         for k, (pk, vk, pdk, vdk) in enumerate(zip(p, v, pad_p, pad_v)):
             e = (pk[0] - pdk[0], pk[1] - pdk[1], pk[2] - pdk[2])
             w = (vk[0] - vdk[0], vk[1] - vdk[1], vk[2] - vdk[2])
@@ -86,26 +86,31 @@ class ScalarLaw:
             in_zone = self._in_touchdown_zone(axis_distance, e[2], w, was_in_zone[k])
             u = self._nominal(pk, target_p[k], target_v[k], vdk[2] if in_zone else None)
             on = axis_distance >= self._axis_epsilon and controlled[k] and landing[k] and not in_zone
-            nominal += u
-            target += u if controlled[k] else _ZERO
-            coefficients += a
-            lb.append(row_lb if on else self._no_bound)
-            held.append(on)
-            h_landing.append(h)
-            zone.append(in_zone)
+            tick.nominal.extend(u)
+            tick.target.extend(u if controlled[k] else _ZERO)
+            tick.coefficients.extend(a)
+            tick.lb.append(row_lb if on else self._no_bound)
+            tick.held.append(on)
+            tick.h_landing.append(h)
+            tick.zone.append(in_zone)
+        self._add_pair_rows(tick, p, v, radius, controlled)
+        return tick
+
+    def _add_pair_rows(self, tick: ScalarTick, p: list[list[float]], v: list[list[float]], radius: list[float],
+                       controlled: list[bool]) -> None:
+        """Append every pair's row to ``tick`` (its ``c_i`` after all landing rows, its ``c_j`` after all ``c_i``)."""
         if self._radius_margin:
             radius = [r + self._radius_margin for r in radius]
-        pair_rows = [self._pair_row(p[i], p[j], v[i], v[j], radius[i] + radius[j], controlled[i], controlled[j],
-                                    self._inv_tau[i], self._inv_tau[j]) for i, j in self._pairs]
-        for (_, ci, _, row_lb), (i, j) in zip(pair_rows, self._pairs):
-            coefficients += ci
+        rows = [self._pair_row(p[i], p[j], v[i], v[j], radius[i] + radius[j], controlled[i], controlled[j],
+                               self._inv_tau[i], self._inv_tau[j]) for i, j in self._pairs]
+        for (h, ci, _, row_lb), (i, j) in zip(rows, self._pairs):
             on = controlled[i] or controlled[j]
-            lb.append(row_lb if on else self._no_bound)
-            held.append(on)
-        for _, _, cj, _ in pair_rows:
-            coefficients += cj
-        return ScalarTick(nominal=nominal, target=target, coefficients=coefficients, lb=lb, held=held,
-                          h_landing=h_landing, zone=zone, h_pairs=[row[0] for row in pair_rows])
+            tick.coefficients.extend(ci)
+            tick.lb.append(row_lb if on else self._no_bound)
+            tick.held.append(on)
+            tick.h_pairs.append(h)
+        for _, _, cj, _ in rows:
+            tick.coefficients.extend(cj)
 
     def _landing_row(self, e: Vec3, w: Vec3, v: Vec3, pad_v: Vec3, pad_a: list[float],
                      inv_tau: Vec3) -> _LandingRow:
