@@ -7,22 +7,28 @@ the box ``|u_k| <= sigma`` (paper ``eq:cbf_form``; rows in :mod:`gcs.control.row
 How a tick is solved (``pruning: true``, the default):
 
 1. Rows that cannot bind anywhere in the box are left out (exact, see ``rows``); candidate
-   pairs come from all pairs for small fleets and from a k-d tree query with the radius of
-   :func:`~gcs.control.rows.candidate_radius` for large ones.
+   pairs come from all pairs for small fleets and for large ones from a k-d tree query over
+   :func:`~gcs.control.rows.candidate_points` with the radius of
+   :func:`~gcs.control.rows.candidate_radius`, each found pair then held to its own radius
+   (order 2, :func:`~gcs.control.rows.pair_candidate_radius`).
 2. UAVs that share no kept row are independent: the QP splits into the connected components
-   of the kept pair rows, each solved alone. A UAV with no row gets its nominal command
-   clipped to the box; a UAV with one row gets the exact closed form
-   (:func:`~gcs.control.solvers.project_halfspace_box`); larger components go to the backend.
+   of the kept pair rows, each solved alone. A component whose rows all hold at its nominal
+   commands clipped to the box has that point as its exact optimum and needs no solve; a UAV
+   with one row gets the exact closed form (:func:`~gcs.control.solvers.project_halfspace_box`);
+   larger components go to the backend.
 
 Fleets of at most ``ONE_QP_UP_TO[backend]`` UAVs, and every fleet with ``pruning: false`` (the
 paper's formulation), are solved as one QP with a fixed shape (3N variables, N landing rows, every
 pair row): rows that are dropped or cannot bind get no lower bound, UAVs that are not
 controlled get the bounds ``[0, 0]`` and zero coefficients. For small fleets the split costs more
 than it saves, and the answer is the same while every row holds; when the QP fails, the one QP
-falls back as a whole. With DAQP the one QP is the faster path up to about 20 UAVs (timed on the
-states of ``safeland bench filter``). With OSQP the split is already faster from about 4 UAVs (its
-one-QP pattern has N (N + 1) / 2 dense rows), but it stays at 8: OSQP answers to its tolerance
-only, so moving the threshold would move its commands by up to 1e-6.
+falls back as a whole; it too needs no solve when every row holds at the clipped nominal
+command. Up to ``SCALAR_UP_TO`` UAVs its rows are built on Python floats
+(:mod:`gcs.control.small_fleet`): numpy's cost per call dominates there. With DAQP the one QP is
+the faster path up to about 20 UAVs (timed on the states of ``safeland bench filter``). With
+OSQP the split is already faster from about 4 UAVs (its one-QP pattern has N (N + 1) / 2 dense
+rows), but it stays at 8: OSQP answers to its tolerance only, so moving the threshold would move
+its commands by up to 1e-6.
 
 Every command is checked before it is returned: the box to 1e-9 on the solver's answer, then
 each kept row to 1e-6 on the command as returned (clipped to the box). Larger components are
@@ -51,12 +57,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from gcs.config import Config, ControlConfig
-from gcs.control.barriers import row_dot
+from gcs.control.barriers import pair_difference, row_dot
 from gcs.control.nominal import apply_touchdown_descent, nominal_command, touchdown_zone
-from gcs.control.rows import (LandingRows, LawGains, PairRows, candidate_radius, landing_rows_relative, pair_rows,
-                              rows_that_can_bind)
+from gcs.control.rows import (LandingRows, LawGains, PairRows, candidate_points, candidate_radius, landing_rows_relative,
+                              pair_candidate_radius, pair_rows, rows_that_can_bind)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_IDLE, STATUS_LANDING_RELAXED,
                                   STATUS_NAMES, STATUS_OK, Command, Snapshot)
+from gcs.control.small_fleet import ScalarLaw, ScalarTick
 from gcs.control.solvers import QpBackend, make_backend, project_halfspace_box
 
 ROW_TOLERANCE = 1e-6
@@ -67,6 +74,7 @@ LANDING_SLACK_WEIGHT_BESIDE_COLLISIONS = 1e2
 SLACK_BOUND = 1e6
 ALL_PAIRS_UP_TO = 40
 ONE_QP_UP_TO = {"daqp": 20, "osqp": 8}
+SCALAR_UP_TO = 6  # fleets this small build their rows on floats (gcs.control.small_fleet), faster there
 _ONE_QP_UP_TO_OTHER = 8  # for a backend not in ONE_QP_UP_TO
 _NO_BOUND = -1e30
 _INNER = 1.0 - 1e-12  # the solver sees the box shrunk by this factor, so its answer is inside the true box
@@ -127,6 +135,8 @@ class SafetyFilter:
             self._all_i, self._all_j = np.triu_indices(self.n_uavs, k=1)
         if self._one_qp_fleet:
             self._one_qp = _OneQpLayout(self.n_uavs, self._all_i, self._all_j, self.gains.sigma)
+        self._scalar = (ScalarLaw(control, self.gains, _NO_BOUND) if self.pruning and self.n_uavs <= SCALAR_UP_TO
+                        else None)
         self._box = _Box.around(np.full(3 * self.n_uavs, self.gains.sigma))
         self._unit_weights = np.ones(3 * self.n_uavs)
 
@@ -139,6 +149,9 @@ class SafetyFilter:
     def step(self, snap: Snapshot) -> Command:
         """The safe velocity setpoints for ``snap`` (world ENU, m/s)."""
         solve_before = self.backend.solve_time_s
+        scalar = self._scalar.tick(snap) if self._scalar is not None else None
+        if scalar is not None:
+            return self._step_scalar(snap, scalar, solve_before)
         if not snap.is_finite():
             return self._braking_everyone(snap)
         rows = self._tick_rows(snap)
@@ -146,11 +159,27 @@ class SafetyFilter:
             solution = self._solve_one_qp(rows, snap.controlled)
         else:
             solution = self._solve_pruned(rows, snap.controlled)
+        return self._command(solution, rows.nominal, rows.landing.h, rows.zone, rows.pairs.h[solution.kept],
+                             solve_before)
+
+    def _step_scalar(self, snap: Snapshot, tick: ScalarTick, solve_before: float) -> Command:
+        """:meth:`step` for a small fleet from the rows :class:`ScalarLaw` built."""
+        fleet = self._one_qp.masked(snap.controlled.tobytes())
+        if fleet.any_controlled:
+            solution = self._solve_fixed_qp(fleet, np.array(tick.target), self._one_qp.fill(tick.coefficients),
+                                            np.array(tick.lb), np.array(tick.held))
+        else:
+            solution = self._idle(fleet)
+        return self._command(solution, np.array(tick.nominal).reshape(-1, 3), np.array(tick.h_landing),
+                             np.array(tick.zone), np.array(tick.h_pairs)[solution.kept], solve_before)
+
+    def _command(self, solution: _Solution, nominal: np.ndarray, h_landing: np.ndarray, zone: np.ndarray,
+                 h_pairs: np.ndarray, solve_before: float) -> Command:
+        """The tick's :class:`Command` (``solve_before``: the backend's solve time before the tick, s)."""
         return Command(
-            velocity=solution.velocity, nominal=rows.nominal, status=solution.status, h_landing=rows.landing.h,
-            in_touchdown_zone=rows.zone, pairs=solution.pairs, h_pairs=rows.pairs.h[solution.kept],
-            active_rows=solution.active_rows, max_violation=solution.max_violation,
-            solve_time_s=self.backend.solve_time_s - solve_before,
+            velocity=solution.velocity, nominal=nominal, status=solution.status, h_landing=h_landing,
+            in_touchdown_zone=zone, pairs=solution.pairs, h_pairs=h_pairs, active_rows=solution.active_rows,
+            max_violation=solution.max_violation, solve_time_s=self.backend.solve_time_s - solve_before,
         )
 
     def _tick_rows(self, snap: Snapshot) -> _TickRows:
@@ -178,16 +207,25 @@ class SafetyFilter:
     def _solve_one_qp(self, rows: _TickRows, controlled: np.ndarray) -> _Solution:
         """Every UAV and row in one fixed-shape QP (rows that are off get no lower bound)."""
         fleet = self._one_qp.masked(controlled.tobytes())
-        n = controlled.shape[0]
         if not fleet.any_controlled:
-            return _Solution(velocity=np.zeros((n, 3)), status=fleet.status[STATUS_IDLE].copy(),
-                             max_violation=0.0, active_rows=0, kept=fleet.kept, pairs=fleet.kept_pairs)
+            return self._idle(fleet)
         landing, pairs = rows.landing, rows.pairs
         A = self._one_qp.assemble(landing.a, pairs.ci, pairs.cj)
         held = np.concatenate((rows.landing_on, fleet.pair_on))
         lb = np.where(held, np.concatenate((landing.lb, pairs.lb)), _NO_BOUND)
         target = rows.nominal.ravel() if fleet.all_controlled else np.where(fleet.controlled_axes,
                                                                               rows.nominal.ravel(), 0.0)
+        return self._solve_fixed_qp(fleet, target, A, lb, held)
+
+    def _idle(self, fleet: _MaskedFleet) -> _Solution:
+        """The one QP's answer when no UAV is controlled: zero commands, every UAV idle."""
+        return _Solution(velocity=np.zeros((self.n_uavs, 3)), status=fleet.status[STATUS_IDLE].copy(),
+                         max_violation=0.0, active_rows=0, kept=fleet.kept, pairs=fleet.kept_pairs)
+
+    def _solve_fixed_qp(self, fleet: _MaskedFleet, target: np.ndarray, A: np.ndarray, lb: np.ndarray,
+                        held: np.ndarray) -> _Solution:
+        """Solve and check the fixed-shape QP (``lb`` is ``_NO_BOUND`` where a row is not ``held``)."""
+        n = self.n_uavs
         x, code, gaps = self._solve_with_fallback(target, A, lb, fleet.box, n)
         gaps = gaps[held]
         return _Solution(
@@ -218,12 +256,20 @@ class SafetyFilter:
         """Pairs that might bind: all pairs for small fleets, a k-d tree query otherwise."""
         if not self.pruning or self.n_uavs <= ALL_PAIRS_UP_TO:
             return self._all_i, self._all_j
-        speed = float(np.sqrt(np.max(row_dot(snap.velocity, snap.velocity))))
-        reach = candidate_radius(self.gains, float(np.max(radius)), max(speed, self.gains.sigma))
-        found = cKDTree(snap.position).query_pairs(reach, output_type="ndarray")
+        speed = np.sqrt(row_dot(snap.velocity, snap.velocity))
+        reach = candidate_radius(self.gains, float(radius.max()), float(speed.max()))
+        points = candidate_points(self.gains, snap.position, snap.velocity)
+        found = cKDTree(points).query_pairs(reach, output_type="ndarray")
         if found.shape[0] == 0:
             return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
-        return found[:, 0], found[:, 1]
+        i, j = np.ascontiguousarray(found[:, 0]), np.ascontiguousarray(found[:, 1])
+        if self.gains.order == 1:
+            return i, j
+        # the radius of each found pair from its own speeds and radii (order 2's is tens of metres for a fast fleet)
+        difference = pair_difference(points, i, j)
+        near = row_dot(difference, difference) <= pair_candidate_radius(
+            self.gains, radius.take(i) + radius.take(j), speed.take(i) + speed.take(j)) ** 2
+        return i[near], j[near]
 
     def _solve_split(self, nominal: np.ndarray, kept: _KeptRows, velocity: np.ndarray, status: np.ndarray) -> None:
         """Solve the connected components of the kept rows independently (exactly equivalent).
@@ -235,8 +281,10 @@ class SafetyFilter:
         label = connected_labels(n, *kept.links())
         row_label = kept.row_labels(label)
         row_count = np.bincount(row_label, minlength=n)
-        needs_qp = row_count > 0
-        single = np.flatnonzero((np.bincount(label, minlength=n)[row_label] == 1) & (row_count[row_label] == 1))
+        # a component whose rows all hold at its box-clipped nominal commands (``velocity`` now) is solved
+        needs_qp = np.bincount(row_label, weights=kept.gaps(velocity) < self.backend.margin, minlength=n) > 0
+        single = np.flatnonzero((np.bincount(label, minlength=n)[row_label] == 1) & (row_count[row_label] == 1)
+                                & needs_qp[row_label])
         if single.size:
             end = kept.an_end[single]
             uav = kept.end_uav[end]
@@ -272,6 +320,10 @@ class SafetyFilter:
         code and its row gaps ``A x - lb``.
         """
         size = target.size
+        x = np.minimum(np.maximum(target, box.lower[:size]), box.upper[:size])
+        gaps = A @ x - lb
+        if np.minimum.reduce(gaps) >= self.backend.margin:  # the box's nearest point satisfies every row
+            return x, STATUS_OK, gaps
         x, solved = self.backend.solve(target, self._unit_weights[:size], A, lb + self.backend.margin,
                                        box.inner_lower[:size], box.inner_upper[:size])
         if solved and self._in_box(x):
@@ -401,6 +453,14 @@ def _worst_violation(gaps: np.ndarray) -> float:
     return float(max(0.0, -np.minimum.reduce(gaps))) if gaps.size else 0.0
 
 
+def _end_gaps(end_row: np.ndarray, end_of: np.ndarray, end_coefficient: np.ndarray, lb: np.ndarray,
+              x: np.ndarray) -> np.ndarray:
+    """``A x - lb`` of rows stored by their ends: end ``e`` adds ``end_coefficient[e] . x[end_of[e]]`` to row
+    ``end_row[e]`` (``x`` (M, 3), one command per member)."""
+    values = row_dot(end_coefficient, x[end_of])
+    return np.bincount(end_row, weights=values, minlength=lb.size) - lb
+
+
 @dataclass(frozen=True)
 class _Blocks:
     """The dense QPs of several components, back to back; landing rows first in each block.
@@ -428,8 +488,7 @@ class _Blocks:
 
     def gaps(self, x: np.ndarray) -> np.ndarray:
         """``A x - lb`` of every row of every block for the stacked commands ``x``."""
-        values = row_dot(self.end_coefficient, x.reshape(-1, 3)[self.end_member])
-        return np.bincount(self.end_row, weights=values, minlength=self.lb.size) - self.lb
+        return _end_gaps(self.end_row, self.end_member, self.end_coefficient, self.lb, x.reshape(-1, 3))
 
 
 @dataclass(frozen=True)
@@ -467,6 +526,10 @@ class _KeptRows:
             end_uav=np.concatenate((l_rows, i[i_on], j[j_on])),
             end_coefficient=np.concatenate((landing.a[l_rows], pairs.ci[p_rows[i_on]], pairs.cj[p_rows[j_on]])),
             an_end=an_end, link_i=i[both], link_j=j[both])
+
+    def gaps(self, velocity: np.ndarray) -> np.ndarray:
+        """``a . u - lb`` of every row for the commands ``velocity`` (N, 3) of every UAV."""
+        return _end_gaps(self.end_row, self.end_uav, self.end_coefficient, self.lb, velocity)
 
     def row_labels(self, label: np.ndarray) -> np.ndarray:
         """The component label of each row (the one of its ends, which agree)."""
@@ -544,22 +607,30 @@ class _OneQpLayout:
     def __init__(self, n: int, i: np.ndarray, j: np.ndarray, sigma: float):
         cols = 3 * n
         span = np.arange(3)
-        self.shape = (n + i.size, cols)
+        self._A = np.zeros((n + i.size, cols))
+        self._flat = self._A.reshape(-1)
         self.landing_at = ((np.arange(n) * cols)[:, None] + 3 * np.arange(n)[:, None] + span).ravel()
         pair_rows_at = ((n + np.arange(i.size)) * cols)[:, None]
         self.pair_i_at = (pair_rows_at + 3 * i[:, None] + span).ravel()
         self.pair_j_at = (pair_rows_at + 3 * j[:, None] + span).ravel()
+        self._coefficients_at = np.concatenate((self.landing_at, self.pair_i_at, self.pair_j_at))
         self._i, self._j, self._sigma = i, j, sigma
         self.masked = functools.lru_cache(maxsize=16)(self._masked)
 
     def assemble(self, a: np.ndarray, ci: np.ndarray, cj: np.ndarray) -> np.ndarray:
-        """The dense ``A`` from the landing coefficients ``a`` (N, 3) and pair coefficients (P, 3)."""
-        A = np.zeros(self.shape)
-        flat = A.reshape(-1)
-        flat[self.landing_at] = a.ravel()
-        flat[self.pair_i_at] = ci.ravel()
-        flat[self.pair_j_at] = cj.ravel()
-        return A
+        """The dense ``A`` from the landing coefficients ``a`` (N, 3) and pair coefficients (P, 3).
+
+        ``A`` is one buffer, rewritten by the next call (its other entries stay zero): use it within the tick.
+        """
+        self._flat[self.landing_at] = a.ravel()
+        self._flat[self.pair_i_at] = ci.ravel()
+        self._flat[self.pair_j_at] = cj.ravel()
+        return self._A
+
+    def fill(self, coefficients: list[float]) -> np.ndarray:
+        """:meth:`assemble` from the flat list of :class:`~gcs.control.small_fleet.ScalarTick`."""
+        self._flat[self._coefficients_at] = coefficients
+        return self._A
 
     def _masked(self, controlled_bytes: bytes) -> _MaskedFleet:
         """The constants for ``controlled`` given as ``controlled.tobytes()`` (hashable, for the cache)."""

@@ -72,6 +72,11 @@ class LawGains:
         """``1 / tau`` (N, 3), 1/s."""
         return 1.0 / self.tau
 
+    @cached_property
+    def tau_min(self) -> float:
+        """The shortest time constant of the fleet, s."""
+        return float(np.min(self.tau))
+
 
 @dataclass(frozen=True)
 class LandingRows:
@@ -164,22 +169,52 @@ def rows_that_can_bind(lb: np.ndarray, sigma: float, *coefficients: np.ndarray) 
     return lb > -sigma * least
 
 
-def candidate_radius(gains: LawGains, max_radius: float, max_speed: float) -> float:
-    """Centre distance beyond which no pair row can bind, for any pair of this fleet (m).
+def candidate_points(gains: LawGains, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """(N, 3) points, m, whose distance decides which pairs may bind (:func:`candidate_radius`).
 
-    With ``D = ||r||``, ``||r||_1 <= sqrt(3) D``, ``S = 2 max_radius``, speeds at most ``V``,
-    both row orders reduce to the sufficient condition ``a (D^2 - S^2) >= b D``:
-    order 1 ``a = rho_s``, ``b = 4 sqrt(3) sigma + 2 V``; order 2 ``a = k1 k2``,
-    ``b = 4 (k1 + k2) V + (4 V + 4 sqrt(3) sigma) / (s tau_min)`` with ``s = tau_fast_ratio``
-    (such a row has ``rest > 0``, so its bound is the fast side's). Its root is the radius.
+    Order 1: the positions. Order 2: ``q = p + lambda v`` with ``lambda = (k1 + k2) / (k1 k2)`` (s),
+    where a pair's ``rest`` is ``k1 k2 (|q_i - q_j|^2 - S^2) - mu |v_i - v_j|^2`` with
+    ``mu = (k1 + k2)^2 / (k1 k2) - 2`` (>= 2): the term ``2 (k1 + k2) r . dv`` of closing pairs is in
+    the distance of their ``q`` points.
     """
-    reach = 2.0 * max_radius
-    root3 = np.sqrt(3.0)
     if gains.order == 1:
-        a, b = gains.rho_s, 4.0 * root3 * gains.sigma + 2.0 * max_speed
-    else:
-        tau_min = float(np.min(gains.tau))
-        a = gains.k1 * gains.k2
-        b = 4.0 * (gains.k1 + gains.k2) * max_speed + (4.0 * max_speed + 4.0 * root3 * gains.sigma) / (
-            gains.tau_fast_ratio * tau_min)
-    return float((b + np.sqrt(b * b + 4.0 * a * a * reach * reach)) / (2.0 * a))
+        return position
+    return position + ((gains.k1 + gains.k2) / (gains.k1 * gains.k2)) * velocity
+
+
+def candidate_radius(gains: LawGains, max_radius: float, max_speed: float) -> float:
+    """Distance of :func:`candidate_points` beyond which no pair row can bind, for any pair of this fleet (m).
+
+    With ``S = 2 max_radius``, speeds at most ``V``, ``r = p_i - p_j`` and ``||r||_1 <= sqrt(3) |r|``,
+    order 1 reduces to the sufficient condition ``a D^2 - b D - c >= 0`` on ``D = |r|``, with
+    ``a = rho_s``, ``b = 4 sqrt(3) sigma + 2 V``, ``c = rho_s S^2``; its positive root is the radius.
+    Order 2: :func:`pair_candidate_radius` with ``S`` and ``w = 2 V``.
+    """
+    if gains.order == 2:
+        return float(pair_candidate_radius(gains, 2.0 * max_radius, 2.0 * max_speed))
+    a, b = gains.rho_s, 4.0 * np.sqrt(3.0) * gains.sigma + 2.0 * max_speed
+    return _positive_root(a, b, a * (2.0 * max_radius) ** 2)
+
+
+def pair_candidate_radius(gains: LawGains, reach: np.ndarray | float,
+                          closing_speed: np.ndarray | float) -> np.ndarray | float:
+    """Order 2: distance of :func:`candidate_points` beyond which a pair's row cannot bind (m).
+
+    ``reach`` is ``S >= s_i + s_j`` (m) and ``closing_speed`` is ``w >= |v_i| + |v_j|`` (m/s), per
+    pair or for the whole fleet. With ``D = |q_i - q_j|``: ``|v_i - v_j| <= w``, ``|r| <= D + lambda w``,
+    ``c . v <= 2 w |r| / tau_min`` and the box term is at most ``4 sqrt(3) sigma |r| / tau_min``, so the
+    row holds in the whole box when ``s (k1 k2 (D^2 - S^2) - mu w^2) >= (D + lambda w) b`` with
+    ``b = (2 w + 4 sqrt(3) sigma) / tau_min`` and ``s = tau_fast_ratio`` (such a row has ``rest > 0``,
+    so its bound is the fast side's): ``a D^2 - b D - c >= 0`` with ``a = s k1 k2`` and
+    ``c = s (k1 k2 S^2 + mu w^2) + lambda w b``; its positive root is the radius.
+    """
+    k_product, k_sum, s = gains.k1 * gains.k2, gains.k1 + gains.k2, gains.tau_fast_ratio
+    lag, mu = k_sum / k_product, k_sum * k_sum / k_product - 2.0
+    b = (2.0 * closing_speed + 4.0 * np.sqrt(3.0) * gains.sigma) / gains.tau_min
+    c = s * (k_product * reach * reach + mu * closing_speed * closing_speed) + lag * closing_speed * b
+    return _positive_root(s * k_product, b, c)
+
+
+def _positive_root(a: float, b: np.ndarray | float, c: np.ndarray | float) -> np.ndarray | float:
+    """The positive root of ``a D^2 - b D - c`` (``a > 0``, ``c >= 0``)."""
+    return (b + np.sqrt(b * b + 4.0 * a * c)) / (2.0 * a)
