@@ -352,18 +352,22 @@ def test_connected_labels_finds_components():
     assert labels.tolist() == [0, 0, 0, 3, 4, 4, 4]
 
 
+def _random_blocks(rng, sizes, heights):
+    """Random block-diagonal rows (block k: ``heights[k]`` rows over ``sizes[k]`` variables), their
+    offsets, a target, lower bounds and the box half-width, for ``solve_blocks``."""
+    A = [rng.standard_normal((m, n)) for n, m in zip(sizes, heights)]
+    x_at, row_at = np.concatenate(([0], np.cumsum(sizes))).tolist(), np.concatenate(([0], np.cumsum(heights))).tolist()
+    target = rng.uniform(-3, 3, x_at[-1])
+    lb = rng.uniform(-1, 1, row_at[-1])
+    return A, x_at, row_at, target, lb, np.full(x_at[-1], SIGMA)
+
+
 @pytest.mark.parametrize("solver", ["daqp", "osqp"])
 def test_batched_block_solve_equals_one_solve_per_block(solver):
     """``solve_blocks`` (the split path's batch) answers each block as ``solve`` alone would."""
     from gcs.control.solvers import make_backend
 
-    rng = np.random.default_rng(7)
-    sizes, heights = [3, 6, 9, 3], [1, 3, 4, 2]
-    A = [rng.standard_normal((m, n)) for n, m in zip(sizes, heights)]
-    x_at, row_at = np.concatenate(([0], np.cumsum(sizes))).tolist(), np.concatenate(([0], np.cumsum(heights))).tolist()
-    target = rng.uniform(-3, 3, x_at[-1])
-    lb = rng.uniform(-1, 1, row_at[-1])
-    half_width = np.full(x_at[-1], SIGMA)
+    A, x_at, row_at, target, lb, half_width = _random_blocks(np.random.default_rng(7), [3, 6, 9, 3], [1, 3, 4, 2])
     x, solved = make_backend(solver).solve_blocks(target, A, lb, half_width, x_at, row_at)
     single = make_backend(solver)
     for k, block in enumerate(A):
@@ -379,14 +383,8 @@ def test_batched_block_solve_fails_only_the_infeasible_block():
     """DAQP solves small blocks together; a block that cannot be solved must not fail its neighbours."""
     from gcs.control.solvers import make_backend
 
-    rng = np.random.default_rng(11)
-    sizes, heights = [3, 3, 6, 3], [1, 2, 2, 1]
-    A = [rng.standard_normal((m, n)) for n, m in zip(sizes, heights)]
-    x_at, row_at = np.concatenate(([0], np.cumsum(sizes))).tolist(), np.concatenate(([0], np.cumsum(heights))).tolist()
-    target = rng.uniform(-3, 3, x_at[-1])
-    lb = rng.uniform(-1, 1, row_at[-1])
+    A, x_at, row_at, target, lb, half_width = _random_blocks(np.random.default_rng(11), [3, 3, 6, 3], [1, 2, 2, 1])
     lb[row_at[1]] = 1e3  # block 1 is infeasible in the box
-    half_width = np.full(x_at[-1], SIGMA)
     x, solved = make_backend("daqp").solve_blocks(target, A, lb, half_width, x_at, row_at)
     assert solved.tolist() == [True, False, True, True]
     single = make_backend("daqp")
