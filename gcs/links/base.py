@@ -124,6 +124,20 @@ class UgvObservation:
     time: float
 
 
+class UgvInputTally:
+    """The UGV states a source took (``received``) and rejected, the rejected ones also by reason."""
+
+    def __init__(self) -> None:
+        self.received = 0
+        self.rejected = 0
+        self.rejections: dict[str, int] = {}
+
+    def _reject(self, reason: str, count: int = 1) -> None:
+        if count:
+            self.rejected += count
+            self.rejections[reason] = self.rejections.get(reason, 0) + count
+
+
 class UgvSource(Protocol):
     """Where UGV states come from (Zenoh or MAVLink); counts ``received`` and ``rejected`` states.
 

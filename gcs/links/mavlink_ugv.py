@@ -20,7 +20,7 @@ from pymavlink import mavutil
 
 from gcs.config import Config
 from gcs.frames import global_position_int_to_enu
-from gcs.links.base import UgvObservation, VehicleState
+from gcs.links.base import UgvInputTally, UgvObservation, VehicleState
 from gcs.links.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, GLOBAL_POSITION_INT, GLOBAL_POSITION_INT_ID, receive
 from gcs.links.mavlink_wire import unpack
 
@@ -29,26 +29,20 @@ log = logging.getLogger(__name__)
 ROVER_SYSID_BASE = 100
 
 
-class MavlinkUgvSource:
+class MavlinkUgvSource(UgvInputTally):
     """The newest GLOBAL_POSITION_INT of every configured UGV, in world ENU."""
 
     def __init__(self, config: Config, tlog=None):
+        super().__init__()
         self.config = config
         self._tlog = tlog
         self._latest: dict[int, UgvObservation] = {}
         self._connections: dict[int, tuple[int, object]] = {}
-        self.rejected = 0
-        self.rejections: dict[str, int] = {}
         for ugv in config.ugvs:
             sysid = ugv.mavlink.system_id or ROVER_SYSID_BASE + ugv.id
             url = ugv.mavlink.url or f"udpin:0.0.0.0:{14540 + sysid - 1}"
             self._connections[ugv.id] = (sysid, mavutil.mavlink_connection(
                 url, source_system=GCS_SYSTEM_ID, source_component=GCS_COMPONENT_ID, dialect="common"))
-
-    def _reject(self, reason: str, count: int = 1) -> None:
-        if count:
-            self.rejected += count
-            self.rejections[reason] = self.rejections.get(reason, 0) + count
 
     def poll(self, now: float) -> None:
         for ugv_id, (sysid, connection) in self._connections.items():
@@ -65,7 +59,10 @@ class MavlinkUgvSource:
                     _, lat, lon, alt, _, vx, vy, vz, _ = unpack(packet, GLOBAL_POSITION_INT)
                     position, velocity = global_position_int_to_enu(lat, lon, alt, vx, vy, vz, self.config.origin)
                     if np.isfinite(position).all() and np.isfinite(velocity).all():
+                        self.received += 1
                         self._latest[ugv_id] = UgvObservation(ugv_id, position, velocity, now)
+                    else:
+                        self._reject("not finite")
 
     def latest(self, ugv_id: int) -> UgvObservation | None:
         return self._latest.get(ugv_id)

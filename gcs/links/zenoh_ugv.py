@@ -38,7 +38,7 @@ from typing import Callable
 import numpy as np
 
 from gcs.config import Config, zenoh_session_config
-from gcs.links.base import UgvObservation
+from gcs.links.base import UgvInputTally, UgvObservation
 
 log = logging.getLogger(__name__)
 
@@ -94,12 +94,13 @@ def _key_id(key: str) -> int | None:
         return None
 
 
-class ZenohUgvSource:
+class ZenohUgvSource(UgvInputTally):
     """The newest valid state of every configured UGV, and whether its liveliness token lives."""
 
     def __init__(self, config: Config, clock: Callable[[], float]):
         import zenoh
 
+        super().__init__()
         self._clock = clock
         self._max_speed = {g.id: g.max_speed_mps for g in config.ugvs}
         self._latest: dict[int, UgvObservation] = {}
@@ -110,9 +111,6 @@ class ZenohUgvSource:
         self._gone: set[int] = set()
         self._queue: deque = deque(maxlen=QUEUE_LIMIT)
         self._lock = threading.Lock()
-        self.rejected = 0
-        self.rejections: dict[str, int] = {}
-        self.received = 0
         self.log_sink: Callable[[dict], None] | None = None
         self._session = zenoh.open(zenoh_session_config(config.zenoh, "supervisor"))
         self._subscriber = self._session.declare_subscriber(f"{KEY_PREFIX}/*/state", self._on_sample)
@@ -149,10 +147,6 @@ class ZenohUgvSource:
                 self._gone.add(ugv_id)
             else:
                 self._take(ugv_id, payload, arrived)
-
-    def _reject(self, reason: str) -> None:
-        self.rejected += 1
-        self.rejections[reason] = self.rejections.get(reason, 0) + 1
 
     def _forget(self, ugv_id: int) -> None:
         """Drop what the checks remember of a UGV (sequence, last position, clock offsets)."""
