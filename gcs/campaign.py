@@ -23,6 +23,7 @@ import argparse
 import json
 import tempfile
 import threading
+from collections import Counter
 from pathlib import Path
 from typing import Callable
 
@@ -115,7 +116,7 @@ def summarize_campaign(trials: list[dict], speed: float = 1.0) -> dict:
         "trials_under_0_5_m": int(np.sum(separations < 0.5)),
         "failsafe_events": sum(len(t["failsafe_events"]) for t in trials),
         "simulator_pace_min": min(paces) if paces else None,
-        "trials_simulator_behind": sum(pace < SLOW_PACE * speed for pace in paces),
+        "trials_simulator_behind": sum(fell_behind(t.get("simulator_pace"), speed) for t in trials),
         "trials_rerun_behind": sum(bool(t.get("earlier_attempts")) for t in trials),
         "earlier_attempts_min_separation_m": min(
             (e["min_separation_m"] for t in trials for e in t.get("earlier_attempts", [])
@@ -123,7 +124,8 @@ def summarize_campaign(trials: list[dict], speed: float = 1.0) -> dict:
         "rejected_inputs": {
             "uav_dropped": sum(sum(t["inputs"].get("uav_dropped", {}).values()) for t in trials),
             "ugv_rejected": sum(t["inputs"].get("ugv_rejected", 0) for t in trials),
-            "ugv_rejected_why": _sum_counts(t["inputs"].get("ugv_rejected_why", {}) for t in trials),
+            "ugv_rejected_why": dict(sum((Counter(t["inputs"].get("ugv_rejected_why", {})) for t in trials),
+                                         Counter())),
             "setpoints_blocked": sum(t["inputs"].get("setpoints_blocked", 0) for t in trials),
         },
     }
@@ -138,20 +140,15 @@ def fly_until_paced(fly: Callable[[int], dict], reruns: int, speed: float, stop:
     earlier, last = [], max(0, reruns)
     for number in range(last + 1):
         record = fly(number)
-        pace = record["simulator_pace"]
-        if stop.is_set() or pace is None or pace >= SLOW_PACE * speed or number == last:
+        if stop.is_set() or not fell_behind(record["simulator_pace"], speed) or number == last:
             break
         earlier.append({k: record[k] for k in ("simulator_pace", "min_separation_m", "landed")})
     return dict(record, earlier_attempts=earlier)
 
 
-def _sum_counts(counts) -> dict[str, int]:
-    """The sum of several ``{reason: count}`` mappings."""
-    total: dict[str, int] = {}
-    for count in counts:
-        for reason, n in count.items():
-            total[reason] = total.get(reason, 0) + n
-    return total
+def fell_behind(pace: float | None, speed: float) -> bool:
+    """A trial's simulator ran slower than :data:`SLOW_PACE` times ``speed`` (unknown pace: no)."""
+    return pace is not None and pace < SLOW_PACE * speed
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -177,7 +174,7 @@ def _report(console, record: dict, n_uavs: int, speed: float) -> None:
     console.print(f"trial {record['seed']}: landed {sum(record['landed'].values())}/{n_uavs}, smallest separation "
                   f"{separation if separation is None else round(separation, 3)} m, "
                   f"failsafe events {len(record['failsafe_events'])}"
-                  + (f", SIMULATOR BEHIND: pace {pace:.2f}" if pace is not None and pace < SLOW_PACE * speed else "")
+                  + (f", SIMULATOR BEHIND: pace {pace:.2f}" if fell_behind(pace, speed) else "")
                   + (f", not landed {record['not_landed']}" if record["not_landed"] else ""))
 
 
