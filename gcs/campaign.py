@@ -1,6 +1,6 @@
 """``safeland campaign``: Monte Carlo over random scenarios through the full MAVLink and Zenoh loop.
 
-Each trial is a random fleet (:func:`gcs.scenarios.random_scenario`, seed = trial number,
+Each trial is a random fleet (:func:`gcs.scenarios.px4_like_scenario`, seed = trial number,
 UGVs ``--spacing`` apart, quadrotor dynamics, the lag identified for PX4-like vehicles) flown by ``safeland demo``: the
 simulator and the supervisor as two processes on loopback (on ports free at the trial's start,
 so that ``--jobs`` trials can run side by side), with the link faults of
@@ -32,10 +32,8 @@ import numpy as np
 from gcs.config import dump_config, with_overrides
 from gcs.demo import run_demo
 from gcs.loopback import on_free_ports
-from gcs.scenarios import random_scenario
+from gcs.scenarios import px4_like_scenario
 
-PX4_LIKE_TAU = [1.5, 0.35]  # as configs/scenario*-px4.yaml
-PX4_LIKE_TAU_FAST_RATIO = 0.28
 SLOW_PACE = 0.95  # a trial whose simulator ran slower than this times --speed fell behind
 NORMAL = {("wait_link", "stream"), ("stream", "offboard"), ("offboard", "arm"), ("arm", "takeoff"),
           ("takeoff", "ready"), ("ready", "landing"), ("landing", "disarm"), ("disarm", "landed")}
@@ -47,8 +45,7 @@ def run_trial(seed: int, n_uavs: int, faults: str | None, speed: float, out_dir:
     """One trial; returns its record (see the module docstring). ``overrides``: ``--set`` items;
     setting ``stop`` ends the trial early (:func:`gcs.demo.run_demo`); ``attempt`` > 0 names the
     run folder ``trial-<seed>-attempt<attempt>``."""
-    config = on_free_ports(random_scenario(n_uavs, seed, spacing_m=spacing_m, dynamics="quadrotor",
-                                           tau_s=PX4_LIKE_TAU, tau_fast_ratio=PX4_LIKE_TAU_FAST_RATIO))
+    config = on_free_ports(px4_like_scenario(n_uavs, seed, spacing_m=spacing_m))
     config_path = out_dir / f"trial-{seed}.yaml"
     config_path.write_text(dump_config(with_overrides(config, overrides or [])))
     run_dir = out_dir / (f"trial-{seed}" if attempt == 0 else f"trial-{seed}-attempt{attempt}")

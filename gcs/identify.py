@@ -111,6 +111,8 @@ def step_responses_mavlink(config: Config, step_mps: float, duration_s: float = 
             link.poll(now)
             for u in ids:
                 link.send_velocity(u, setpoint, 0.0, now)
+            link.after_setpoints(now)
+            for u in ids:
                 state = link.state(u)
                 if record_axis is not None and state.velocity is not None:
                     values[u].append(state.velocity[record_axis] / step_mps)

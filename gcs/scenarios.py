@@ -91,6 +91,20 @@ def random_scenario(n: int, seed: int, spacing_m: float = 3.0, sigma: float = 2.
     return parse_config(data, f"random scenario (n={n}, seed={seed})")
 
 
+PX4_LIKE_TAU_S = [1.5, 0.35]
+"""Velocity-loop lag (horizontal, vertical; s) of PX4-like vehicles, as in ``configs/scenario*-px4.yaml``."""
+PX4_LIKE_TAU_FAST_RATIO = 0.28
+"""``control.barrier.tau_fast_ratio`` for PX4-like vehicles (genuine PX4's step responses: 0.28-0.53)."""
+
+
+def px4_like_scenario(n: int, seed: int, **kwargs) -> Config:
+    """:func:`random_scenario` for quadrotors behind a PX4-like velocity loop (``safeland sim`` or
+    genuine PX4): the lag-aware law with :data:`PX4_LIKE_TAU_S` and :data:`PX4_LIKE_TAU_FAST_RATIO`,
+    the law ``configs/scenario*-px4.yaml`` fly. ``kwargs`` go to :func:`random_scenario`."""
+    return random_scenario(n, seed, dynamics="quadrotor", tau_s=PX4_LIKE_TAU_S,
+                           tau_fast_ratio=PX4_LIKE_TAU_FAST_RATIO, **kwargs)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="kind", required=True, metavar="KIND")
     rnd = sub.add_parser("random", help="N UAV-UGV pairs on a grid, crossing paths, moving UGVs")

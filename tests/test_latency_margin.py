@@ -71,7 +71,9 @@ def test_link_measures_the_round_trip_through_the_simulators_delay_line(tmp_path
     try:
         started = time.monotonic()
         while time.monotonic() - started < 6.0 and len(link.state(1).round_trips) < 3:
-            link.poll(time.monotonic() - started)
+            now = time.monotonic() - started
+            link.poll(now)
+            link.after_setpoints(now)
             time.sleep(DT)
         trips = list(link.state(1).round_trips)
     finally:

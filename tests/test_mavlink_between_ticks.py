@@ -69,6 +69,7 @@ def test_each_vehicle_gets_one_heartbeat_a_period_on_its_own_phase():
         per_poll, per_vehicle = [], [0, 0, 0]
         for tick in range(100):  # two periods at 50 Hz
             link.poll(tick * 0.02)
+            link.after_setpoints(tick * 0.02)
             time.sleep(0.001)
             vehicles = set()
             for k, receiver in enumerate(receivers):
@@ -87,3 +88,35 @@ def test_each_vehicle_gets_one_heartbeat_a_period_on_its_own_phase():
         link.close()
         for receiver in receivers:
             receiver.close()
+
+
+def test_polls_send_nothing_and_setpoints_are_logged_after_the_tick_in_time_order(tmp_path):
+    """The latency path (poll, setpoints) sends only the setpoints; heartbeats, TIMESYNC requests
+    and the setpoints' tlog records come with ``after_setpoints``, the records stamped when sent."""
+    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    receiver.bind(("127.0.0.1", 0))
+    receiver.settimeout(1.0)
+    tlog = TlogWriter(tmp_path / "flight.tlog")
+    link = MavlinkUavLink(_config([f"udpout:127.0.0.1:{receiver.getsockname()[1]}"] +
+                                  [f"udpin:127.0.0.1:{_free_udp_port()}" for _ in range(2)]), tlog=tlog)
+    parser = mavlink.MAVLink(None)
+    try:
+        link.poll(0.0)
+        before = time.time()
+        link.send_velocity(1, np.array([1.0, 0.0, 0.0]), 0.0, 0.0)
+        link.send_velocity(1, np.array([2.0, 0.0, 0.0]), 0.0, 0.0)
+        tlog.flush()
+        assert not list(read_tlog(tmp_path / "flight.tlog")), "setpoint records wait for after_setpoints"
+        on_wire = [parser.decode(bytearray(receiver.recv(2048))).get_type() for _ in range(2)]
+        assert on_wire == ["SET_POSITION_TARGET_LOCAL_NED"] * 2, "the poll sent nothing before the setpoints"
+        link.after_setpoints(0.0)
+        tlog.flush()
+        records = list(read_tlog(tmp_path / "flight.tlog"))
+        assert [msg.get_type() for _, msg in records] == ["SET_POSITION_TARGET_LOCAL_NED"] * 2 + ["HEARTBEAT", "TIMESYNC"]
+        stamps = [stamp for stamp, _ in records]
+        assert stamps == sorted(stamps) and stamps[0] >= before - 1e-6
+        assert [(msg.vx, msg.vy) for _, msg in records[:2]] == [(0.0, 1.0), (0.0, 2.0)], "east is NED y"
+    finally:
+        link.close()
+        tlog.close()
+        receiver.close()

@@ -101,6 +101,10 @@ class UavLink(Protocol):
         """Between polls: sleep ``timeout_s`` (wall clock, s), then take in what arrived meanwhile if the
         link can (what the next :meth:`poll` then need not read)."""
 
+    def after_setpoints(self, now: float) -> None:
+        """Once a tick, right after its setpoints, off the latency path: the link's periodic traffic
+        (GCS heartbeats, TIMESYNC requests) and the log records of the setpoints just sent."""
+
     def state(self, uav_id: int) -> VehicleState:
         """The state of UAV ``uav_id``."""
 

@@ -150,6 +150,7 @@ class MavlinkUavLink:
                 self._selector.register(connection.port, selectors.EVENT_READ, uav_id)
         self._signing = signing
         self._trim_due: dict[int, list[float]] = {}
+        self._unlogged_setpoints: list[tuple[bytes, float]] = []  # (frame, Unix time sent), for the tlog
         self.sent = 0
         self.received = 0
 
@@ -158,12 +159,17 @@ class MavlinkUavLink:
         return self._states[uav_id]
 
     def poll(self, now: float) -> None:
-        """Send the 1 Hz GCS heartbeat; take in what has arrived (non-blocking) and stamp everything
-        received since the last poll with ``now`` (supervisor clock, s)."""
-        self._send_heartbeats(now)
+        """Take in what has arrived (non-blocking) and stamp everything received since the last
+        poll with ``now`` (supervisor clock, s)."""
         self._receive(self._ready())
         for uav_id, state in self._states.items():
             self._stamp(state, self._inboxes[uav_id], now)
+
+    def after_setpoints(self, now: float) -> None:
+        """Log the setpoints just sent, then send what is due: the 1 Hz GCS heartbeat and TIMESYNC
+        request, and the stream trims (see the module docstring); ``now`` is the tick's time (s)."""
+        self._log_setpoints()
+        self._send_heartbeats(now)
         for uav_id, due in self._trim_due.items():
             if due and now >= due[0]:
                 due.pop(0)
@@ -311,7 +317,15 @@ class MavlinkUavLink:
         except OSError as error:
             log.debug("UAV %d: send failed: %s", uav_id, error)
             return
-        self._sent(frame)
+        self.sent += 1
+        self._unlogged_setpoints.append((frame, time.time()))
+
+    def _log_setpoints(self) -> None:
+        """Write the setpoints sent since the last call to the tlog, stamped when they were sent."""
+        if self._tlog is not None:
+            for frame, unix_time_s in self._unlogged_setpoints:
+                self._tlog.write(frame, unix_time_s)
+        self._unlogged_setpoints.clear()
 
     def _trim_streams(self, uav_id: int, now: float) -> None:
         """Ask the vehicle to stop the streams the supervisor does not read (see the module docstring);
@@ -326,6 +340,8 @@ class MavlinkUavLink:
         self._send(uav_id, lambda mav: mav.command_long_encode(state.system_id, 1, command, 0, *p[:7]))
 
     def close(self) -> None:
+        if self._tlog is None or not self._tlog.closed:
+            self._log_setpoints()
         if self._signing is not None and self._connections:
             self._signing.save_timestamp(max(c.mav.signing.timestamp for c in self._connections.values()))
         for connection in self._connections.values():

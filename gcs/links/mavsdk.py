@@ -277,6 +277,9 @@ class MavsdkUavLink:
         """Sleep ``timeout_s`` (s): MAVSDK delivers into the inboxes on its own threads."""
         time.sleep(max(timeout_s, 0.0))
 
+    def after_setpoints(self, now: float) -> None:
+        """Nothing to do: MAVSDK sends its own heartbeats, and this link writes no tlog."""
+
     def poll(self, now: float) -> None:
         """Move what MAVSDK delivered into the states, stamped ``now``; stop silent setpoint resends."""
         for uav_id, state in self._states.items():

@@ -153,6 +153,9 @@ class MockFleet:
         """Sleep ``timeout_s`` (s): the fleet moves at :meth:`poll`."""
         time.sleep(max(timeout_s, 0.0))
 
+    def after_setpoints(self, now: float) -> None:
+        """Nothing to do: the mock has no wire and no log."""
+
     def state(self, uav_id: int) -> VehicleState:
         return self._states[uav_id]
 

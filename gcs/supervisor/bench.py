@@ -1,6 +1,7 @@
 """``safeland bench supervisor``: tick latency and CPU use of the live supervisor against ``safeland sim``.
 
-For each fleet size N: a random scenario (:func:`gcs.scenarios.random_scenario`, ``seed``) moved
+For each fleet size N: a random scenario of simulated quadrotors flown by the PX4 configs' law
+(:func:`gcs.scenarios.px4_like_scenario`, ``seed``) moved
 onto loopback ports that are free at that moment (each UAV's MAVLink port, each UGV rover's
 port, the Zenoh endpoint); ``safeland sim`` on it as a subprocess at real time (speed 1, no GCS
 port); and, in this process, the real supervisor (:class:`~gcs.supervisor.loop.Supervisor` with
@@ -54,7 +55,7 @@ import numpy as np
 
 from gcs.config import Config, dump_config
 from gcs.loopback import on_free_ports
-from gcs.scenarios import random_scenario
+from gcs.scenarios import px4_like_scenario
 from gcs.supervisor.garbage import TickGarbage
 from gcs.supervisor.loop import Supervisor
 from gcs.supervisor.main import PacedClock, open_links
@@ -68,8 +69,9 @@ TARGET_P99_MS, TARGET_CPU_PERCENT, TARGET_FLEET = 2.0, 25.0, 10
 
 
 def loopback_config(n: int, seed: int = 0, link: str = "pymavlink") -> Config:
-    """``random_scenario(n, seed)`` on free loopback ports (UAV MAVLink, UGV rovers, Zenoh), ``supervisor.link``."""
-    config = random_scenario(n, seed)
+    """``px4_like_scenario(n, seed)`` (simulated quadrotors, the lag-aware law the PX4 configs fly) on
+    free loopback ports (UAV MAVLink, UGV rovers, Zenoh), ``supervisor.link``."""
+    config = px4_like_scenario(n, seed)
     supervisor = config.supervisor.model_copy(update={"link": link})
     return on_free_ports(config.model_copy(update={"name": f"bench-supervisor-{n}", "supervisor": supervisor}))
 

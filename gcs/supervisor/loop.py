@@ -28,7 +28,8 @@ tick:
 3. runs the filter;
 4. sends the setpoints (zero before switch-on and while holding); nothing non-finite or outside
    the box ever goes out;
-5. then, off the latency path: counts the filter's fallbacks, records the tick
+5. then, off the latency path: lets the UAV link send its periodic traffic and log the setpoints
+   (:meth:`~gcs.links.base.UavLink.after_setpoints`), counts the filter's fallbacks, records the tick
    (``ticks.csv``, ``snapshots.jsonl``), advances every UAV's mission
    (:mod:`gcs.supervisor.mission`), flushes every log (:meth:`RunRecorder.flush`) and, when
    the loop drives the garbage collector (:mod:`gcs.supervisor.garbage`), collects.
@@ -169,6 +170,7 @@ class Supervisor:
             velocity = np.where(snapshot.controlled[:, None], command.velocity, 0.0)
         self._send_setpoints(now, velocity)
         sent = time.perf_counter()
+        self.uavs.after_setpoints(now)
         if command is not None:
             self._count(command, snapshot)
             if self.recorder is not None:
