@@ -60,6 +60,7 @@ from gcs.supervisor.mission import AIRBORNE_PHASES, STREAMING_PHASES, Mission, P
 log = logging.getLogger(__name__)
 
 HOLD_MODE_PARAMS = (129.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0)  # AUTO.LOITER, as MAVSDK's Offboard.stop()
+_ZERO3 = np.zeros(3)
 TAKE_IN_LEAD_S = 0.002
 """Between ticks, telemetry is taken in this long (wall clock, s) before the next tick."""
 
@@ -206,18 +207,23 @@ class Supervisor:
             time.sleep(delay)
 
     def _pads(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Pad positions and velocities extrapolated to ``now``, and which are fresh and alive."""
-        n = len(self.uav_ids)
-        position, velocity, fresh = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, dtype=bool)
-        for k, ugv_id in enumerate(self.target_ugv):
-            obs = self.ugvs.latest(ugv_id)
-            if obs is None:
-                continue
-            age = now - obs.time
-            fresh[k] = age < self.cfg.ugv_timeout_s and self.ugvs.alive(ugv_id)
-            position[k] = obs.position + obs.velocity * age if fresh[k] else obs.position
-            velocity[k] = obs.velocity if fresh[k] else 0.0
-        return position, velocity, fresh
+        """Pad positions and velocities extrapolated to ``now``, and which are fresh and alive.
+
+        A pad never heard from is at the origin, not fresh; a stale one stays where it was last
+        seen, with zero velocity.
+        """
+        observations = [self.ugvs.latest(ugv_id) for ugv_id in self.target_ugv]
+        seen = [obs for obs in observations if obs is not None]
+        if not seen:
+            n = len(self.uav_ids)
+            return np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, dtype=bool)
+        position = np.array([_ZERO3 if obs is None else obs.position for obs in observations])
+        velocity = np.array([_ZERO3 if obs is None else obs.velocity for obs in observations])
+        age = now - np.array([-np.inf if obs is None else obs.time for obs in observations])
+        alive = [self.ugvs.alive(ugv_id) for ugv_id in self.target_ugv]
+        fresh = (age < self.cfg.ugv_timeout_s) & np.array(alive)
+        fresh_age = np.where(fresh, age, 0.0)[:, None]
+        return position + velocity * fresh_age, np.where(fresh[:, None], velocity, 0.0), fresh
 
     def _snapshot(self, now: float, states, fresh: np.ndarray,
                   pads: tuple[np.ndarray, np.ndarray, np.ndarray]) -> Snapshot:

@@ -39,19 +39,35 @@ MAX_DELAY_S = 0.5
 
 
 class JsonLines:
-    """An append-only JSON-lines file; records written after :meth:`close` are ignored."""
+    """An append-only JSON-lines file; records written after :meth:`close` are ignored.
+
+    :meth:`write` only keeps the record: it is serialized at the next :meth:`flush` or
+    :meth:`close`, which the supervisor calls once a tick after its setpoints, so a record
+    written on the latency path (a UGV state taken in by the tick's poll) costs it nothing
+    but an append. A record must not be changed after it is written.
+    """
 
     def __init__(self, path: Path, max_delay_s: float = 0.0):
         self._out = BatchedFile(path, "wb", max_delay_s)
+        self._unserialized: list[dict] = []
 
     def write(self, record: dict) -> None:
         if not self._out.closed:
-            self._out.append((json.dumps(record, separators=(",", ":")) + "\n").encode())
+            self._unserialized.append(record)
+
+    def _serialize(self) -> None:
+        records, self._unserialized = self._unserialized, []
+        if records:
+            self._out.append("".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records).encode())
 
     def flush(self) -> None:
+        if not self._out.closed:
+            self._serialize()
         self._out.flush()
 
     def close(self) -> None:
+        if not self._out.closed:
+            self._serialize()
         self._out.close()
 
 
