@@ -37,3 +37,22 @@ def test_a_record_waits_at_most_max_delay_s_before_the_next_append_writes_it(tmp
     with_delay.append(b"b\n")
     assert path.read_bytes() == b"a\nb\n"
     with_delay.close()
+
+
+def test_json_lines_serialize_at_flush_and_close_and_ignore_writes_after_close(tmp_path):
+    import json
+
+    from gcs.supervisor.recorder import JsonLines
+
+    path = tmp_path / "states.jsonl"
+    lines = JsonLines(path)  # write-through file: only the serialization waits
+    lines.write({"id": 1, "position": [0.5, 1.0, 0.25]})
+    lines.write({"id": 2, "position": [1.5, 2.0, 0.25]})
+    assert path.read_bytes() == b"", "records wait for the flush after the setpoints"
+    lines.flush()
+    assert [json.loads(line)["id"] for line in path.read_text().splitlines()] == [1, 2]
+    lines.write({"id": 3})
+    lines.close()
+    lines.write({"id": 4})
+    lines.flush()
+    assert [json.loads(line)["id"] for line in path.read_text().splitlines()] == [1, 2, 3]
