@@ -237,13 +237,21 @@ class FaultsConfig(LinkFaultsConfig):
 
 
 class SimConfig(Strict):
-    """The bundled simulator and the offline harness."""
+    """The bundled simulator and the offline harness.
+
+    ``physics_hz`` is the rigid-body step rate, Hz (the flight-stack controllers run on the same
+    grid, at most every step, at most 250 Hz). The default 200 Hz is what PX4's own SIH
+    integrates at (200-250 Hz), and its 5 ms step divides the MAVLink simulator's 10 ms tick
+    (which that simulator requires: its 100 Hz streams are sent on the tick grid); with the rotor forces taken at their
+    mean over each step it follows a velocity step within about 1 % of a 4 kHz step (the
+    earlier 500 Hz did as well without that averaging) in 2 steps per 10 ms instead of 5.
+    """
 
     dynamics: Literal["kinematic", "quadrotor"] = "quadrotor"
     velocity_loop: Literal["paper", "px4"] = "paper"
     kv: PositiveFloat = 2.0
     attitude: AttitudeGainsConfig = AttitudeGainsConfig()
-    physics_hz: Annotated[float, Field(ge=100.0, allow_inf_nan=False)] = 500.0
+    physics_hz: Annotated[float, Field(ge=100.0, allow_inf_nan=False)] = 200.0
     start_time_s: Annotated[float, Field(le=0.0, allow_inf_nan=False)] = 0.0
     duration_s: PositiveFloat = 20.0
     command_latency_s: NonNegFloat = 0.0

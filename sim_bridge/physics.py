@@ -7,7 +7,11 @@ Integration is semi-implicit Euler at a fixed step: rotor speeds (exact first-or
 then translational velocity and position, then body rates and the attitude, which is
 advanced by the second-order truncation ``I + S + S^2/2`` of the exponential map of the new
 body rates (``S = hat(W dt)``; orthogonal to ``|W dt|^4 / 4`` per step); a cheap polar
-correction every ``orthonormalize_every`` steps removes the accumulated drift.
+correction every ``orthonormalize_every`` steps removes the accumulated drift. Thrust, rotor
+drag and moments act over a step with the rotor speeds' exact mean over it (under the lag,
+towards the held command), not their end values, which would lead the forces by half a step:
+with it a 5 ms step (the 200 Hz default) follows a velocity step within about 1 % of a 0.25 ms
+step's response, as closely as a 2 ms step did with the end values.
 
 The step is bound by numpy's per-call overhead (the arrays are tiny), so it works in place on
 preallocated buffers and their prebuilt views, and passes outputs positionally
@@ -137,11 +141,12 @@ class QuadrotorBodies:
         self.body_rates = self._rates[:, :3]
         self._rates_copy, self._rates_source = self._rates[:, 3:5], self._rates[:, 0:2]
         self._rates_next, self._rates_after = self._rates[:, 1:4], self._rates[:, 2:5]
-        # rotor features [speed^2, speed, W_y W_z, W_z W_x, W_x W_y]: one product gives thrust,
-        # drag and the body-rate change (moments and gyroscopic terms)
+        # rotor features [mean speed^2, mean speed, W_y W_z, W_z W_x, W_x W_y] over a step: one
+        # product gives thrust, drag and the body-rate change (moments and gyroscopic terms)
         self._rotor = np.zeros((count, 11))
-        self.rotor_speed = self._rotor[:, 4:8]
-        self._speed_sq, self._rate_products = self._rotor[:, :4], self._rotor[:, 8:]
+        self.rotor_speed = np.zeros((count, 4))
+        self._mean_speed_sq, self._mean_speed = self._rotor[:, :4], self._rotor[:, 4:8]
+        self._rate_products = self._rotor[:, 8:]
         allocation = p.allocation()
         self._mixer_t = (np.linalg.inv(allocation) / p.k_thrust).T.copy()
         self._allocation_t = (p.k_thrust * allocation).T.copy()
@@ -149,7 +154,8 @@ class QuadrotorBodies:
         jx, jy, jz = self._inertia
         self._gyro = np.array([jy - jz, jz - jx, jx - jy]) / self._inertia
         self._max_speed_sq = p.max_rotor_speed_radps**2
-        # tau_up <= tau_down: the faster lag is the larger factor, so max(c lag_up, c lag_down) picks by sign of c
+        # tau_up <= tau_down: the faster lag has the larger factors (both the step's and the mean's
+        # fraction of the gap), so max(c lag_up, c lag_down) picks by the sign of c
         self._pick_lag = np.maximum if p.motor_tau_up_s <= p.motor_tau_down_s else np.minimum
         self._orthonormalize_every = int(orthonormalize_every)
         self._steps = 0
@@ -157,6 +163,8 @@ class QuadrotorBodies:
         self._wrench = np.zeros((count, 4))
         self._speed_cmd = np.zeros((count, 4))
         self._change = np.zeros((count, 4))
+        # [speed change over the step, mean speed over it less the start speed]: for speeding up, slowing down, the pick
+        self._lag_steps = np.zeros((3, 2, count, 4))
         # per-step response [drag, drag, 0, 0, dv_z body, dw_x, dw_y, dw_z] (see _set_dt): as rows
         # (N, 1, 3), [drag, drag, 0] scales the body velocity and [0, 0, dv_z] adds the thrust
         self._output = np.zeros((count, 8))
@@ -179,8 +187,9 @@ class QuadrotorBodies:
         """
         p = self.params
         self._dt = dt
-        self._lag_up = -math.expm1(-dt / p.motor_tau_up_s)
-        self._lag_down = -math.expm1(-dt / p.motor_tau_down_s)
+        # fractions of the gap to the command: closed at the end of the step, and on average over it
+        self._lag_up = self._lag_factors(dt, p.motor_tau_up_s)
+        self._lag_down = self._lag_factors(dt, p.motor_tau_down_s)
         scale = np.concatenate([[dt / p.mass_kg], dt / self._inertia])
         response = self._allocation_t * scale  # [speed^2] -> [dv_z, dw_x, dw_y, dw_z]
         self._response = np.zeros((11, 8))
@@ -191,6 +200,13 @@ class QuadrotorBodies:
         rotation_map = np.zeros((6, 9))
         rotation_map[:3], rotation_map[5] = HAT_MAP * dt, np.eye(3).reshape(9)
         self._rotation_map = rotation_map / math.sqrt(2.0)
+
+    @staticmethod
+    def _lag_factors(dt: float, tau: float) -> np.ndarray:
+        """(2, 1, 1): ``1 - exp(-dt/tau)`` and ``1 - (tau/dt)(1 - exp(-dt/tau))``, the fractions of a rotor's
+        gap to its command closed at the end of a step ``dt`` (s) and on average over it, lag ``tau`` (s)."""
+        closed = -math.expm1(-dt / tau)
+        return np.array([closed, 1.0 - tau * closed / dt]).reshape(2, 1, 1)
 
     @property
     def acceleration(self) -> np.ndarray:
@@ -236,16 +252,20 @@ class QuadrotorBodies:
     def advance(self, dt: float) -> None:
         """Advance every vehicle by ``dt`` seconds towards the rotor speeds last commanded.
 
-        About 20 numpy calls whatever N: rotor lag; one product for thrust, drag and the
-        body-rate change; the velocity change ``R [drag R^T v, thrust]`` plus gravity; the
-        rotation increment.
+        About 20 numpy calls whatever N: rotor lag (end and mean speeds); one product for
+        thrust, drag and the body-rate change; the velocity change ``R [drag R^T v, thrust]``
+        plus gravity; the rotation increment.
         """
         if dt != self._dt:
             self._set_dt(dt)
-        speed, change = self.rotor_speed, self._change
+        speed, change, (up, down, picked) = self.rotor_speed, self._change, self._lag_steps
         np.subtract(self._speed_cmd, speed, change)
-        speed += self._pick_lag(change * self._lag_up, change * self._lag_down)
-        np.multiply(speed, speed, self._speed_sq)
+        np.multiply(change, self._lag_up, up)
+        np.multiply(change, self._lag_down, down)
+        self._pick_lag(up, down, out=picked)
+        np.add(speed, picked[1], self._mean_speed)
+        speed += picked[0]
+        np.multiply(self._mean_speed, self._mean_speed, self._mean_speed_sq)
         self._rates_copy[...] = self._rates_source
         np.multiply(self._rates_next, self._rates_after, self._rate_products)  # (W_y W_z, W_z W_x, W_x W_y)
         np.matmul(self._rotor, self._response, self._output)

@@ -26,7 +26,7 @@ from typing import Callable
 
 import numpy as np
 
-from gcs.config import Config, SigningKey, SigningKeyError, load_config, parse_config
+from gcs.config import Config, ConfigError, SigningKey, SigningKeyError, load_config, parse_config
 from sim_bridge.clock import SimClock, parse_speed
 from sim_bridge.faults import FaultPlan, FaultSpecError
 from sim_bridge.flight_stack import AttitudeGains, Px4VelocityGains
@@ -85,6 +85,11 @@ class SimServer:
         key_file = config.mavlink.signing.key_file
         self.signing = SigningKey.load(key_file) if key_file else None
         faults = faults or FaultPlan()
+        substeps = TICK_S * config.sim.physics_hz
+        if abs(substeps - round(substeps)) > 1e-9:
+            # off the tick's grid the world would end ticks early and the 100 Hz streams go out at 50 Hz
+            raise ConfigError(f"config {config.name!r}: sim.physics_hz: the MAVLink simulator needs a multiple of "
+                              f"{1.0 / TICK_S:g} Hz (its tick), got {config.sim.physics_hz:g}")
         self.config = config
         self.world = w = World(config, velocity_loop="px4", px4_gains=SIM_VELOCITY_GAINS,
                                attitude_gains=ROTORS_ATTITUDE_GAINS)
@@ -279,22 +284,24 @@ def run(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------- benchmark
-def bench_config(n_uavs: int, physics_hz: float = 500.0) -> Config:
-    """A synthetic scenario: ``n_uavs`` UAVs, each on its own UGV, on a 4 m grid, UGVs driving slowly."""
+def bench_config(n_uavs: int, physics_hz: float | None = None) -> Config:
+    """A synthetic scenario: ``n_uavs`` UAVs, each on its own UGV, on a 4 m grid, UGVs driving slowly;
+    physics at ``physics_hz`` (None: the config default, ``sim.physics_hz``)."""
     side = max(1, math.ceil(math.sqrt(n_uavs)))
     ugvs = [{"id": k + 1, "start": [4.0 * (k % side), 4.0 * (k // side), 0.1],
              "motion": {"kind": "constant", "velocity": [0.1, 0.0, 0.0]}} for k in range(n_uavs)]
     uavs = [{"id": k + 1, "target_ugv": k + 1, "start_on_ugv": k + 1} for k in range(n_uavs)]
-    return parse_config({"name": f"bench{n_uavs}", "sim": {"physics_hz": physics_hz}, "ugvs": ugvs, "uavs": uavs},
+    sim = {} if physics_hz is None else {"physics_hz": physics_hz}
+    return parse_config({"name": f"bench{n_uavs}", "sim": sim, "ugvs": ugvs, "uavs": uavs},
                         f"<bench {n_uavs}>")
 
 
 def bench_sim(n_uavs_list: tuple[int, ...] = (3, 10, 50), sim_seconds: float = 10.0, port_base: int = 24540,
-              physics_hz: float = 500.0) -> dict:
+              physics_hz: float | None = None) -> dict:
     """Real-time factor of the MAVLink simulator at full speed with every stream on.
 
-    For each fleet size: a :func:`bench_config` scenario whose UAVs arm and take off at once,
-    run as fast as possible for ``sim_seconds`` simulated seconds with all PX4 streams going
+    For each fleet size: a :func:`bench_config` scenario (physics at ``physics_hz``, None: the
+    config default) whose UAVs arm and take off at once, run as fast as possible for ``sim_seconds`` simulated seconds with all PX4 streams going
     to UDP ``port_base + i - 1`` (nobody needs to listen). Returns ``{"physics_hz": ...,
     "runs": {"3": {"rtf": ..., "wall_s": ..., "sim_s": ..., "physics_share": ...,
     "messages_per_wall_s": ..., "cpu_s": ..., "rtf_cpu": ...}, ...}}``; ``rtf`` is simulated
@@ -303,7 +310,9 @@ def bench_sim(n_uavs_list: tuple[int, ...] = (3, 10, 50), sim_seconds: float = 1
     """
     runs = {}
     for n in n_uavs_list:
-        server = SimServer(bench_config(n, physics_hz), speed=math.inf, only="uavs", gcs_port=None, port_base=port_base)
+        config = bench_config(n, physics_hz)
+        physics_hz = config.sim.physics_hz
+        server = SimServer(config, speed=math.inf, only="uavs", gcs_port=None, port_base=port_base)
         try:
             for v in server.vehicles:
                 v.commander.takeoff(server.t)

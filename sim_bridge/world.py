@@ -12,7 +12,8 @@ Dynamics (``config.sim.dynamics`` unless overridden):
   -> geometric attitude control -> mixer and motors -> rigid body (:mod:`sim_bridge.physics`).
 
 A disarmed UAV has its motors off; in the air it falls. The flight-stack controllers run at
-``flight_stack_hz`` (default 250 Hz, PX4's attitude rate) on the physics grid; while a UAV
+``flight_stack_hz`` (default 250 Hz, PX4's attitude rate) on the physics grid (so every
+substep at the default 200 Hz physics, whose 5 ms step is as close as that grid comes); while a UAV
 rests on a surface its velocity-loop integrators are held at zero, as PX4's land detector
 does.
 

@@ -83,6 +83,22 @@ def test_motor_lag_is_first_order_with_separate_constants(up):
     np.testing.assert_allclose(bodies.rotor_speed, expected, rtol=1e-9)
 
 
+def test_rotor_thrust_acts_with_the_mean_speed_over_each_step():
+    """A spin-up over 50 ms in 5 ms steps: the climb speed is the exact integral of k w(t)^2 / m - g
+    to 1 % (the speeds' end values, a step ahead of the lag, would give 34 % too much)."""
+    bodies = QuadrotorBodies(1)
+    start, command, dt, steps = 300.0, 600.0, 0.005, 10
+    bodies.rotor_speed[:] = start
+    for _ in range(steps):
+        bodies.step(dt, np.array([4 * P.k_thrust * command**2]), np.zeros((1, 3)))
+    span, tau, gap = dt * steps, P.motor_tau_up_s, command - start
+    # w(t) = command - gap exp(-t / tau), squared and integrated over the span
+    integral = (command**2 * span - 2 * command * gap * tau * -math.expm1(-span / tau)
+                + gap**2 * tau / 2 * -math.expm1(-2 * span / tau))
+    expected = 4 * P.k_thrust * integral / P.mass_kg - G * span
+    assert bodies.velocity[0, 2] == pytest.approx(expected, rel=0.01)
+
+
 @pytest.mark.parametrize("up", [True, False])
 def test_motor_lag_with_a_slower_spin_up_than_spin_down(up):
     params = PelicanParams(motor_tau_up_s=0.03, motor_tau_down_s=0.01)

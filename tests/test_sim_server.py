@@ -54,6 +54,14 @@ def test_bad_options_are_refused(tmp_path, args, message):
     assert out.returncode == 2 and message in out.stderr
 
 
+def test_physics_off_the_tick_grid_is_refused(tmp_path):
+    """250 Hz would end ticks at 8, 20, 28 ms...: the 100 Hz streams would go out at 50 Hz."""
+    data = scenario(1, [free_port()])
+    data["sim"] = {"physics_hz": 250.0}
+    out = subprocess.run([SAFELAND, "sim", str(write_config(tmp_path, data))], capture_output=True, text=True, timeout=20)
+    assert out.returncode == 2 and "sim.physics_hz" in out.stderr and "250" in out.stderr
+
+
 def test_zenoh_port_in_use_is_a_clean_error(tmp_path):
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))

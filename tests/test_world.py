@@ -4,7 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from gcs.config import parse_config
+from gcs.config import SimConfig, parse_config
+from sim_bridge.server import ROTORS_ATTITUDE_GAINS, SIM_VELOCITY_GAINS
 from sim_bridge.world import AIRBORNE, GROUND, World, rotation_to_quaternion
 
 G = 9.81
@@ -105,6 +106,30 @@ def test_kinematic_mode_moves_exactly_at_the_setpoint():
     world.set_velocity_setpoints(u2, np.zeros(2))
     world.step(1.0)
     np.testing.assert_allclose(world.uav_position, [[0, 0, 1], [3, 0, 1]] + u1 * t1 + u2 * (world.t - t1), atol=1e-12)
+
+
+def _step_response(physics_hz: float) -> np.ndarray:
+    """Velocities (300, 3) of the MAVLink simulator's PX4 chain, flight stack at 200 Hz, every 10 ms through
+    a 2 m/s step east, a 1 m/s climb and a 1 m/s descent."""
+    world = World(_config([_uav(start=[0.0, 0.0, 2.0])], physics_hz=physics_hz), velocity_loop="px4",
+                  px4_gains=SIM_VELOCITY_GAINS, attitude_gains=ROTORS_ATTITUDE_GAINS, flight_stack_hz=200.0)
+    world.arm(0)
+    velocities = []
+    for k in range(300):
+        t = 0.01 * k
+        setpoint = [0.0, 0.0, 0.0] if t < 0.5 else [2.0, 0.0, 0.0] if t < 1.5 else [0.0, 0.0, 1.0] if t < 2.2 else [0.0, 0.0, -1.0]
+        world.set_velocity_setpoints(np.array([setpoint]), np.array([0.0 if t < 0.5 else 1.0]))
+        world.step(0.01)
+        velocities.append(world.uav_velocity[0])
+    return np.array(velocities)
+
+
+def test_default_physics_step_follows_a_fine_step_within_half_a_percent():
+    """The default 5 ms step against a 0.25 ms one (same controllers): within 1 cm/s of a 2 m/s step
+    (the rotor forces at the end of each step instead of their mean would be 2.2 cm/s off)."""
+    assert SimConfig().physics_hz == 200.0
+    difference = np.abs(_step_response(200.0) - _step_response(4000.0)).max()
+    assert difference < 0.01
 
 
 def test_steps_stay_on_the_fixed_grid_with_a_remainder():
