@@ -11,9 +11,11 @@ Dynamics (``config.sim.dynamics`` unless overridden):
 - ``"quadrotor"``: velocity loop (``config.sim.velocity_loop``: ``"paper"`` or ``"px4"``)
   -> geometric attitude control -> mixer and motors -> rigid body (:mod:`sim_bridge.physics`).
 
-A disarmed UAV has its motors off; in the air it falls. The flight-stack controllers run at
+A disarmed UAV has its motors off; in the air it falls. The attitude controller runs at
 ``flight_stack_hz`` (default 250 Hz, PX4's attitude rate) on the physics grid (so every
-substep at the default 200 Hz physics, whose 5 ms step is as close as that grid comes); while a UAV
+substep at the default 200 Hz physics, whose 5 ms step is as close as that grid comes), the
+velocity loop at ``velocity_loop_hz`` (default 100 Hz, PX4's position-control rate) on the
+attitude controller's steps; while a UAV
 rests on a surface its velocity-loop integrators are held at zero, as PX4's land detector
 does.
 
@@ -110,9 +112,13 @@ class World:
     attitude_gains : AttitudeGains, optional
         Overrides ``config.sim.attitude_gains`` (K1, K2) with per-axis gains.
     flight_stack_hz : float
-        Rate of the flight-stack controllers (velocity loop and attitude control), Hz; they
-        run every ``round(physics_hz / flight_stack_hz)``-th substep (at least every one) and
-        their outputs are held in between, as PX4's attitude loop runs at about 250 Hz.
+        Rate of the attitude controller, Hz: it runs every ``round(physics_hz / flight_stack_hz)``-th
+        substep (at least every one) and its output is held in between, as PX4's attitude loop
+        runs at about 250 Hz.
+    velocity_loop_hz : float
+        Rate of the velocity loop, Hz: it runs on every ``round(attitude rate / velocity_loop_hz)``-th
+        attitude step (at least every one), its acceleration command held in between, as PX4's
+        ``mc_pos_control`` runs on each EKF2 local position, at 100 Hz.
 
     Attributes
     ----------
@@ -129,6 +135,7 @@ class World:
         px4_gains: Px4VelocityGains | None = None,
         attitude_gains: AttitudeGains | None = None,
         flight_stack_hz: float = 250.0,
+        velocity_loop_hz: float = 100.0,
     ):
         sim = config.sim
         self.config = config
@@ -141,7 +148,8 @@ class World:
         self.params = params or PelicanParams()
         self.dt = 1.0 / sim.physics_hz
         self._decimation = max(1, round(sim.physics_hz / flight_stack_hz))
-        self._control_dt = self._decimation * self.dt
+        self._velocity_every = max(1, round(sim.physics_hz / self._decimation / velocity_loop_hz))
+        self._velocity_dt = self._velocity_every * self._decimation * self.dt
         self.start_time_s = sim.start_time_s
         self.n_uav, self.n_ugv = len(config.uavs), len(config.ugvs)
         n, m = self.n_uav, self.n_ugv
@@ -169,6 +177,7 @@ class World:
         self._attitude = GeometricAttitudeController(n, self.params, gains)
 
         self._armed = np.zeros(n, dtype=bool)
+        self._acc_cmd = np.zeros((n, 3))
         self._thrust_cmd = np.zeros(n)
         self._moment_cmd = np.zeros((n, 3))
         self._armed_gain = np.zeros(n)
@@ -301,10 +310,11 @@ class World:
     def _substep_quadrotor(self) -> None:
         b = self.bodies
         if self._steps % self._decimation == 0:
-            if self._rest_armed and self.velocity_loop == "px4":
-                self._velocity_loop.reset(self._resting)
-            acc_cmd = self._velocity_loop.track(b.velocity, self._control_dt)
-            thrust, moment = self._attitude.control(acc_cmd, b.rotation, b.body_rates)
+            if self._steps % (self._decimation * self._velocity_every) == 0:
+                if self._rest_armed and self.velocity_loop == "px4":
+                    self._velocity_loop.reset(self._resting)
+                self._acc_cmd = self._velocity_loop.track(b.velocity, self._velocity_dt)
+            thrust, moment = self._attitude.control(self._acc_cmd, b.rotation, b.body_rates)
             if not self._all_armed:
                 thrust *= self._armed_gain
                 moment *= self._armed_gain[:, None]

@@ -132,6 +132,24 @@ def test_default_physics_step_follows_a_fine_step_within_half_a_percent():
     assert difference < 0.01
 
 
+def test_velocity_loop_runs_at_px4_position_control_rate_and_attitude_every_substep(monkeypatch):
+    """At the default 200 Hz physics: 100 velocity-loop and 200 attitude steps per simulated second."""
+    world = World(_config([_uav(start=[0.0, 0.0, 2.0])]), velocity_loop="px4")
+    calls = {"velocity": 0, "attitude": 0}
+
+    def counted(name, method):
+        def call(*args):
+            calls[name] += 1
+            return method(*args)
+        return call
+
+    monkeypatch.setattr(world._velocity_loop, "track", counted("velocity", world._velocity_loop.track))
+    monkeypatch.setattr(world._attitude, "control", counted("attitude", world._attitude.control))
+    world.arm(0)
+    world.step(1.0)
+    assert calls == {"velocity": 100, "attitude": 200}
+
+
 def test_steps_stay_on_the_fixed_grid_with_a_remainder():
     world = World(_config([_uav(start=[0.0, 0.0, 1.0])], dynamics="kinematic", physics_hz=500.0, start_time_s=-1.0))
     taken = sum(world.step(0.0013) for _ in range(1000))
