@@ -12,7 +12,8 @@ thrust and body moments for the mixer. Two velocity loops are offered:
 
 Frames: world ENU (z up) for velocities and accelerations, body FLU for moments and rates.
 SI units; arrays shaped (N, 3). As in :mod:`sim_bridge.physics`, the per-step work is in place
-on preallocated buffers with numpy outputs passed positionally (cheaper per call than ``out=``).
+on preallocated buffers with numpy outputs passed positionally (cheaper per call than ``out=``)
+and 2-D products as ``a.dot(b, out)``.
 """
 from __future__ import annotations
 
@@ -21,7 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_bridge.physics import AFTER_NEXT_AXIS, GRAVITY_MPS2, HAT_MAP, NEXT_AXIS, PelicanParams
+from sim_bridge.physics import GRAVITY_MPS2, HAT_MAP, PelicanParams
+
+# sums of the rows of (N, 3, 3) blocks flattened to (N, 9): blocks.reshape(N, 9) @ ROW_SUMS
+ROW_SUMS = np.kron(np.eye(3), np.ones((3, 1)))
 
 
 class PaperVelocityLoop:
@@ -168,7 +172,7 @@ class Px4VelocityLoop:
         sp = np.minimum(velocity_sp, self._sp_high, out=self._setpoint)
         np.maximum(sp, self._sp_low, out=sp)
         speed_xy = np.hypot(sp[:, 0], sp[:, 1])
-        if speed_xy.max() > g.xy_vel_max_mps:
+        if max(speed_xy.tolist()) > g.xy_vel_max_mps:  # builtin max: cheaper than numpy's at these sizes
             sp[:, :2] *= np.minimum(1.0, g.xy_vel_max_mps / speed_xy)[:, None]
 
     def track(self, velocity: np.ndarray, dt: float) -> np.ndarray:
@@ -287,39 +291,48 @@ class GeometricAttitudeController:
         self._rows_column = [self._desired_t[:, k, :, None] for k in range(3)]
         self._second_row = self._desired_t[:, 1, :]
         self._squares = np.zeros((count, 3, 3))
+        self._squares_flat = self._squares.reshape(count, 9)
         self._norms = np.zeros((count, 3))
         self._norms_column = self._norms[:, :, None]
         self._force_norm = self._norms[:, 2]
         self._heading_cross = np.zeros((count, 3, 3))
-        # features [Rd^T R (9, row-major), W (3), W_y W_z, W_z W_x, W_x W_y] and their views
-        self._features = np.zeros((count, 15))
+        # features [Rd^T R (9, row-major), W (3), W_x, W_y (again), W_y W_z, W_z W_x, W_x W_y] and their
+        # views: columns 10..12 times columns 11..13 are the three rate products
+        self._features = np.zeros((count, 17))
         self._product = self._features[:, :9].reshape(count, 3, 3)
         self._thrust_cosine = self._features[:, 8]
         self._rates = self._features[:, 9:12]
-        self._rate_products = self._features[:, 12:15]
+        self._rates_copy, self._rates_source = self._features[:, 12:14], self._features[:, 9:11]
+        self._rates_next, self._rates_after = self._features[:, 10:13], self._features[:, 11:14]
+        self._rate_products = self._features[:, 14:17]
         self._thrust = np.zeros(count)
         self._moment_map = self._moment_matrix(p, self.gains)
+        self._yaw_values: list[float] | None = None
         self.set_yaw(np.zeros(count))
 
     @staticmethod
     def _moment_matrix(p: PelicanParams, gains: AttitudeGains) -> np.ndarray:
-        """(15, 3) map from the features to ``M = -K1 e_R - K2 W + W x J W``, N m.
+        """(17, 3) map from the features to ``M = -K1 e_R - K2 W + W x J W``, N m.
 
         ``e_R = (P - P^T)^vee / 2`` with ``P = Rd^T R``: ``e_R = (P21 - P12, P02 - P20, P10 - P01) / 2``;
         ``(W x J W)_i = (J_k - J_j) W_j W_k`` for the cyclic (i, j, k).
         """
         k_r, k_w = np.array(gains.k_r, dtype=float), np.array(gains.k_w, dtype=float)
         jx, jy, jz = p.inertia_kgm2
-        matrix = np.zeros((15, 3))
+        matrix = np.zeros((17, 3))
         for axis, (plus, minus) in enumerate(((7, 5), (2, 6), (3, 1))):
             matrix[plus, axis], matrix[minus, axis] = -0.5 * k_r[axis], 0.5 * k_r[axis]
         matrix[9:12] = np.diag(-k_w)
-        matrix[12:15] = np.diag([jz - jy, jx - jz, jy - jx])
+        matrix[14:17] = np.diag([jz - jy, jx - jz, jy - jx])
         return matrix
 
     def set_yaw(self, yaw_rad: np.ndarray) -> None:
         """Hold yaw setpoints (N,), rad, measured in ENU from east (x) towards north (y)."""
-        self.yaw = np.array(yaw_rad, dtype=float)
+        yaw = np.array(yaw_rad, dtype=float)
+        values = yaw.tolist()
+        if values == self._yaw_values:
+            return  # held already (most calls: setpoints arrive every tick, headings rarely change)
+        self.yaw, self._yaw_values = yaw, values
         # -hat(b1c) for b1c = [c, s, 0]: rows [0, 0, -s], [0, 0, c], [s, -c, 0]
         c, s = np.cos(self.yaw), np.sin(self.yaw)
         cross = self._heading_cross.reshape(-1, 9)
@@ -349,8 +362,9 @@ class GeometricAttitudeController:
         first, second, third = self._rows_column
         third[...] = self._force_column
         np.matmul(self._heading_cross, self._force_column, second)
-        np.matmul((self._second_row @ HAT_MAP).reshape(-1, 3, 3), self._force_column, first)
-        norms = np.add.reduce(np.multiply(desired_t, desired_t, self._squares), axis=2, out=self._norms)
+        np.matmul(self._second_row.dot(HAT_MAP).reshape(-1, 3, 3), self._force_column, first)
+        np.multiply(desired_t, desired_t, self._squares)
+        norms = self._squares_flat.dot(ROW_SUMS, self._norms)
         np.sqrt(norms, norms)
         desired_t /= self._norms_column
         return force, desired_t.transpose(0, 2, 1)
@@ -375,8 +389,9 @@ class GeometricAttitudeController:
         thrust = np.multiply(self._thrust_cosine, self._force_norm, self._thrust)
         thrust *= self.params.mass_kg
         self._rates[...] = body_rates
-        np.multiply(body_rates.take(NEXT_AXIS, axis=1), body_rates.take(AFTER_NEXT_AXIS, axis=1), self._rate_products)
-        return thrust, self._features @ self._moment_map
+        self._rates_copy[...] = self._rates_source
+        np.multiply(self._rates_next, self._rates_after, self._rate_products)
+        return thrust, self._features.dot(self._moment_map)
 
 
 def velocity_for_position(p_sp: np.ndarray, p: np.ndarray, kp: float | np.ndarray, vmax: float | np.ndarray) -> np.ndarray:

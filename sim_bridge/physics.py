@@ -17,6 +17,7 @@ The step is bound by numpy's per-call overhead (the arrays are tiny), so it work
 preallocated buffers and their prebuilt views, and passes outputs positionally
 (``np.add(a, b, out)``: the ``out=`` keyword costs some 10 % more per call at these sizes;
 ``np.minimum`` and ``np.maximum`` keep the keyword, their positional form is deprecated).
+Products of 2-D arrays use ``a.dot(b, out)``, about half the per-call cost of ``np.matmul``.
 """
 from __future__ import annotations
 
@@ -31,9 +32,6 @@ GRAVITY_MPS2 = 9.81
 HAT_MAP = np.zeros((3, 9))
 HAT_MAP[2, 1], HAT_MAP[1, 2], HAT_MAP[0, 5] = -1.0, 1.0, -1.0
 HAT_MAP[2, 3], HAT_MAP[1, 6], HAT_MAP[0, 7] = 1.0, -1.0, 1.0
-# Cyclic component orders: (w x J w) for diagonal J pairs components (1, 2), (2, 0), (0, 1).
-NEXT_AXIS = np.array([1, 2, 0])
-AFTER_NEXT_AXIS = np.array([2, 0, 1])
 
 
 @dataclass(frozen=True)
@@ -177,6 +175,9 @@ class QuadrotorBodies:
         self._velocity_change = np.zeros((count, 3))
         self._velocity_change_column = self._velocity_change.reshape(count, 3, 1)
         self._half_identity = 0.5 * np.eye(3)
+        self._half_step_flat = np.zeros((count, 9))
+        self._half_step = self._half_step_flat.reshape(count, 3, 3)
+        self._increment = np.zeros((count, 3, 3))
 
     def _set_dt(self, dt: float) -> None:
         """Fold the step into the constant matrices.
@@ -268,7 +269,7 @@ class QuadrotorBodies:
         np.multiply(self._mean_speed, self._mean_speed, self._mean_speed_sq)
         self._rates_copy[...] = self._rates_source
         np.multiply(self._rates_next, self._rates_after, self._rate_products)  # (W_y W_z, W_z W_x, W_x W_y)
-        np.matmul(self._rotor, self._response, self._output)
+        self._rotor.dot(self._response, self._output)
 
         # velocity change: thrust along body z, rotor drag on the body-x/y velocity, gravity
         rotation, v, dv = self.rotation, self.velocity, self._velocity_change
@@ -282,8 +283,8 @@ class QuadrotorBodies:
 
         # Euler's equations, then exp(S) ~ I + S + S^2/2 = ((I + S)/sqrt 2)^2 + I/2 with S = hat(W dt)
         self.body_rates += self._rates_dw
-        half_step = (self._rates @ self._rotation_map).reshape(-1, 3, 3)
-        increment = half_step @ half_step
+        self._rates.dot(self._rotation_map, self._half_step_flat)
+        increment = np.matmul(self._half_step, self._half_step, self._increment)
         increment += self._half_identity
         self.rotation = rotation @ increment
         self._steps += 1
