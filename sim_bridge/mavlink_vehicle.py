@@ -119,22 +119,25 @@ def enu_to_ned(v: np.ndarray) -> np.ndarray:
     return v.take(_SWAP_XY, axis=-1) * _FLIP_Z
 
 
-# 1 + (+-r00) + (+-r11) + (+-r22) for 4 w^2, 4 x^2, 4 y^2, 4 z^2: the signs of each diagonal term
+# (r00, r11, r22) @ _DIAGONAL_SIGNS + 1 = 4 w^2, 4 x^2, 4 y^2, 4 z^2
 _DIAGONAL_SIGNS = np.array([[1.0, 1.0, -1.0, -1.0], [1.0, -1.0, 1.0, -1.0], [1.0, -1.0, -1.0, 1.0]])
-# flat indices (row-major 3x3) of r21, r02, r10 and r12, r20, r01: the signs of x, y, z
-_SKEW_PLUS, _SKEW_MINUS = np.array([7, 2, 3]), np.array([5, 6, 1])
+# r (row-major, flat) @ _SKEW_DIFFERENCES = (r21 - r12, r02 - r20, r10 - r01): the signs of x, y, z
+_SKEW_DIFFERENCES = np.zeros((9, 3))
+_SKEW_DIFFERENCES[[7, 2, 3], [0, 1, 2]], _SKEW_DIFFERENCES[[5, 6, 1], [0, 1, 2]] = 1.0, -1.0
+_ONES_4 = np.ones(4)
 
 
 def _quaternions(r: np.ndarray) -> np.ndarray:
     """Unit quaternions (K, 4) w, x, y, z, w >= 0, of rotation matrices (K, 3, 3)."""
     flat = r.reshape(-1, 9)
-    diagonal = flat[:, ::4]
-    squares = 1.0 + diagonal[:, 0:1] * _DIAGONAL_SIGNS[0]
-    squares += diagonal[:, 1:2] * _DIAGONAL_SIGNS[1]
-    squares += diagonal[:, 2:3] * _DIAGONAL_SIGNS[2]
-    q = 0.5 * np.sqrt(np.maximum(0.0, squares))
-    np.copysign(q[:, 1:], flat.take(_SKEW_PLUS, axis=1) - flat.take(_SKEW_MINUS, axis=1), q[:, 1:])
-    return q / np.sqrt((q * q).sum(axis=1))[:, None]
+    q = flat[:, ::4].dot(_DIAGONAL_SIGNS)
+    q += 1.0
+    np.maximum(q, 0.0, out=q)
+    np.sqrt(q, q)
+    q *= 0.5
+    np.copysign(q[:, 1:], flat.dot(_SKEW_DIFFERENCES), q[:, 1:])
+    q /= np.sqrt((q * q).dot(_ONES_4))[:, None]
+    return q
 
 
 class GeodeticFrame:
@@ -255,8 +258,10 @@ class FleetTelemetry:
         """Reported positions as (lat 1e-7 deg, lon 1e-7 deg, alt m AMSL)."""
         if self._geodetic is None:
             lat, lon, alt = self.frame.to_geodetic(self._reported)
-            self._geodetic = (np.round(lat * 1e7).astype(np.int64).tolist(),
-                              np.round(lon * 1e7).astype(np.int64).tolist(), alt.tolist())
+            lat *= 1e7
+            lon *= 1e7
+            self._geodetic = (np.rint(lat, lat).astype(np.int64).tolist(), np.rint(lon, lon).astype(np.int64).tolist(),
+                              alt.tolist())
         return self._geodetic
 
     def quaternions(self) -> list[list[float]]:

@@ -230,7 +230,7 @@ class QuadrotorBodies:
         wrench = self._wrench
         wrench[:, 0] = thrust_N
         wrench[:, 1:] = moment_Nm
-        speed_sq = np.matmul(wrench, self._mixer_t, self._speed_cmd)
+        speed_sq = wrench.dot(self._mixer_t, self._speed_cmd)
         np.maximum(speed_sq, 0.0, out=speed_sq)
         np.minimum(speed_sq, self._max_speed_sq, out=speed_sq)
         return np.sqrt(speed_sq, speed_sq)

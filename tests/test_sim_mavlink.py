@@ -271,3 +271,14 @@ def test_geodetic_frame_matches_pymap3d():
     lat, lon, alt = GeodeticFrame(origin).to_geodetic(enu)
     ref = pymap3d.enu2geodetic(enu[:, 0], enu[:, 1], enu[:, 2], *origin)
     assert np.abs(lat - ref[0]).max() < 1e-9 and np.abs(lon - ref[1]).max() < 1e-9 and np.abs(alt - ref[2]).max() < 1e-3
+
+
+def test_telemetry_quaternions_match_the_rotation_matrices():
+    from scipy.spatial.transform import Rotation
+
+    from sim_bridge.mavlink_vehicle import _quaternions
+
+    rotations = Rotation.random(500, random_state=3)
+    expected = rotations.as_quat()[:, [3, 0, 1, 2]]  # scipy: x, y, z, w
+    expected *= np.where(expected[:, :1] < 0.0, -1.0, 1.0)
+    np.testing.assert_allclose(_quaternions(rotations.as_matrix()), expected, atol=1e-9)
