@@ -31,7 +31,7 @@ from gcs.control.barriers import row_dot
 
 DAQP_INF = 1e30
 GROUP_VARIABLES = 24
-_FACES = np.array([[-1.0], [1.0]])  # (2, 1): the entering face, then the leaving one
+
 
 
 #: OSQP statuses whose answer an ``approximate`` solve accepts (its iterate, finite, short of eps)
@@ -293,25 +293,33 @@ def project_halfspace_box(target: np.ndarray, a: np.ndarray, b: np.ndarray, sigm
 
 def _move_onto_row(target: np.ndarray, a: np.ndarray, b: np.ndarray, base: np.ndarray,
                    sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`project_halfspace_box` where the box projection ``base`` of ``target`` violates the row."""
-    g0 = row_dot(a, base)
-    moving = np.abs(a) > 1e-12
-    safe_a = np.where(moving, a, 1.0)
-    # where coordinate k reaches the face -sigma sign(a_k) (enters the box) and +sigma sign(a_k) (leaves it)
-    breaks = (sigma * np.sign(a)[:, None, :] * _FACES - target[:, None, :]) / safe_a[:, None, :]
-    breaks = np.where(moving[:, None, :] & (breaks > 0.0), breaks, 0.0).reshape(-1, 6)
-    breaks.sort(axis=1)
-    points = np.minimum(np.maximum(target[:, None, :] + breaks[:, :, None] * a[:, None, :], -sigma), sigma)
-    g = np.vecdot(points, a[:, None, :])
-    feasible = g[:, -1] >= b
-    # first breakpoint where g reaches b, and the segment before it
-    reach = np.argmax(g >= b[:, None], axis=1)
-    rows = np.arange(target.shape[0])
-    lam_hi, g_hi = breaks[rows, reach], g[rows, reach]
-    prev = np.maximum(reach - 1, 0)
-    lam_lo = np.where(reach > 0, breaks[rows, prev], 0.0)
-    g_lo = np.where(reach > 0, g[rows, prev], g0)
-    rising = g_hi > g_lo
-    fraction = np.where(rising, (b - g_lo) / np.where(rising, g_hi - g_lo, 1.0), 0.0)
-    lam = np.where(feasible, lam_lo + fraction * (lam_hi - lam_lo), 0.0)
+    """:func:`project_halfspace_box` where the box projection ``base`` of ``target`` violates the row.
+
+    For ``lam >= 0`` coordinate ``k`` of ``u(lam)`` moves, at rate ``a_k``, from where it enters the
+    box (``lam = e_k``) to where it leaves it (``lam = l_k``), both clipped at 0 (both 0 when
+    ``a_k = 0``), so ``g(lam) = g(0) + sum_k a_k^2 (clip(lam, e_k, l_k) - e_k)``. Its breakpoints are
+    the ``e_k`` and ``l_k``; since ``g`` is nondecreasing, those where ``g < b`` all lie below those
+    where ``g >= b``, and ``g`` is linear between the largest of the former (or 0) and the smallest
+    of the latter. Arrays are axis-major ((3, K), (6, K), (6, 3, K)): numpy's inner loops run over rows.
+    """
+    t, a_t = np.ascontiguousarray(target.T), np.ascontiguousarray(a.T)
+    moving = np.abs(a_t) > 1e-12
+    inverse = np.divide(1.0, a_t, out=np.zeros_like(a_t), where=moving)
+    to_lower, to_upper = (-sigma - t) * inverse, (sigma - t) * inverse
+    enter = np.maximum(np.minimum(to_lower, to_upper), 0.0)
+    leave = np.maximum(np.maximum(to_lower, to_upper), 0.0)
+    rate = a_t * a_t
+    breaks = np.concatenate((enter, leave))  # (6, K)
+    # G = sum_k a_k^2 clip(lam, e_k, l_k) at every breakpoint; G(0) = sum_k a_k^2 e_k
+    level = (np.minimum(np.maximum(breaks[:, None, :], enter), leave) * rate).sum(axis=1)
+    at_zero = (rate * enter).sum(axis=0)
+    needed = b - row_dot(a, base) + at_zero  # the row holds where G reaches this
+    below = level < needed
+    lam_lo = np.where(below, breaks, 0.0).max(axis=0)
+    level_lo = np.where(below, level, at_zero).max(axis=0)
+    lam_hi = np.where(below, np.inf, breaks).min(axis=0)
+    level_hi = np.where(below, np.inf, level).min(axis=0)
+    feasible = lam_hi < np.inf
+    step = np.divide(lam_hi - lam_lo, level_hi - level_lo, out=np.zeros_like(lam_lo), where=feasible)
+    lam = np.where(feasible, lam_lo + (needed - level_lo) * step, 0.0)  # infeasible: the box projection
     return np.minimum(np.maximum(target + lam[:, None] * a, -sigma), sigma), feasible
