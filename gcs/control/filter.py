@@ -288,8 +288,8 @@ class SafetyFilter:
         if single.size:
             end = kept.an_end[single]
             uav = kept.end_uav[end]
-            u, feasible = project_halfspace_box(nominal[uav], kept.end_coefficient[end], kept.lb[single],
-                                                self.gains.sigma)
+            u, feasible = project_halfspace_box(nominal.take(uav, axis=0), kept.end_coefficient.take(end, axis=0),
+                                                kept.lb.take(single), self.gains.sigma)
             velocity[uav[feasible]] = u[feasible]
             needs_qp[label[uav[feasible]]] = False  # infeasible ones go to the backend, with the fallback
         if np.count_nonzero(needs_qp):
@@ -297,7 +297,7 @@ class SafetyFilter:
 
     def _solve_blocks(self, nominal: np.ndarray, blocks: _Blocks, velocity: np.ndarray, status: np.ndarray) -> None:
         """One backend call per block, every answer checked at once, the fallback where a check fails."""
-        target = nominal[blocks.members].ravel()
+        target = nominal.take(blocks.members, axis=0).ravel()
         box = self._box
         x, solved = self.backend.solve_blocks(target, blocks.A, blocks.lb + self.backend.margin,
                                               box.inner_upper[:target.size], blocks.x_at, blocks.row_at)
@@ -390,9 +390,10 @@ class SafetyFilter:
         """
         ok = status == STATUS_OK
         trusted = ok | (status == STATUS_IDLE)  # a pair row is checked where no end fell back
-        i, j = pairs.i[kept], pairs.j[kept]
+        i, j = pairs.i.take(kept), pairs.j.take(kept)
         landing_gap = row_dot(landing.a, velocity) - landing.lb
-        pair_gap = row_dot(pairs.ci[kept], velocity[i]) + row_dot(pairs.cj[kept], velocity[j]) - pairs.lb[kept]
+        pair_gap = (row_dot(pairs.ci.take(kept, axis=0), velocity.take(i, axis=0))
+                    + row_dot(pairs.cj.take(kept, axis=0), velocity.take(j, axis=0)) - pairs.lb.take(kept))
         landing_checked = landing_on & ok
         pair_checked = trusted[i] & trusted[j]
         failed = landing_checked & (landing_gap < -ROW_TOLERANCE)
@@ -457,7 +458,7 @@ def _end_gaps(end_row: np.ndarray, end_of: np.ndarray, end_coefficient: np.ndarr
               x: np.ndarray) -> np.ndarray:
     """``A x - lb`` of rows stored by their ends: end ``e`` adds ``end_coefficient[e] . x[end_of[e]]`` to row
     ``end_row[e]`` (``x`` (M, 3), one command per member)."""
-    values = row_dot(end_coefficient, x[end_of])
+    values = row_dot(end_coefficient, x.take(end_of, axis=0))
     return np.bincount(end_row, weights=values, minlength=lb.size) - lb
 
 
@@ -524,7 +525,8 @@ class _KeptRows:
         return cls(
             lb=np.concatenate((landing.lb[l_rows], pairs.lb[p_rows])), n_landing=l_rows.size, end_row=end_row,
             end_uav=np.concatenate((l_rows, i[i_on], j[j_on])),
-            end_coefficient=np.concatenate((landing.a[l_rows], pairs.ci[p_rows[i_on]], pairs.cj[p_rows[j_on]])),
+            end_coefficient=np.concatenate((landing.a.take(l_rows, axis=0), pairs.ci.take(p_rows[i_on], axis=0),
+                                            pairs.cj.take(p_rows[j_on], axis=0))),
             an_end=an_end, link_i=i[both], link_j=j[both])
 
     def gaps(self, velocity: np.ndarray) -> np.ndarray:
@@ -568,7 +570,7 @@ class _KeptRows:
         block = block_of[row_label[self.end_row[ends]]]
         start = (entry_at[block] + (end_row - row_at[block]) * (3 * size[block])
                  + 3 * (end_member - member_at[block]))
-        coefficient = self.end_coefficient[ends]
+        coefficient = self.end_coefficient.take(ends, axis=0)
         entries = np.zeros(entry_at[-1])
         entries[start[:, None] + np.arange(3)] = coefficient
         return _Blocks(

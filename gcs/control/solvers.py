@@ -33,7 +33,6 @@ DAQP_INF = 1e30
 GROUP_VARIABLES = 24
 
 
-
 #: OSQP statuses whose answer an ``approximate`` solve accepts (its iterate, finite, short of eps)
 APPROXIMATE_STATUSES = ("solved", "solved inaccurate", "maximum iterations reached")
 
@@ -287,7 +286,8 @@ def project_halfspace_box(target: np.ndarray, a: np.ndarray, b: np.ndarray, sigm
     feasible = np.ones(target.shape[0], dtype=bool)
     need = np.flatnonzero(row_dot(a, u) < b)
     if need.size:
-        u[need], feasible[need] = _move_onto_row(target[need], a[need], b[need], u[need], sigma)
+        u[need], feasible[need] = _move_onto_row(target.take(need, axis=0), a.take(need, axis=0), b.take(need),
+                                                 u.take(need, axis=0), sigma)
     return u, feasible
 
 
@@ -323,3 +323,4 @@ def _move_onto_row(target: np.ndarray, a: np.ndarray, b: np.ndarray, base: np.nd
     step = np.divide(lam_hi - lam_lo, level_hi - level_lo, out=np.zeros_like(lam_lo), where=feasible)
     lam = np.where(feasible, lam_lo + (needed - level_lo) * step, 0.0)  # infeasible: the box projection
     return np.minimum(np.maximum(target + lam[:, None] * a, -sigma), sigma), feasible
+
