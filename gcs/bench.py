@@ -101,9 +101,14 @@ def _all_pairs_sample(n: int, states: list[Snapshot]) -> tuple[list[Snapshot], i
 
 
 def bench_filter(sizes: list[int], orders: list[int], solvers: list[str], ticks: int = 200,
-                 cvxpy_up_to: int = 30) -> dict:
-    """Filter tick times per fleet size; see the module docstring."""
-    results: dict = {"sizes": {}}
+                 cvxpy_up_to: int = 30, tau_fast_ratio: float = 1.0) -> dict:
+    """Filter tick times per fleet size; see the module docstring.
+
+    ``tau_fast_ratio`` is the order-2 law's ``control.barrier.tau_fast_ratio`` (the PX4 configs use
+    0.28): a smaller ratio gives a larger pruning radius and more candidate pairs. The cvxpy reference
+    is the order-1 law, which the ratio does not touch.
+    """
+    results: dict = {"sizes": {}, "tau_fast_ratio": tau_fast_ratio}
     for n in sizes:
         reps = ticks if n <= 100 else max(20, ticks // 10)
         states = fleet_states(n, reps)
@@ -111,7 +116,8 @@ def bench_filter(sizes: list[int], orders: list[int], solvers: list[str], ticks:
         for order in orders:
             for solver in solvers:
                 control = ControlConfig().model_copy(update={
-                    "solver": solver, "barrier": ControlConfig().barrier.model_copy(update={"order": order})})
+                    "solver": solver, "barrier": ControlConfig().barrier.model_copy(
+                        update={"order": order, "tau_fast_ratio": tau_fast_ratio})})
                 key = f"order{order}_{solver}"
                 entry[key] = {"pruned": _time_filter(SafetyFilter(control, np.full(n, 0.5), pruning=True), states)}
                 if n <= ALL_PAIRS_TIMED_UP_TO.get(solver, 0):
@@ -136,7 +142,8 @@ def _print_filter(results: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title="safeland bench filter: tick = build + solve + check (microseconds)")
+    table = Table(title="safeland bench filter: tick = build + solve + check (microseconds), "
+                        f"tau_fast_ratio {results['tau_fast_ratio']:g}")
     for column in ("N", "law / backend", "pruned median", "pruned p99", "solver median", "all-pairs median",
                    "all-pairs p99", "all-pairs / pruned", "not ok"):
         table.add_column(column, justify="right", overflow="fold")
@@ -177,6 +184,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     f.add_argument("--orders", default="1,2", help="barrier orders to time (default 1,2)")
     f.add_argument("--solvers", default="daqp,osqp", help="backends to time (default daqp,osqp)")
     f.add_argument("--ticks", type=int, default=200, help="ticks timed per configuration")
+    f.add_argument("--tau-fast-ratio", type=_ratio, default=1.0, metavar="S",
+                   help="control.barrier.tau_fast_ratio of the order-2 law, in (0, 1] (default 1; the PX4 configs use 0.28)")
     f.add_argument("--json", type=Path, metavar="FILE", help="also write the results as JSON")
     s = sub.add_parser("sim", help="real-time factor of the MAVLink simulator")
     s.add_argument("--uavs", default="3,10,50")
@@ -188,6 +197,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     v.add_argument("--json", type=Path, metavar="FILE")
 
 
+def _ratio(text: str) -> float:
+    value = float(text)
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"tau_fast_ratio must be in (0, 1], got {text}")
+    return value
+
+
 def _ints(text: str) -> list[int]:
     return [int(x) for x in text.split(",") if x.strip()]
 
@@ -195,7 +211,7 @@ def _ints(text: str) -> list[int]:
 def run(args: argparse.Namespace) -> int:
     if args.target == "filter":
         results = bench_filter(_ints(args.uavs), _ints(args.orders), [s.strip() for s in args.solvers.split(",")],
-                               ticks=args.ticks)
+                               ticks=args.ticks, tau_fast_ratio=args.tau_fast_ratio)
         _print_filter(results)
     elif args.target == "sim":
         from sim_bridge.server import bench_sim
