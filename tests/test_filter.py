@@ -10,7 +10,7 @@ from scipy.optimize import minimize, nnls
 from gcs.config import ControlConfig
 from gcs.control.filter import SCALAR_UP_TO, SafetyFilter, connected_labels, per_axis_tau
 from gcs.control.rows import (LawGains, candidate_points, candidate_radius, landing_rows, pair_candidate_radius,
-                              pair_rows, rows_that_can_bind)
+                              pair_rows, rows_that_can_bind, within_pair_candidate_radius)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_LANDING_RELAXED, STATUS_OK,
                                   Snapshot)
 from gcs.control.solvers import project_halfspace_box
@@ -248,6 +248,22 @@ def test_pairs_beyond_the_candidate_radius_cannot_bind(order, tau_fast_ratio):
         assert not rows_that_can_bind(rows.lb, SIGMA, rows.ci, rows.cj)[far].any()
         far_pairs += np.count_nonzero(far)
     assert far_pairs > 10000
+
+
+@pytest.mark.parametrize("tau_fast_ratio", [1.0, 0.28])
+def test_within_pair_candidate_radius_is_the_radius_test(tau_fast_ratio):
+    """The filter's per-pair test (a quadratic in the distance) keeps exactly the pairs within the radius."""
+    rng = np.random.default_rng(int(100 * tau_fast_ratio))
+    gains = LawGains(order=2, alpha=2.0, beta=1.0, rho_l=10.0, rho_s=10.0, k1=3.0, k2=3.0, sigma=SIGMA,
+                     tau=rng.uniform(0.3, 1.0, (5, 3)), tau_fast_ratio=tau_fast_ratio)
+    reach = float(rng.uniform(0.3, 0.8))
+    closing_speed = rng.uniform(0.0, 6.0, 20000)
+    radius = pair_candidate_radius(gains, reach, closing_speed)
+    distance = radius * rng.uniform(0.5, 1.5, closing_speed.size)
+    inside = within_pair_candidate_radius(gains, distance * distance, reach, closing_speed)
+    clear = np.abs(distance / radius - 1.0) > 1e-12  # rounding decides on the boundary itself
+    np.testing.assert_array_equal(inside[clear], (distance <= radius)[clear])
+    assert 0 < np.count_nonzero(inside) < inside.size
 
 
 def test_pruned_rows_hold_for_every_command_in_the_box():

@@ -10,7 +10,8 @@ How a tick is solved (``pruning: true``, the default):
    pairs come from all pairs for small fleets and for large ones from a k-d tree query over
    :func:`~gcs.control.rows.candidate_points` with the radius of
    :func:`~gcs.control.rows.candidate_radius`, each found pair then held to its own radius
-   (order 2, :func:`~gcs.control.rows.pair_candidate_radius`).
+   (order 2, :func:`~gcs.control.rows.pair_candidate_radius` from the pair's speeds and the
+   fleet's largest radius, tested by :func:`~gcs.control.rows.within_pair_candidate_radius`).
 2. UAVs that share no kept row are independent: the QP splits into the connected components
    of the kept pair rows, each solved alone. A component whose rows all hold at its nominal
    commands clipped to the box has that point as its exact optimum and needs no solve; a UAV
@@ -60,7 +61,7 @@ from gcs.config import Config, ControlConfig
 from gcs.control.barriers import pair_difference, row_dot
 from gcs.control.nominal import apply_touchdown_descent, nominal_command, touchdown_zone
 from gcs.control.rows import (LandingRows, LawGains, PairRows, candidate_points, candidate_radius, landing_rows_relative,
-                              pair_candidate_radius, pair_rows, rows_that_can_bind)
+                              pair_rows, rows_that_can_bind, within_pair_candidate_radius)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_IDLE, STATUS_LANDING_RELAXED,
                                   STATUS_NAMES, STATUS_OK, Command, Snapshot)
 from gcs.control.small_fleet import ScalarLaw, ScalarTick
@@ -265,10 +266,10 @@ class SafetyFilter:
         i, j = np.ascontiguousarray(found[:, 0]), np.ascontiguousarray(found[:, 1])
         if self.gains.order == 1:
             return i, j
-        # the radius of each found pair from its own speeds and radii (order 2's is tens of metres for a fast fleet)
+        # the radius of each found pair from its own speeds (order 2's is tens of metres for a fast fleet)
         difference = pair_difference(points, i, j)
-        near = row_dot(difference, difference) <= pair_candidate_radius(
-            self.gains, radius.take(i) + radius.take(j), speed.take(i) + speed.take(j)) ** 2
+        near = within_pair_candidate_radius(self.gains, row_dot(difference, difference), 2.0 * float(radius.max()),
+                                            speed.take(i) + speed.take(j))
         return i[near], j[near]
 
     def _solve_split(self, nominal: np.ndarray, kept: _KeptRows, velocity: np.ndarray, status: np.ndarray) -> None:
