@@ -305,6 +305,33 @@ def test_closed_form_projection_matches_dense_solve(target, a, b):
             assert 0.5 * np.sum((u[0] - target) ** 2) <= 0.5 * np.sum((ref.x - target) ** 2) + 1e-7
 
 
+def test_closed_form_projection_of_many_rows_at_once_matches_one_qp_each():
+    """The vectorized closed form on many UAVs at once (zero coefficients, targets on a face and
+    rows no box point satisfies among them) against DAQP solving each UAV's QP alone."""
+    daqp = pytest.importorskip("daqp")
+    rng = np.random.default_rng(11)
+    k = 400
+    target = rng.normal(0.0, 3.0, (k, 3))
+    target[rng.random((k, 3)) < 0.1] = SIGMA
+    a = rng.normal(0.0, 1.0, (k, 3))
+    a[rng.random((k, 3)) < 0.15] = 0.0
+    b = rng.normal(2.0, 5.0, k)
+    u, feasible = project_halfspace_box(target, a, b, SIGMA)
+    np.testing.assert_array_equal(feasible, SIGMA * np.abs(a).sum(axis=1) >= b)
+    assert 0 < np.count_nonzero(~feasible) < k
+    clipped = np.clip(target, -SIGMA, SIGMA)
+    np.testing.assert_array_equal(u[~feasible], clipped[~feasible])
+    moved = 0
+    for row in np.flatnonzero(feasible):
+        x, _, exitflag, _ = daqp.solve(np.eye(3), -target[row], a[row][None], np.array([SIGMA] * 3 + [1e30]),
+                                       np.array([-SIGMA] * 3 + [b[row]]), np.zeros(4, dtype=np.intc),
+                                       primal_tol=1e-12)
+        assert exitflag == 1
+        np.testing.assert_allclose(u[row], x, atol=1e-9)
+        moved += int(a[row] @ clipped[row] < b[row])
+    assert moved > 100  # most rows needed the breakpoint search, not just the box projection
+
+
 def test_landing_row_dropped_on_the_pad_axis():
     pad = np.array([[0.0, 0.0, 0.1]])
     snap = Snapshot.landing_fleet(0.0, np.array([[0.0, 0.0, 1.0]]), np.zeros((1, 3)), pad, np.zeros((1, 3)),
@@ -379,11 +406,13 @@ def _random_blocks(rng, sizes, heights):
 
 
 @pytest.mark.parametrize("solver", ["daqp", "osqp"])
-def test_batched_block_solve_equals_one_solve_per_block(solver):
-    """``solve_blocks`` (the split path's batch) answers each block as ``solve`` alone would."""
+@pytest.mark.parametrize("sizes, heights", [([3, 6, 9, 3], [1, 3, 4, 2]),  # one DAQP group
+                                            ([6, 6, 6, 6, 9, 30, 3, 12, 6, 3, 3], [3, 2, 3, 1, 5, 14, 1, 6, 3, 1, 2])])
+def test_batched_block_solve_equals_one_solve_per_block(solver, sizes, heights):
+    """``solve_blocks`` (the split path's batch, several groups for DAQP) answers each block as ``solve`` alone would."""
     from gcs.control.solvers import make_backend
 
-    A, x_at, row_at, target, lb, half_width = _random_blocks(np.random.default_rng(7), [3, 6, 9, 3], [1, 3, 4, 2])
+    A, x_at, row_at, target, lb, half_width = _random_blocks(np.random.default_rng(7), sizes, heights)
     x, solved = make_backend(solver).solve_blocks(target, A, lb, half_width, x_at, row_at)
     single = make_backend(solver)
     for k, block in enumerate(A):

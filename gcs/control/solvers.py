@@ -121,7 +121,7 @@ class DaqpBackend:
 
     def solve_blocks(self, target: np.ndarray, A: list[np.ndarray], lb: np.ndarray, half_width: np.ndarray,
                      x_at: list[int], row_at: list[int]) -> tuple[np.ndarray, np.ndarray]:
-        """Consecutive blocks are solved together, as one block-diagonal QP of up to
+        """Consecutive blocks are solved together, as one block-diagonal QP of about
         ``GROUP_VARIABLES`` variables (the blocks are independent, so its solution is theirs);
         the blocks of a group that fails are solved one by one, so a failing block fails alone."""
         runs = _groups(x_at, GROUP_VARIABLES)
@@ -226,16 +226,12 @@ def make_backend(name: str) -> QpBackend:
 
 
 def _groups(x_at: list[int], size: int) -> list[tuple[int, int]]:
-    """Runs ``[first, last)`` of consecutive blocks (block ``k`` spans ``x_at[k]:x_at[k+1]``) of at most
-    ``size`` variables in all (a larger block is a run of its own)."""
-    runs, first = [], 0
-    for k in range(1, len(x_at)):
-        if x_at[k] - x_at[first] > size and k - 1 > first:
-            runs.append((first, k - 1))
-            first = k - 1
-    if len(x_at) > 1:
-        runs.append((first, len(x_at) - 1))
-    return runs
+    """Runs ``[first, last)`` of consecutive blocks (block ``k`` spans ``x_at[k]:x_at[k+1]``) whose first
+    variables fall in the same window of ``size`` variables (a run ends with the block that crosses the
+    window's end, so it has fewer than ``size`` variables plus its last block's)."""
+    window = np.array(x_at[:-1]) // size
+    bounds = [0] + (np.flatnonzero(np.diff(window)) + 1).tolist() + [len(x_at) - 1]
+    return list(zip(bounds[:-1], bounds[1:])) if len(x_at) > 1 else []
 
 
 def _daqp_bounds(half_width: np.ndarray, lb: np.ndarray, x_at: list[int],
