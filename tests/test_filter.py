@@ -136,6 +136,36 @@ def test_pruned_filter_equals_all_pairs_filter(order, tau_fast_ratio, seed, n):
         assert (pruned.status[controlled] != STATUS_OK).any()
 
 
+@pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
+def test_row_generation_equals_the_all_pairs_filter_when_it_needs_more_rounds(order, tau_fast_ratio, monkeypatch):
+    """Rows left out of the first round that its answer violates are added and their components solved
+    again; the commands are those of the all-pairs QP, including on ticks that took several rounds."""
+    rounds = []
+    solve_rows = SafetyFilter._solve_rows
+
+    def counting(self, *args):
+        rounds[-1] += 1
+        return solve_rows(self, *args)
+
+    monkeypatch.setattr(SafetyFilter, "_solve_rows", counting)
+    rng = np.random.default_rng(17 + order + int(10 * tau_fast_ratio))
+    compared = several = 0
+    for _ in range(80):
+        n = int(rng.integers(25, 60))
+        controlled = rng.random(n) > 0.1
+        snap = _random_snapshot(rng, n, spread=float(rng.uniform(2.0, 8.0)), controlled=controlled)
+        tau = np.full(n, 0.5)
+        rounds.append(0)
+        pruned = SafetyFilter(_control(order=order, tau_fast_ratio=tau_fast_ratio), tau).step(snap)
+        full = SafetyFilter(_control(order=order, pruning=False, tau_fast_ratio=tau_fast_ratio), tau).step(snap)
+        if (full.status[controlled] == STATUS_OK).all():
+            np.testing.assert_array_equal(pruned.status, full.status)
+            np.testing.assert_allclose(pruned.velocity, full.velocity, atol=1e-6)
+            compared += 1
+            several += int(rounds[-1] >= 2)
+    assert compared >= 15 and several >= 1  # ticks that needed a second round were among those compared
+
+
 def _fleet_near_touchdown(rng, n, order):
     """A random snapshot with every feature the rows have: UAVs low over their pads (touchdown zone,
     with and without last tick's flag), some on the pad axis, obstacles, dropped landing rows, held targets."""

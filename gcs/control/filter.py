@@ -17,6 +17,10 @@ How a tick is solved (``pruning: true``, the default):
    commands clipped to the box has that point as its exact optimum and needs no solve; a UAV
    with one row gets the exact closed form (:func:`~gcs.control.solvers.project_halfspace_box`);
    larger components go to the backend.
+3. The split is solved first without the kept rows that hold comfortably at the clipped nominal
+   commands, then again, component by component, with the rows that answer violates, until none
+   is (row generation, exact: ``SafetyFilter._solve_generated``). Rows that could bind somewhere
+   in the box but hold at the optimum then no longer join UAVs into large components.
 
 Fleets of at most ``ONE_QP_UP_TO[backend]`` UAVs, and every fleet with ``pruning: false`` (the
 paper's formulation), are solved as one QP with a fixed shape (3N variables, N landing rows, every
@@ -58,7 +62,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from gcs.config import Config, ControlConfig
-from gcs.control.barriers import pair_difference, row_dot
+from gcs.control.barriers import pair_difference, row_dot, row_l1
 from gcs.control.nominal import apply_touchdown_descent, nominal_command, touchdown_zone
 from gcs.control.rows import (LandingRows, LawGains, PairRows, candidate_points, candidate_radius, landing_rows_relative,
                               pair_rows, rows_that_can_bind, within_pair_candidate_radius)
@@ -75,6 +79,8 @@ LANDING_SLACK_WEIGHT_BESIDE_COLLISIONS = 1e2
 SLACK_BOUND = 1e6
 ALL_PAIRS_UP_TO = 40
 ONE_QP_UP_TO = {"daqp": 20, "osqp": 8}
+HELD_FRACTION = 0.1  # row generation starts without rows this far inside, as a fraction of sigma ||c||_1
+GENERATION_ROUNDS = 6  # rounds of row generation before the pruned QP is solved with every row
 SCALAR_UP_TO = 6  # fleets this small build their rows on floats (gcs.control.small_fleet), faster there
 _ONE_QP_UP_TO_OTHER = 8  # for a backend not in ONE_QP_UP_TO
 _NO_BOUND = -1e30
@@ -242,15 +248,63 @@ class SafetyFilter:
         landing_on = rows.landing_on & rows_that_can_bind(landing.lb, sigma, landing.a)
         pair_on = rows_that_can_bind(pairs.lb, sigma, pairs.ci, pairs.cj)
         pair_on &= controlled[pairs.i] | controlled[pairs.j]
-        velocity = np.where(controlled[:, None], np.clip(rows.nominal, -sigma, sigma), 0.0)
-        status = np.where(controlled, np.int8(STATUS_OK), np.int8(STATUS_IDLE))
-        self._solve_split(rows.nominal, _KeptRows.gather(landing, landing_on, pairs, pair_on, controlled),
-                          velocity, status)
+        clipped = np.where(controlled[:, None], np.clip(rows.nominal, -sigma, sigma), 0.0)
+        velocity, status = self._solve_generated(rows, controlled, landing_on, pair_on, clipped)
         np.clip(velocity, -sigma, sigma, out=velocity)
         kept = np.flatnonzero(pair_on)
         violation, active = self._check(velocity, status, landing, landing_on, pairs, kept)
         return _Solution(velocity=velocity, status=status, max_violation=violation, active_rows=active, kept=kept,
                          pairs=np.stack((pairs.i[kept], pairs.j[kept]), axis=1))
+
+    def _solve_generated(self, rows: _TickRows, controlled: np.ndarray, landing_on: np.ndarray, pair_on: np.ndarray,
+                         clipped: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Commands and statuses for the QP of the rows ``landing_on`` and ``pair_on``, by row generation (exact).
+
+        The first round leaves out the rows that hold at the box-clipped nominal commands ``clipped``
+        with room to spare (a gap of at least ``HELD_FRACTION`` of ``sigma ||c||_1``, how far a box
+        command can move the row's value from its value at zero); each later round adds the rows the previous answer violates (within the
+        backend's margin) and solves again the components they join. A round's QP has a subset of the
+        rows, so its feasible set contains the whole QP's: once its optimum satisfies every row it is the
+        whole QP's optimum (which rows start out only changes how many rounds that takes). A round in
+        which some component falls back, or more than ``GENERATION_ROUNDS`` rounds, solves with every row.
+        Rows that can bind somewhere in the box but not at the optimum are many under a lag range
+        (``tau_fast_ratio`` < 1, larger candidate radii) and would otherwise join the fleet into large
+        components.
+        """
+        landing, pairs, margin = rows.landing, rows.pairs, self.backend.margin
+        every = _KeptRows.gather(landing, landing_on, pairs, pair_on, controlled)
+        reach = np.bincount(every.end_row, weights=row_l1(every.end_coefficient), minlength=every.lb.size)
+        held = every.gaps(clipped) >= np.maximum(margin, HELD_FRACTION * self.gains.sigma * reach)
+        n_controlled = np.count_nonzero(controlled)
+        velocity, status = self._solve_rows(rows, controlled, every.select(np.flatnonzero(~held), landing_on, pair_on),
+                                            clipped)
+        for _ in range(GENERATION_ROUNDS):
+            if np.count_nonzero(status == STATUS_OK) != n_controlled:
+                break
+            violated = (every.gaps(velocity) < margin) & held
+            if not np.count_nonzero(violated):
+                return velocity, status
+            held &= ~violated
+            # only the components of the grown row set that hold a new row change
+            landing_w, pair_w = every.select(np.flatnonzero(~held), landing_on, pair_on)
+            both = pair_w & controlled[pairs.i] & controlled[pairs.j]
+            label = connected_labels(controlled.size, pairs.i[both], pairs.j[both])
+            touched = np.zeros(controlled.size, dtype=bool)
+            touched[label[every.end_uav[violated[every.end_row]]]] = True
+            changed = touched[label]
+            pair_w &= (changed[pairs.i] & controlled[pairs.i]) | (changed[pairs.j] & controlled[pairs.j])
+            again, again_status = self._solve_rows(rows, controlled, (landing_w & changed, pair_w), clipped)
+            velocity[changed], status[changed] = again[changed], again_status[changed]
+        return self._solve_rows(rows, controlled, (landing_on, pair_on), clipped)
+
+    def _solve_rows(self, rows: _TickRows, controlled: np.ndarray, on: tuple[np.ndarray, np.ndarray],
+                    clipped: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Commands and statuses of the split QP of the landing rows ``on[0]`` and the pair rows ``on[1]``."""
+        velocity = clipped.copy()
+        status = np.where(controlled, np.int8(STATUS_OK), np.int8(STATUS_IDLE))
+        self._solve_split(rows.nominal, _KeptRows.gather(rows.landing, on[0], rows.pairs, on[1], controlled),
+                          velocity, status)
+        return velocity, status
 
     # ------------------------------------------------------------------ pieces
     def _candidates(self, snap: Snapshot, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -529,6 +583,14 @@ class _KeptRows:
             end_coefficient=np.concatenate((landing.a.take(l_rows, axis=0), pairs.ci.take(p_rows[i_on], axis=0),
                                             pairs.cj.take(p_rows[j_on], axis=0))),
             an_end=an_end, link_i=i[both], link_j=j[both])
+
+    def select(self, rows: np.ndarray, landing_on: np.ndarray, pair_on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The masks ``(landing, pair)`` of :meth:`gather` that keep only the table's ``rows`` of ``landing_on``
+        and ``pair_on`` (the masks this table was gathered with)."""
+        landing, pair = np.zeros_like(landing_on), np.zeros_like(pair_on)
+        landing[np.flatnonzero(landing_on)[rows[rows < self.n_landing]]] = True
+        pair[np.flatnonzero(pair_on)[rows[rows >= self.n_landing] - self.n_landing]] = True
+        return landing, pair
 
     def gaps(self, velocity: np.ndarray) -> np.ndarray:
         """``a . u - lb`` of every row for the commands ``velocity`` (N, 3) of every UAV."""
