@@ -10,7 +10,7 @@ from scipy.optimize import minimize, nnls
 from gcs.config import ControlConfig
 from gcs.control.filter import SCALAR_UP_TO, SafetyFilter, connected_labels, per_axis_tau
 from gcs.control.rows import (LawGains, candidate_points, candidate_radius, landing_rows, pair_candidate_radius,
-                              pair_rows, rows_that_can_bind)
+                              pair_rows, rows_that_can_bind, within_pair_candidate_radius)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_LANDING_RELAXED, STATUS_OK,
                                   Snapshot)
 from gcs.control.solvers import project_halfspace_box
@@ -136,6 +136,36 @@ def test_pruned_filter_equals_all_pairs_filter(order, tau_fast_ratio, seed, n):
         assert (pruned.status[controlled] != STATUS_OK).any()
 
 
+@pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
+def test_row_generation_equals_the_all_pairs_filter_when_it_needs_more_rounds(order, tau_fast_ratio, monkeypatch):
+    """Rows left out of the first round that its answer violates are added and their components solved
+    again; the commands are those of the all-pairs QP, including on ticks that took several rounds."""
+    rounds = []
+    solve_rows = SafetyFilter._solve_rows
+
+    def counting(self, *args):
+        rounds[-1] += 1
+        return solve_rows(self, *args)
+
+    monkeypatch.setattr(SafetyFilter, "_solve_rows", counting)
+    rng = np.random.default_rng(17 + order + int(10 * tau_fast_ratio))
+    compared = several = 0
+    for _ in range(80):
+        n = int(rng.integers(25, 60))
+        controlled = rng.random(n) > 0.1
+        snap = _random_snapshot(rng, n, spread=float(rng.uniform(2.0, 8.0)), controlled=controlled)
+        tau = np.full(n, 0.5)
+        rounds.append(0)
+        pruned = SafetyFilter(_control(order=order, tau_fast_ratio=tau_fast_ratio), tau).step(snap)
+        full = SafetyFilter(_control(order=order, pruning=False, tau_fast_ratio=tau_fast_ratio), tau).step(snap)
+        if (full.status[controlled] == STATUS_OK).all():
+            np.testing.assert_array_equal(pruned.status, full.status)
+            np.testing.assert_allclose(pruned.velocity, full.velocity, atol=1e-6)
+            compared += 1
+            several += int(rounds[-1] >= 2)
+    assert compared >= 15 and several >= 1  # ticks that needed a second round were among those compared
+
+
 def _fleet_near_touchdown(rng, n, order):
     """A random snapshot with every feature the rows have: UAVs low over their pads (touchdown zone,
     with and without last tick's flag), some on the pad axis, obstacles, dropped landing rows, held targets."""
@@ -250,6 +280,22 @@ def test_pairs_beyond_the_candidate_radius_cannot_bind(order, tau_fast_ratio):
     assert far_pairs > 10000
 
 
+@pytest.mark.parametrize("tau_fast_ratio", [1.0, 0.28])
+def test_within_pair_candidate_radius_is_the_radius_test(tau_fast_ratio):
+    """The filter's per-pair test (a quadratic in the distance) keeps exactly the pairs within the radius."""
+    rng = np.random.default_rng(int(100 * tau_fast_ratio))
+    gains = LawGains(order=2, alpha=2.0, beta=1.0, rho_l=10.0, rho_s=10.0, k1=3.0, k2=3.0, sigma=SIGMA,
+                     tau=rng.uniform(0.3, 1.0, (5, 3)), tau_fast_ratio=tau_fast_ratio)
+    reach = float(rng.uniform(0.3, 0.8))
+    closing_speed = rng.uniform(0.0, 6.0, 20000)
+    radius = pair_candidate_radius(gains, reach, closing_speed)
+    distance = radius * rng.uniform(0.5, 1.5, closing_speed.size)
+    inside = within_pair_candidate_radius(gains, distance * distance, reach, closing_speed)
+    clear = np.abs(distance / radius - 1.0) > 1e-12  # rounding decides on the boundary itself
+    np.testing.assert_array_equal(inside[clear], (distance <= radius)[clear])
+    assert 0 < np.count_nonzero(inside) < inside.size
+
+
 def test_pruned_rows_hold_for_every_command_in_the_box():
     """The pruning bound: a pair row left out holds at all corners of the box (and so everywhere)."""
     rng = np.random.default_rng(3)
@@ -287,6 +333,33 @@ def test_closed_form_projection_matches_dense_solve(target, a, b):
         ref = _dense_reference(target, a[None], np.array([b]), SIGMA)
         if ref.success:
             assert 0.5 * np.sum((u[0] - target) ** 2) <= 0.5 * np.sum((ref.x - target) ** 2) + 1e-7
+
+
+def test_closed_form_projection_of_many_rows_at_once_matches_one_qp_each():
+    """The vectorized closed form on many UAVs at once (zero coefficients, targets on a face and
+    rows no box point satisfies among them) against DAQP solving each UAV's QP alone."""
+    daqp = pytest.importorskip("daqp")
+    rng = np.random.default_rng(11)
+    k = 400
+    target = rng.normal(0.0, 3.0, (k, 3))
+    target[rng.random((k, 3)) < 0.1] = SIGMA
+    a = rng.normal(0.0, 1.0, (k, 3))
+    a[rng.random((k, 3)) < 0.15] = 0.0
+    b = rng.normal(2.0, 5.0, k)
+    u, feasible = project_halfspace_box(target, a, b, SIGMA)
+    np.testing.assert_array_equal(feasible, SIGMA * np.abs(a).sum(axis=1) >= b)
+    assert 0 < np.count_nonzero(~feasible) < k
+    clipped = np.clip(target, -SIGMA, SIGMA)
+    np.testing.assert_array_equal(u[~feasible], clipped[~feasible])
+    moved = 0
+    for row in np.flatnonzero(feasible):
+        x, _, exitflag, _ = daqp.solve(np.eye(3), -target[row], a[row][None], np.array([SIGMA] * 3 + [1e30]),
+                                       np.array([-SIGMA] * 3 + [b[row]]), np.zeros(4, dtype=np.intc),
+                                       primal_tol=1e-12)
+        assert exitflag == 1
+        np.testing.assert_allclose(u[row], x, atol=1e-9)
+        moved += int(a[row] @ clipped[row] < b[row])
+    assert moved > 100  # most rows needed the breakpoint search, not just the box projection
 
 
 def test_landing_row_dropped_on_the_pad_axis():
@@ -363,11 +436,13 @@ def _random_blocks(rng, sizes, heights):
 
 
 @pytest.mark.parametrize("solver", ["daqp", "osqp"])
-def test_batched_block_solve_equals_one_solve_per_block(solver):
-    """``solve_blocks`` (the split path's batch) answers each block as ``solve`` alone would."""
+@pytest.mark.parametrize("sizes, heights", [([3, 6, 9, 3], [1, 3, 4, 2]),  # one DAQP group
+                                            ([6, 6, 6, 6, 9, 30, 3, 12, 6, 3, 3], [3, 2, 3, 1, 5, 14, 1, 6, 3, 1, 2])])
+def test_batched_block_solve_equals_one_solve_per_block(solver, sizes, heights):
+    """``solve_blocks`` (the split path's batch, several groups for DAQP) answers each block as ``solve`` alone would."""
     from gcs.control.solvers import make_backend
 
-    A, x_at, row_at, target, lb, half_width = _random_blocks(np.random.default_rng(7), [3, 6, 9, 3], [1, 3, 4, 2])
+    A, x_at, row_at, target, lb, half_width = _random_blocks(np.random.default_rng(7), sizes, heights)
     x, solved = make_backend(solver).solve_blocks(target, A, lb, half_width, x_at, row_at)
     single = make_backend(solver)
     for k, block in enumerate(A):

@@ -10,12 +10,17 @@ How a tick is solved (``pruning: true``, the default):
    pairs come from all pairs for small fleets and for large ones from a k-d tree query over
    :func:`~gcs.control.rows.candidate_points` with the radius of
    :func:`~gcs.control.rows.candidate_radius`, each found pair then held to its own radius
-   (order 2, :func:`~gcs.control.rows.pair_candidate_radius`).
+   (order 2, :func:`~gcs.control.rows.pair_candidate_radius` from the pair's speeds and the
+   fleet's largest radius, tested by :func:`~gcs.control.rows.within_pair_candidate_radius`).
 2. UAVs that share no kept row are independent: the QP splits into the connected components
    of the kept pair rows, each solved alone. A component whose rows all hold at its nominal
    commands clipped to the box has that point as its exact optimum and needs no solve; a UAV
    with one row gets the exact closed form (:func:`~gcs.control.solvers.project_halfspace_box`);
    larger components go to the backend.
+3. The split is solved first without the kept rows that hold comfortably at the clipped nominal
+   commands, then again, component by component, with the rows that answer violates, until none
+   is (row generation, exact: ``SafetyFilter._solve_generated``). Rows that could bind somewhere
+   in the box but hold at the optimum then no longer join UAVs into large components.
 
 Fleets of at most ``ONE_QP_UP_TO[backend]`` UAVs, and every fleet with ``pruning: false`` (the
 paper's formulation), are solved as one QP with a fixed shape (3N variables, N landing rows, every
@@ -57,10 +62,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from gcs.config import Config, ControlConfig
-from gcs.control.barriers import pair_difference, row_dot
+from gcs.control.barriers import pair_difference, row_dot, row_l1
 from gcs.control.nominal import apply_touchdown_descent, nominal_command, touchdown_zone
 from gcs.control.rows import (LandingRows, LawGains, PairRows, candidate_points, candidate_radius, landing_rows_relative,
-                              pair_candidate_radius, pair_rows, rows_that_can_bind)
+                              pair_rows, rows_that_can_bind, within_pair_candidate_radius)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_IDLE, STATUS_LANDING_RELAXED,
                                   STATUS_NAMES, STATUS_OK, Command, Snapshot)
 from gcs.control.small_fleet import ScalarLaw, ScalarTick
@@ -74,6 +79,8 @@ LANDING_SLACK_WEIGHT_BESIDE_COLLISIONS = 1e2
 SLACK_BOUND = 1e6
 ALL_PAIRS_UP_TO = 40
 ONE_QP_UP_TO = {"daqp": 20, "osqp": 8}
+HELD_FRACTION = 0.1  # row generation starts without rows this far inside, as a fraction of sigma ||c||_1
+GENERATION_ROUNDS = 6  # rounds of row generation before the pruned QP is solved with every row
 SCALAR_UP_TO = 6  # fleets this small build their rows on floats (gcs.control.small_fleet), faster there
 _ONE_QP_UP_TO_OTHER = 8  # for a backend not in ONE_QP_UP_TO
 _NO_BOUND = -1e30
@@ -241,15 +248,63 @@ class SafetyFilter:
         landing_on = rows.landing_on & rows_that_can_bind(landing.lb, sigma, landing.a)
         pair_on = rows_that_can_bind(pairs.lb, sigma, pairs.ci, pairs.cj)
         pair_on &= controlled[pairs.i] | controlled[pairs.j]
-        velocity = np.where(controlled[:, None], np.clip(rows.nominal, -sigma, sigma), 0.0)
-        status = np.where(controlled, np.int8(STATUS_OK), np.int8(STATUS_IDLE))
-        self._solve_split(rows.nominal, _KeptRows.gather(landing, landing_on, pairs, pair_on, controlled),
-                          velocity, status)
+        clipped = np.where(controlled[:, None], np.clip(rows.nominal, -sigma, sigma), 0.0)
+        velocity, status = self._solve_generated(rows, controlled, landing_on, pair_on, clipped)
         np.clip(velocity, -sigma, sigma, out=velocity)
         kept = np.flatnonzero(pair_on)
         violation, active = self._check(velocity, status, landing, landing_on, pairs, kept)
         return _Solution(velocity=velocity, status=status, max_violation=violation, active_rows=active, kept=kept,
                          pairs=np.stack((pairs.i[kept], pairs.j[kept]), axis=1))
+
+    def _solve_generated(self, rows: _TickRows, controlled: np.ndarray, landing_on: np.ndarray, pair_on: np.ndarray,
+                         clipped: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Commands and statuses for the QP of the rows ``landing_on`` and ``pair_on``, by row generation (exact).
+
+        The first round leaves out the rows that hold at the box-clipped nominal commands ``clipped``
+        with room to spare (a gap of at least ``HELD_FRACTION`` of ``sigma ||c||_1``, how far a box
+        command can move the row's value from its value at zero); each later round adds the rows the previous answer violates (within the
+        backend's margin) and solves again the components they join. A round's QP has a subset of the
+        rows, so its feasible set contains the whole QP's: once its optimum satisfies every row it is the
+        whole QP's optimum (which rows start out only changes how many rounds that takes). A round in
+        which some component falls back, or more than ``GENERATION_ROUNDS`` rounds, solves with every row.
+        Rows that can bind somewhere in the box but not at the optimum are many under a lag range
+        (``tau_fast_ratio`` < 1, larger candidate radii) and would otherwise join the fleet into large
+        components.
+        """
+        landing, pairs, margin = rows.landing, rows.pairs, self.backend.margin
+        every = _KeptRows.gather(landing, landing_on, pairs, pair_on, controlled)
+        reach = np.bincount(every.end_row, weights=row_l1(every.end_coefficient), minlength=every.lb.size)
+        held = every.gaps(clipped) >= np.maximum(margin, HELD_FRACTION * self.gains.sigma * reach)
+        n_controlled = np.count_nonzero(controlled)
+        velocity, status = self._solve_rows(rows, controlled, every.select(np.flatnonzero(~held), landing_on, pair_on),
+                                            clipped)
+        for _ in range(GENERATION_ROUNDS):
+            if np.count_nonzero(status == STATUS_OK) != n_controlled:
+                break
+            violated = (every.gaps(velocity) < margin) & held
+            if not np.count_nonzero(violated):
+                return velocity, status
+            held &= ~violated
+            # only the components of the grown row set that hold a new row change
+            landing_w, pair_w = every.select(np.flatnonzero(~held), landing_on, pair_on)
+            both = pair_w & controlled[pairs.i] & controlled[pairs.j]
+            label = connected_labels(controlled.size, pairs.i[both], pairs.j[both])
+            touched = np.zeros(controlled.size, dtype=bool)
+            touched[label[every.end_uav[violated[every.end_row]]]] = True
+            changed = touched[label]
+            pair_w &= (changed[pairs.i] & controlled[pairs.i]) | (changed[pairs.j] & controlled[pairs.j])
+            again, again_status = self._solve_rows(rows, controlled, (landing_w & changed, pair_w), clipped)
+            velocity[changed], status[changed] = again[changed], again_status[changed]
+        return self._solve_rows(rows, controlled, (landing_on, pair_on), clipped)
+
+    def _solve_rows(self, rows: _TickRows, controlled: np.ndarray, on: tuple[np.ndarray, np.ndarray],
+                    clipped: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Commands and statuses of the split QP of the landing rows ``on[0]`` and the pair rows ``on[1]``."""
+        velocity = clipped.copy()
+        status = np.where(controlled, np.int8(STATUS_OK), np.int8(STATUS_IDLE))
+        self._solve_split(rows.nominal, _KeptRows.gather(rows.landing, on[0], rows.pairs, on[1], controlled),
+                          velocity, status)
+        return velocity, status
 
     # ------------------------------------------------------------------ pieces
     def _candidates(self, snap: Snapshot, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -265,10 +320,10 @@ class SafetyFilter:
         i, j = np.ascontiguousarray(found[:, 0]), np.ascontiguousarray(found[:, 1])
         if self.gains.order == 1:
             return i, j
-        # the radius of each found pair from its own speeds and radii (order 2's is tens of metres for a fast fleet)
+        # the radius of each found pair from its own speeds (order 2's is tens of metres for a fast fleet)
         difference = pair_difference(points, i, j)
-        near = row_dot(difference, difference) <= pair_candidate_radius(
-            self.gains, radius.take(i) + radius.take(j), speed.take(i) + speed.take(j)) ** 2
+        near = within_pair_candidate_radius(self.gains, row_dot(difference, difference), 2.0 * float(radius.max()),
+                                            speed.take(i) + speed.take(j))
         return i[near], j[near]
 
     def _solve_split(self, nominal: np.ndarray, kept: _KeptRows, velocity: np.ndarray, status: np.ndarray) -> None:
@@ -288,8 +343,8 @@ class SafetyFilter:
         if single.size:
             end = kept.an_end[single]
             uav = kept.end_uav[end]
-            u, feasible = project_halfspace_box(nominal[uav], kept.end_coefficient[end], kept.lb[single],
-                                                self.gains.sigma)
+            u, feasible = project_halfspace_box(nominal.take(uav, axis=0), kept.end_coefficient.take(end, axis=0),
+                                                kept.lb.take(single), self.gains.sigma)
             velocity[uav[feasible]] = u[feasible]
             needs_qp[label[uav[feasible]]] = False  # infeasible ones go to the backend, with the fallback
         if np.count_nonzero(needs_qp):
@@ -297,7 +352,7 @@ class SafetyFilter:
 
     def _solve_blocks(self, nominal: np.ndarray, blocks: _Blocks, velocity: np.ndarray, status: np.ndarray) -> None:
         """One backend call per block, every answer checked at once, the fallback where a check fails."""
-        target = nominal[blocks.members].ravel()
+        target = nominal.take(blocks.members, axis=0).ravel()
         box = self._box
         x, solved = self.backend.solve_blocks(target, blocks.A, blocks.lb + self.backend.margin,
                                               box.inner_upper[:target.size], blocks.x_at, blocks.row_at)
@@ -390,9 +445,10 @@ class SafetyFilter:
         """
         ok = status == STATUS_OK
         trusted = ok | (status == STATUS_IDLE)  # a pair row is checked where no end fell back
-        i, j = pairs.i[kept], pairs.j[kept]
+        i, j = pairs.i.take(kept), pairs.j.take(kept)
         landing_gap = row_dot(landing.a, velocity) - landing.lb
-        pair_gap = row_dot(pairs.ci[kept], velocity[i]) + row_dot(pairs.cj[kept], velocity[j]) - pairs.lb[kept]
+        pair_gap = (row_dot(pairs.ci.take(kept, axis=0), velocity.take(i, axis=0))
+                    + row_dot(pairs.cj.take(kept, axis=0), velocity.take(j, axis=0)) - pairs.lb.take(kept))
         landing_checked = landing_on & ok
         pair_checked = trusted[i] & trusted[j]
         failed = landing_checked & (landing_gap < -ROW_TOLERANCE)
@@ -457,7 +513,7 @@ def _end_gaps(end_row: np.ndarray, end_of: np.ndarray, end_coefficient: np.ndarr
               x: np.ndarray) -> np.ndarray:
     """``A x - lb`` of rows stored by their ends: end ``e`` adds ``end_coefficient[e] . x[end_of[e]]`` to row
     ``end_row[e]`` (``x`` (M, 3), one command per member)."""
-    values = row_dot(end_coefficient, x[end_of])
+    values = row_dot(end_coefficient, x.take(end_of, axis=0))
     return np.bincount(end_row, weights=values, minlength=lb.size) - lb
 
 
@@ -524,8 +580,17 @@ class _KeptRows:
         return cls(
             lb=np.concatenate((landing.lb[l_rows], pairs.lb[p_rows])), n_landing=l_rows.size, end_row=end_row,
             end_uav=np.concatenate((l_rows, i[i_on], j[j_on])),
-            end_coefficient=np.concatenate((landing.a[l_rows], pairs.ci[p_rows[i_on]], pairs.cj[p_rows[j_on]])),
+            end_coefficient=np.concatenate((landing.a.take(l_rows, axis=0), pairs.ci.take(p_rows[i_on], axis=0),
+                                            pairs.cj.take(p_rows[j_on], axis=0))),
             an_end=an_end, link_i=i[both], link_j=j[both])
+
+    def select(self, rows: np.ndarray, landing_on: np.ndarray, pair_on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The masks ``(landing, pair)`` of :meth:`gather` that keep only the table's ``rows`` of ``landing_on``
+        and ``pair_on`` (the masks this table was gathered with)."""
+        landing, pair = np.zeros_like(landing_on), np.zeros_like(pair_on)
+        landing[np.flatnonzero(landing_on)[rows[rows < self.n_landing]]] = True
+        pair[np.flatnonzero(pair_on)[rows[rows >= self.n_landing] - self.n_landing]] = True
+        return landing, pair
 
     def gaps(self, velocity: np.ndarray) -> np.ndarray:
         """``a . u - lb`` of every row for the commands ``velocity`` (N, 3) of every UAV."""
@@ -568,7 +633,7 @@ class _KeptRows:
         block = block_of[row_label[self.end_row[ends]]]
         start = (entry_at[block] + (end_row - row_at[block]) * (3 * size[block])
                  + 3 * (end_member - member_at[block]))
-        coefficient = self.end_coefficient[ends]
+        coefficient = self.end_coefficient.take(ends, axis=0)
         entries = np.zeros(entry_at[-1])
         entries[start[:, None] + np.arange(3)] = coefficient
         return _Blocks(
