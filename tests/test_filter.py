@@ -3,7 +3,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize, nnls
 
@@ -320,14 +320,20 @@ def test_pruned_rows_hold_for_every_command_in_the_box():
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.floats(-5, 5), min_size=3, max_size=3), st.lists(st.floats(-3, 3), min_size=3, max_size=3),
        st.floats(-15, 15))
+@example(target=[0.0, 0.0, -4.3468], a=[0.0, 0.5, 1.5], b=4.0)  # b is the row's largest value over the box
 def test_closed_form_projection_matches_dense_solve(target, a, b):
+    """Where ``b`` is the row's largest value over the box (to rounding) only the corner reaches it,
+    and rounding may call the row infeasible: either answer is right there, a claimed solution
+    must still hold."""
     target, a = np.array(target), np.array(a)
     if np.abs(a).sum() < 1e-3:
         return
     u, feasible = project_halfspace_box(target[None], a[None], np.array([b]), SIGMA)
-    reachable = SIGMA * np.abs(a).sum() >= b
-    assert feasible[0] == reachable
-    if reachable:
+    reach = SIGMA * np.abs(a).sum()
+    reachable = reach >= b
+    if abs(reach - b) > 1e-9 * (1.0 + abs(b)):
+        assert feasible[0] == reachable
+    if feasible[0]:
         assert a @ u[0] >= b - 1e-9 and np.abs(u[0]).max() <= SIGMA
         assert _kkt_residual(u[0], target, a[None], np.array([b]), SIGMA) < 1e-7
         ref = _dense_reference(target, a[None], np.array([b]), SIGMA)
