@@ -3,7 +3,10 @@
 Zenoh (``eclipse-zenoh`` 1.x, peer mode, no multicast or gossip scouting, the endpoints of
 ``config.zenoh``): every UGV publishes its state at ``zenoh.publish_hz`` (20 Hz by default) on
 ``safeland/@v1/ugv/<id>/state`` and holds the liveliness token ``safeland/@v1/ugv/<id>/alive``
-while the simulator runs.
+while the simulator runs. The UGVs' publications are spread over the period (UGV ``k`` of ``M``
+starts ``k / M`` of a period late, on the simulator's tick grid), as independent vehicles'
+would be: publishing all of them at once would hand a subscriber bursts of ``M`` samples that
+no real fleet sends.
 
 State payload (encoding ``application/json``, schema version 1)::
 
@@ -82,7 +85,7 @@ class UgvZenohPublisher:
         self._noise = np.array([f.noise_m for f in self._faults])
         self._rng = noise_rng
         self._seq = [0] * len(ugvs)
-        self._next_t = start_t
+        self._next_t = start_t + self.period * np.arange(len(ugvs)) / max(len(ugvs), 1)  # per UGV, s
         self.published = 0
         self.paused = 0
         try:
@@ -104,13 +107,16 @@ class UgvZenohPublisher:
         for k, link in enumerate(self._links):
             for payload in link.due(t):
                 self._publishers[k].put(payload)
-        if t + 1e-9 < self._next_t:
+        due = np.flatnonzero(t + 1e-9 >= self._next_t)
+        if not due.size:
             return
-        self._next_t = t + self.period if t - self._next_t > self.period else self._next_t + self.period
+        late = t - self._next_t[due] > self.period  # after a stall: start over from now, no catch-up burst
+        self._next_t[due] = np.where(late, t, self._next_t[due]) + self.period
         if self._noise.any():
             position = position + self._rng.standard_normal(position.shape) * self._noise[:, None]
         positions, velocities = position.tolist(), velocity.tolist()
-        for k, g in enumerate(self.ugvs):
+        for k in due.tolist():
+            g = self.ugvs[k]
             if self._faults[k].paused(t):
                 self.paused += 1
                 continue

@@ -96,3 +96,26 @@ def test_ugv_state_rate_schema_pause_liveliness_and_rover(tmp_path):
     hb = [m for m in rover_msgs if m.get_type() == "HEARTBEAT"]
     assert hb and hb[0].type == mavlink.MAV_TYPE_GROUND_ROVER and hb[0].get_srcSystem() == 101
     assert [m for m in rover_msgs if m.get_type() == "GLOBAL_POSITION_INT"]
+
+
+def test_ugv_publications_are_spread_over_the_period():
+    """Ten UGVs at 20 Hz on the 100 Hz tick grid: each publishes every 50 ms, two per tick, never all
+    ten at once (a subscriber of a real fleet does not get bursts of every UGV's sample)."""
+    import numpy as np
+
+    from gcs.config import parse_config
+    from sim_bridge.faults import FaultPlan
+    from sim_bridge.ugv_endpoints import UgvZenohPublisher
+
+    config = parse_config(scenario(10, [free_port() for _ in range(10)], zenoh_port=free_port()))
+    publisher = UgvZenohPublisher(config.zenoh, config.ugvs, FaultPlan(), np.random.default_rng(0))
+    try:
+        per_tick, position, velocity = [], np.zeros((10, 3)), np.zeros((10, 3))
+        for tick in range(110):
+            before = publisher.published
+            publisher.publish(tick * 0.01, position, velocity)
+            per_tick.append(publisher.published - before)
+        assert per_tick[10:] == [2] * 100, per_tick  # over 1 s: 200 samples, each UGV at 20 Hz
+        assert set(publisher._seq) == {21, 22}, "the later phases start up to one period later"
+    finally:
+        publisher.close()
