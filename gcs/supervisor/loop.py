@@ -61,8 +61,12 @@ log = logging.getLogger(__name__)
 
 HOLD_MODE_PARAMS = (129.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0)  # AUTO.LOITER, as MAVSDK's Offboard.stop()
 _ZERO3 = np.zeros(3)
-TAKE_IN_LEAD_S = 0.002
-"""Between ticks, telemetry is taken in this long (wall clock, s) before the next tick."""
+TAKE_IN_LEADS_S = (0.002, 0.0003)
+"""Between ticks, telemetry is taken in this long (wall clock, s) before the next tick, at each lead.
+
+A vehicle's stream bursts arrive on its own clock: a burst that lands in the last lead before a
+tick is on the tick's latency path. The first read takes the period's traffic, the second,
+cheap one shrinks that window to 0.3 ms."""
 
 
 @dataclass
@@ -190,19 +194,21 @@ class Supervisor:
 
     def idle_until(self, t: float, clock: Callable[[], float], speed: float = 1.0) -> None:
         """Between ticks: return at supervisor-clock time ``t`` (s), having taken the telemetry in
-        :data:`TAKE_IN_LEAD_S` before.
+        at each of :data:`TAKE_IN_LEADS_S` before it.
 
         ``clock`` is the supervisor clock (s), running ``speed`` times faster than the wall clock.
-        The UAV link reads and decodes what arrived since the last tick
-        (:meth:`~gcs.links.base.UavLink.wait`; the next tick's poll stamps it) and the UGV source
-        takes in its states, so the tick's polls find only the last :data:`TAKE_IN_LEAD_S` of
-        traffic. One read a period, not one per datagram: every wake-up costs CPU.
+        The UAV link reads and decodes what arrived so far (:meth:`~gcs.links.base.UavLink.wait`;
+        the next tick's poll stamps it) and the UGV source takes in its states: first everything
+        since the last tick, then the little that came during the last 2 ms, so the tick's polls
+        find only the last 0.3 ms of traffic. Two reads a period, not one per datagram: every
+        wake-up costs CPU.
         """
         delay = (t - clock()) / speed
-        if delay > TAKE_IN_LEAD_S:
-            self.uavs.wait(delay - TAKE_IN_LEAD_S)
-            self.ugvs.poll(clock())
-            delay = (t - clock()) / speed
+        for lead in TAKE_IN_LEADS_S:
+            if delay > lead:
+                self.uavs.wait(delay - lead)
+                self.ugvs.poll(clock())
+                delay = (t - clock()) / speed
         if delay > 0:
             time.sleep(delay)
 
