@@ -28,6 +28,7 @@ import numpy as np
 from scipy.optimize import curve_fit
 
 from gcs.config import Config, load_config
+from gcs.control.filter import uav_tau
 
 
 @dataclass(frozen=True)
@@ -178,10 +179,9 @@ def run(args: argparse.Namespace) -> int:
                    "first-order rmse", "fast ratio", "configured tau_s"):
         table.add_column(column, justify="right")
     ratios = []
-    for uav in config.uavs:
-        horizontal, vertical = (uav.tau_s, uav.tau_s) if isinstance(uav.tau_s, float) else uav.tau_s
+    for uav, tau in zip(config.uavs, uav_tau(config)):  # tau per world axis x, y, z (s)
         for fit in fits[uav.id]:
-            ratios.append(fit.fast_ratio(vertical if fit.axis == "vertical" else horizontal))
+            ratios.append(fit.fast_ratio(tau[2] if fit.axis == "vertical" else tau[0]))
             table.add_row(str(uav.id), fit.axis, f"{fit.tau_s:.3f}", f"{fit.dead_time_s:.3f}", f"{fit.gain:.3f}",
                           f"{fit.rmse:.4f}", f"{fit.first_order_tau_s:.3f}", f"{fit.first_order_rmse:.4f}",
                           f"{ratios[-1]:.3f}", str(uav.tau_s))

@@ -219,10 +219,6 @@ class Supervisor:
         seen, with zero velocity.
         """
         observations = [self.ugvs.latest(ugv_id) for ugv_id in self.target_ugv]
-        seen = [obs for obs in observations if obs is not None]
-        if not seen:
-            n = len(self.uav_ids)
-            return np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, dtype=bool)
         position = np.array([_ZERO3 if obs is None else obs.position for obs in observations])
         velocity = np.array([_ZERO3 if obs is None else obs.velocity for obs in observations])
         age = now - np.array([-np.inf if obs is None else obs.time for obs in observations])

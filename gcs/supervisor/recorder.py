@@ -57,17 +57,15 @@ class JsonLines:
 
     def _serialize(self) -> None:
         records, self._unserialized = self._unserialized, []
-        if records:
+        if records and not self._out.closed:
             self._out.append("".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records).encode())
 
     def flush(self) -> None:
-        if not self._out.closed:
-            self._serialize()
+        self._serialize()
         self._out.flush()
 
     def close(self) -> None:
-        if not self._out.closed:
-            self._serialize()
+        self._serialize()
         self._out.close()
 
 
