@@ -9,8 +9,9 @@ from scipy.optimize import minimize, nnls
 
 from gcs.config import ControlConfig
 from gcs.control.filter import SCALAR_UP_TO, SafetyFilter, connected_labels, per_axis_tau
+from gcs.control.kept_pairs import kept_pair_rows, within_pair_candidate_radius
 from gcs.control.rows import (LawGains, candidate_points, candidate_radius, landing_rows, pair_candidate_radius,
-                              pair_rows, rows_that_can_bind, within_pair_candidate_radius)
+                              pair_radius_quadratic, pair_rows, rows_that_can_bind)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_LANDING_RELAXED, STATUS_OK,
                                   Snapshot)
 from gcs.control.solvers import project_halfspace_box
@@ -280,6 +281,34 @@ def test_pairs_beyond_the_candidate_radius_cannot_bind(order, tau_fast_ratio):
     assert far_pairs > 10000
 
 
+@pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
+def test_kept_pair_rows_are_the_reference_rows_that_can_bind(order, tau_fast_ratio):
+    """The compiled search and rows (``kept_pairs``) return exactly the rows of ``rows.pair_rows`` over all
+    pairs that can bind and have a controlled end, sorted by pair, for any speeds, lags per axis, obstacles,
+    radii and spreads (sparse fleets, one cell, empty results)."""
+    rng = np.random.default_rng(40 + order + int(10 * tau_fast_ratio))
+    kept_total = 0
+    for case in range(60):
+        n = int(rng.integers(1, 80))
+        snap = _random_snapshot(rng, n, spread=float(rng.uniform(0.5, 40.0)), controlled=rng.random(n) > 0.2)
+        velocity = rng.uniform(-1.0, 1.0, (n, 3)) * rng.uniform(0.0, 3.0)
+        radius = rng.uniform(0.15, 0.35, n)
+        b = _control(order=order).barrier
+        gains = LawGains(order=order, alpha=b.alpha, beta=b.beta, rho_l=b.rho_l, rho_s=b.rho_s, k1=b.k1, k2=b.k2,
+                         sigma=SIGMA, tau=rng.uniform(0.3, 1.0, (n, 3)), tau_fast_ratio=tau_fast_ratio)
+        i, j = np.triu_indices(n, 1)
+        reference = pair_rows(gains, snap.position, velocity, radius, snap.controlled, i, j)
+        on = rows_that_can_bind(reference.lb, SIGMA, reference.ci, reference.cj)
+        on &= snap.controlled[i] | snap.controlled[j]
+        kept = kept_pair_rows(gains, snap.position, velocity, radius, snap.controlled)
+        np.testing.assert_array_equal(kept.i, i[on])
+        np.testing.assert_array_equal(kept.j, j[on])
+        for name in ("h", "ci", "cj", "lb"):
+            np.testing.assert_allclose(getattr(kept, name), getattr(reference, name)[on], rtol=1e-12, atol=1e-12)
+        kept_total += kept.i.size
+    assert kept_total > 200
+
+
 @pytest.mark.parametrize("tau_fast_ratio", [1.0, 0.28])
 def test_within_pair_candidate_radius_is_the_radius_test(tau_fast_ratio):
     """The filter's per-pair test (a quadratic in the distance) keeps exactly the pairs within the radius."""
@@ -290,7 +319,8 @@ def test_within_pair_candidate_radius_is_the_radius_test(tau_fast_ratio):
     closing_speed = rng.uniform(0.0, 6.0, 20000)
     radius = pair_candidate_radius(gains, reach, closing_speed)
     distance = radius * rng.uniform(0.5, 1.5, closing_speed.size)
-    inside = within_pair_candidate_radius(gains, distance * distance, reach, closing_speed)
+    quadratic = np.array(pair_radius_quadratic(gains, reach))
+    inside = np.array([within_pair_candidate_radius(d * d, w, quadratic) for d, w in zip(distance, closing_speed)])
     clear = np.abs(distance / radius - 1.0) > 1e-12  # rounding decides on the boundary itself
     np.testing.assert_array_equal(inside[clear], (distance <= radius)[clear])
     assert 0 < np.count_nonzero(inside) < inside.size

@@ -6,12 +6,12 @@ the box ``|u_k| <= sigma`` (paper ``eq:cbf_form``; rows in :mod:`gcs.control.row
 
 How a tick is solved (``pruning: true``, the default):
 
-1. Rows that cannot bind anywhere in the box are left out (exact, see ``rows``); candidate
-   pairs come from all pairs for small fleets and for large ones from a k-d tree query over
-   :func:`~gcs.control.rows.candidate_points` with the radius of
+1. Rows that cannot bind anywhere in the box are left out (exact, see ``rows``); the pair rows
+   that can bind are found and built in one compiled pass (:mod:`gcs.control.kept_pairs`: a grid
+   over :func:`~gcs.control.rows.candidate_points` with the radius of
    :func:`~gcs.control.rows.candidate_radius`, each found pair then held to its own radius
    (order 2, :func:`~gcs.control.rows.pair_candidate_radius` from the pair's speeds and the
-   fleet's largest radius, tested by :func:`~gcs.control.rows.within_pair_candidate_radius`).
+   fleet's largest radius).
 2. UAVs that share no kept row are independent: the QP splits into the connected components
    of the kept pair rows, each solved alone. A component whose rows all hold at its nominal
    commands clipped to the box has that point as its exact optimum and needs no solve; a UAV
@@ -59,13 +59,12 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from gcs.config import Config, ControlConfig
-from gcs.control.barriers import pair_difference, row_dot, row_l1
+from gcs.control.barriers import row_dot, row_l1
+from gcs.control.kept_pairs import kept_pair_rows
 from gcs.control.nominal import apply_touchdown_descent, nominal_command, touchdown_zone
-from gcs.control.rows import (LandingRows, LawGains, PairRows, candidate_points, candidate_radius, landing_rows_relative,
-                              pair_rows, rows_that_can_bind, within_pair_candidate_radius)
+from gcs.control.rows import LandingRows, LawGains, PairRows, landing_rows_relative, pair_rows, rows_that_can_bind
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_IDLE, STATUS_LANDING_RELAXED,
                                   STATUS_NAMES, STATUS_OK, Command, Snapshot)
 from gcs.control.small_fleet import ScalarLaw, ScalarTick
@@ -77,7 +76,6 @@ ACTIVE_TOLERANCE = 1e-7
 SLACK_WEIGHT = 1e6
 LANDING_SLACK_WEIGHT_BESIDE_COLLISIONS = 1e2
 SLACK_BOUND = 1e6
-ALL_PAIRS_UP_TO = 40
 ONE_QP_UP_TO = {"daqp": 20, "osqp": 8}
 HELD_FRACTION = 0.1  # row generation starts without rows this far inside, as a fraction of sigma ||c||_1
 GENERATION_ROUNDS = 6  # rounds of row generation before the pruned QP is solved with every row
@@ -138,9 +136,8 @@ class SafetyFilter:
         self.pruning = control.pruning if pruning is None else pruning
         self._one_qp_fleet = (not self.pruning
                               or self.n_uavs <= ONE_QP_UP_TO.get(self.backend.name, _ONE_QP_UP_TO_OTHER))
-        if not self.pruning or self.n_uavs <= ALL_PAIRS_UP_TO:
-            self._all_i, self._all_j = np.triu_indices(self.n_uavs, k=1)
         if self._one_qp_fleet:
+            self._all_i, self._all_j = np.triu_indices(self.n_uavs, k=1)
             self._one_qp = _OneQpLayout(self.n_uavs, self._all_i, self._all_j, self.gains.sigma)
         self._scalar = (ScalarLaw(control, self.gains, _NO_BOUND) if self.pruning and self.n_uavs <= SCALAR_UP_TO
                         else None)
@@ -207,8 +204,7 @@ class SafetyFilter:
         if np.count_nonzero(zone):
             landing_on &= ~zone
         radius = snap.radius + barrier.radius_margin_m if barrier.radius_margin_m else snap.radius
-        pairs = pair_rows(self.gains, snap.position, snap.velocity, radius, snap.controlled,
-                          *self._candidates(snap, radius))
+        pairs = self._pair_rows(snap, radius)
         return _TickRows(nominal=nominal, landing=landing, landing_on=landing_on, zone=zone, pairs=pairs)
 
     def _solve_one_qp(self, rows: _TickRows, controlled: np.ndarray) -> _Solution:
@@ -246,8 +242,7 @@ class SafetyFilter:
         sigma = self.gains.sigma
         landing, pairs = rows.landing, rows.pairs
         landing_on = rows.landing_on & rows_that_can_bind(landing.lb, sigma, landing.a)
-        pair_on = rows_that_can_bind(pairs.lb, sigma, pairs.ci, pairs.cj)
-        pair_on &= controlled[pairs.i] | controlled[pairs.j]
+        pair_on = np.ones(pairs.lb.size, dtype=bool)  # kept_pair_rows keeps only the rows that can bind
         clipped = np.where(controlled[:, None], np.clip(rows.nominal, -sigma, sigma), 0.0)
         velocity, status = self._solve_generated(rows, controlled, landing_on, pair_on, clipped)
         np.clip(velocity, -sigma, sigma, out=velocity)
@@ -307,24 +302,11 @@ class SafetyFilter:
         return velocity, status
 
     # ------------------------------------------------------------------ pieces
-    def _candidates(self, snap: Snapshot, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pairs that might bind: all pairs for small fleets, a k-d tree query otherwise."""
-        if not self.pruning or self.n_uavs <= ALL_PAIRS_UP_TO:
-            return self._all_i, self._all_j
-        speed = np.sqrt(row_dot(snap.velocity, snap.velocity))
-        reach = candidate_radius(self.gains, float(radius.max()), float(speed.max()))
-        points = candidate_points(self.gains, snap.position, snap.velocity)
-        found = cKDTree(points).query_pairs(reach, output_type="ndarray")
-        if found.shape[0] == 0:
-            return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
-        i, j = np.ascontiguousarray(found[:, 0]), np.ascontiguousarray(found[:, 1])
-        if self.gains.order == 1:
-            return i, j
-        # the radius of each found pair from its own speeds (order 2's is tens of metres for a fast fleet)
-        difference = pair_difference(points, i, j)
-        near = within_pair_candidate_radius(self.gains, row_dot(difference, difference), 2.0 * float(radius.max()),
-                                            speed.take(i) + speed.take(j))
-        return i[near], j[near]
+    def _pair_rows(self, snap: Snapshot, radius: np.ndarray) -> PairRows:
+        """The one QP's rows of every pair; for the pruned path, only the rows that can bind (``kept_pairs``)."""
+        if self._one_qp_fleet:
+            return pair_rows(self.gains, snap.position, snap.velocity, radius, snap.controlled, self._all_i, self._all_j)
+        return kept_pair_rows(self.gains, snap.position, snap.velocity, radius, snap.controlled)
 
     def _solve_split(self, nominal: np.ndarray, kept: _KeptRows, velocity: np.ndarray, status: np.ndarray) -> None:
         """Solve the connected components of the kept rows independently (exactly equivalent).

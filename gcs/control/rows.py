@@ -215,21 +215,17 @@ def pair_candidate_radius(gains: LawGains, reach: np.ndarray | float,
     return _positive_root(s * k_product, b, c)
 
 
-def within_pair_candidate_radius(gains: LawGains, distance_sq: np.ndarray, reach: float,
-                                 closing_speed: np.ndarray) -> np.ndarray:
-    """(P,) bool: ``distance_sq <= pair_candidate_radius(gains, reach, closing_speed) ** 2``, cheaper.
-
-    ``distance_sq`` is ``D^2`` (m^2), ``reach`` one ``S`` for every pair (m; a larger ``S`` only keeps
-    more pairs). The radius is the positive root of ``a D^2 - b D - c`` (``a > 0``, ``c >= 0``), so
-    ``D`` is within it exactly when ``a D^2 - b D - c <= 0``; with ``b = b1 w + b0`` and
-    ``c = c0 + w (c2 w + c1)`` the test takes a handful of array operations.
+def pair_radius_quadratic(gains: LawGains, reach: float) -> tuple[float, float, float, float, float, float]:
+    """Order 2: ``(a, b1, b0, c2, c1, c0)``, the quadratic of :func:`pair_candidate_radius` as a function of
+    the closing speed ``w`` (m/s): its radius is the positive root of ``a D^2 - b D - c`` with
+    ``b = b1 w + b0`` and ``c = c0 + w (c2 w + c1)``, for one ``reach`` ``S`` (m) for every pair (a
+    larger ``S`` only keeps more pairs). :func:`gcs.control.kept_pairs.within_pair_candidate_radius`
+    tests a pair against it without the square root of the root.
     """
     k_product, k_sum, s = gains.k1 * gains.k2, gains.k1 + gains.k2, gains.tau_fast_ratio
     lag, mu = k_sum / k_product, k_sum * k_sum / k_product - 2.0
     b1, b0 = 2.0 / gains.tau_min, 4.0 * np.sqrt(3.0) * gains.sigma / gains.tau_min
-    c2, c1, c0 = s * mu + lag * b1, lag * b0, s * k_product * reach * reach
-    w = closing_speed
-    return s * k_product * distance_sq - (b1 * w + b0) * np.sqrt(distance_sq) - (w * (c2 * w + c1) + c0) <= 0.0
+    return s * k_product, b1, b0, s * mu + lag * b1, lag * b0, s * k_product * reach * reach
 
 
 def _positive_root(a: float, b: np.ndarray | float, c: np.ndarray | float) -> np.ndarray | float:
