@@ -8,13 +8,14 @@ from hypothesis import strategies as st
 from scipy.optimize import minimize, nnls
 
 from gcs.config import ControlConfig
-from gcs.control.filter import SCALAR_UP_TO, SafetyFilter, connected_labels, per_axis_tau
+from gcs.control.filter import SCALAR_UP_TO, SafetyFilter, per_axis_tau
 from gcs.control.kept_pairs import kept_pair_rows, within_pair_candidate_radius
 from gcs.control.rows import (LawGains, candidate_points, candidate_radius, landing_rows, pair_candidate_radius,
                               pair_radius_quadratic, pair_rows, rows_that_can_bind)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_LANDING_RELAXED, STATUS_OK,
                                   Snapshot)
 from gcs.control.solvers import project_halfspace_box
+from gcs.control.split import connected_labels
 
 SIGMA = 2.0
 
@@ -465,10 +466,15 @@ def _random_blocks(rng, sizes, heights):
     """Random block-diagonal rows (block k: ``heights[k]`` rows over ``sizes[k]`` variables), their
     offsets, a target, lower bounds and the box half-width, for ``solve_blocks``."""
     A = [rng.standard_normal((m, n)) for n, m in zip(sizes, heights)]
-    x_at, row_at = np.concatenate(([0], np.cumsum(sizes))).tolist(), np.concatenate(([0], np.cumsum(heights))).tolist()
+    x_at, row_at = np.concatenate(([0], np.cumsum(sizes))), np.concatenate(([0], np.cumsum(heights)))
     target = rng.uniform(-3, 3, x_at[-1])
     lb = rng.uniform(-1, 1, row_at[-1])
     return A, x_at, row_at, target, lb, np.full(x_at[-1], SIGMA)
+
+
+def _stored(A):
+    """The blocks ``A`` row by row back to back, and where each starts: ``solve_blocks``'s ``entries, entry_at``."""
+    return np.concatenate([block.ravel() for block in A]), np.concatenate(([0], np.cumsum([block.size for block in A])))
 
 
 @pytest.mark.parametrize("solver", ["daqp", "osqp"])
@@ -479,7 +485,7 @@ def test_batched_block_solve_equals_one_solve_per_block(solver, sizes, heights):
     from gcs.control.solvers import make_backend
 
     A, x_at, row_at, target, lb, half_width = _random_blocks(np.random.default_rng(7), sizes, heights)
-    x, solved = make_backend(solver).solve_blocks(target, A, lb, half_width, x_at, row_at)
+    x, solved = make_backend(solver).solve_blocks(target, *_stored(A), lb, half_width, x_at, row_at)
     single = make_backend(solver)
     for k, block in enumerate(A):
         x0, x1, r0, r1 = x_at[k], x_at[k + 1], row_at[k], row_at[k + 1]
@@ -496,7 +502,7 @@ def test_batched_block_solve_fails_only_the_infeasible_block():
 
     A, x_at, row_at, target, lb, half_width = _random_blocks(np.random.default_rng(11), [3, 3, 6, 3], [1, 2, 2, 1])
     lb[row_at[1]] = 1e3  # block 1 is infeasible in the box
-    x, solved = make_backend("daqp").solve_blocks(target, A, lb, half_width, x_at, row_at)
+    x, solved = make_backend("daqp").solve_blocks(target, *_stored(A), lb, half_width, x_at, row_at)
     assert solved.tolist() == [True, False, True, True]
     single = make_backend("daqp")
     for k in (0, 2, 3):

@@ -16,7 +16,7 @@ How a tick is solved (``pruning: true``, the default):
    of the kept pair rows, each solved alone. A component whose rows all hold at its nominal
    commands clipped to the box has that point as its exact optimum and needs no solve; a UAV
    with one row gets the exact closed form (:func:`~gcs.control.solvers.project_halfspace_box`);
-   larger components go to the backend.
+   larger components go to the backend (compiled bookkeeping: :mod:`gcs.control.split`).
 3. The split is solved first without the kept rows that hold comfortably at the clipped nominal
    commands, then again, component by component, with the rows that answer violates, until none
    is (row generation, exact: ``SafetyFilter._solve_generated``). Rows that could bind somewhere
@@ -61,14 +61,14 @@ from typing import NamedTuple
 import numpy as np
 
 from gcs.config import Config, ControlConfig
-from gcs.control.barriers import row_dot, row_l1
 from gcs.control.kept_pairs import kept_pair_rows
 from gcs.control.nominal import apply_touchdown_descent, nominal_command, touchdown_zone
 from gcs.control.rows import LandingRows, LawGains, PairRows, landing_rows_relative, pair_rows, rows_that_can_bind
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_IDLE, STATUS_LANDING_RELAXED,
                                   STATUS_NAMES, STATUS_OK, Command, Snapshot)
 from gcs.control.small_fleet import ScalarLaw, ScalarTick
-from gcs.control.solvers import QpBackend, make_backend, project_halfspace_box
+from gcs.control.solvers import QpBackend, make_backend
+from gcs.control.split import Blocks, RowTable, block_answers, check_rows, grown_rows, held_rows, split
 
 ROW_TOLERANCE = 1e-6
 BOX_TOLERANCE = 1e-9
@@ -240,111 +240,77 @@ class SafetyFilter:
     def _solve_pruned(self, rows: _TickRows, controlled: np.ndarray) -> _Solution:
         """Leave out the rows that cannot bind, solve the rest split into components, check everything."""
         sigma = self.gains.sigma
-        landing, pairs = rows.landing, rows.pairs
+        landing, pairs = rows.landing, rows.pairs  # pairs: only the rows that can bind (kept_pair_rows)
         landing_on = rows.landing_on & rows_that_can_bind(landing.lb, sigma, landing.a)
-        pair_on = np.ones(pairs.lb.size, dtype=bool)  # kept_pair_rows keeps only the rows that can bind
+        table = RowTable.gather(landing, landing_on, pairs, controlled)
         clipped = np.where(controlled[:, None], np.clip(rows.nominal, -sigma, sigma), 0.0)
-        velocity, status = self._solve_generated(rows, controlled, landing_on, pair_on, clipped)
+        velocity, status = self._solve_generated(rows.nominal, table, controlled, clipped)
         np.clip(velocity, -sigma, sigma, out=velocity)
-        kept = np.flatnonzero(pair_on)
-        violation, active = self._check(velocity, status, landing, landing_on, pairs, kept)
-        return _Solution(velocity=velocity, status=status, max_violation=violation, active_rows=active, kept=kept,
-                         pairs=np.stack((pairs.i[kept], pairs.j[kept]), axis=1))
+        violation, active = self._check(velocity, status, table)
+        return _Solution(velocity=velocity, status=status, max_violation=violation, active_rows=active,
+                         kept=np.arange(pairs.i.size), pairs=np.stack((pairs.i, pairs.j), axis=1))
 
-    def _solve_generated(self, rows: _TickRows, controlled: np.ndarray, landing_on: np.ndarray, pair_on: np.ndarray,
+    def _solve_generated(self, nominal: np.ndarray, table: RowTable, controlled: np.ndarray,
                          clipped: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Commands and statuses for the QP of the rows ``landing_on`` and ``pair_on``, by row generation (exact).
+        """Commands and statuses for the QP of the table's rows, by row generation (exact).
 
         The first round leaves out the rows that hold at the box-clipped nominal commands ``clipped``
         with room to spare (a gap of at least ``HELD_FRACTION`` of ``sigma ||c||_1``, how far a box
-        command can move the row's value from its value at zero); each later round adds the rows the previous answer violates (within the
-        backend's margin) and solves again the components they join. A round's QP has a subset of the
-        rows, so its feasible set contains the whole QP's: once its optimum satisfies every row it is the
-        whole QP's optimum (which rows start out only changes how many rounds that takes). A round in
-        which some component falls back, or more than ``GENERATION_ROUNDS`` rounds, solves with every row.
-        Rows that can bind somewhere in the box but not at the optimum are many under a lag range
-        (``tau_fast_ratio`` < 1, larger candidate radii) and would otherwise join the fleet into large
-        components.
+        command can move the row's value from its value at zero); each later round adds the rows the
+        previous answer violates (within the backend's margin) and solves again the components of the
+        grown row set that hold a new row. A round's QP has a subset of the rows, so its feasible set
+        contains the whole QP's: once its optimum satisfies every row it is the whole QP's optimum (which
+        rows start out only changes how many rounds that takes). A round in which some component falls
+        back, or more than ``GENERATION_ROUNDS`` rounds, solves with every row. Rows that can bind
+        somewhere in the box but not at the optimum are many under a lag range (``tau_fast_ratio`` < 1,
+        larger candidate radii) and would otherwise join the fleet into large components.
         """
-        landing, pairs, margin = rows.landing, rows.pairs, self.backend.margin
-        every = _KeptRows.gather(landing, landing_on, pairs, pair_on, controlled)
-        reach = np.bincount(every.end_row, weights=row_l1(every.end_coefficient), minlength=every.lb.size)
-        held = every.gaps(clipped) >= np.maximum(margin, HELD_FRACTION * self.gains.sigma * reach)
+        margin = self.backend.margin
+        held = held_rows(table.end0, table.coef0, table.end1, table.coef1, table.lb, clipped, margin,
+                         HELD_FRACTION * self.gains.sigma)
         n_controlled = np.count_nonzero(controlled)
-        velocity, status = self._solve_rows(rows, controlled, every.select(np.flatnonzero(~held), landing_on, pair_on),
-                                            clipped)
+        velocity, status = self._solve_rows(nominal, table, ~held, controlled, clipped)
         for _ in range(GENERATION_ROUNDS):
             if np.count_nonzero(status == STATUS_OK) != n_controlled:
                 break
-            violated = (every.gaps(velocity) < margin) & held
-            if not np.count_nonzero(violated):
+            again, changed = grown_rows(table.end0, table.end1, table.lb, table.coef0, table.coef1, held, velocity,
+                                        margin, controlled.size)
+            if not changed.any():
                 return velocity, status
-            held &= ~violated
-            # only the components of the grown row set that hold a new row change
-            landing_w, pair_w = every.select(np.flatnonzero(~held), landing_on, pair_on)
-            both = pair_w & controlled[pairs.i] & controlled[pairs.j]
-            label = connected_labels(controlled.size, pairs.i[both], pairs.j[both])
-            touched = np.zeros(controlled.size, dtype=bool)
-            touched[label[every.end_uav[violated[every.end_row]]]] = True
-            changed = touched[label]
-            pair_w &= (changed[pairs.i] & controlled[pairs.i]) | (changed[pairs.j] & controlled[pairs.j])
-            again, again_status = self._solve_rows(rows, controlled, (landing_w & changed, pair_w), clipped)
-            velocity[changed], status[changed] = again[changed], again_status[changed]
-        return self._solve_rows(rows, controlled, (landing_on, pair_on), clipped)
+            again_velocity, again_status = self._solve_rows(nominal, table, again, controlled, clipped)
+            velocity[changed], status[changed] = again_velocity[changed], again_status[changed]
+        return self._solve_rows(nominal, table, np.ones(table.lb.size, dtype=bool), controlled, clipped)
 
-    def _solve_rows(self, rows: _TickRows, controlled: np.ndarray, on: tuple[np.ndarray, np.ndarray],
+    def _solve_rows(self, nominal: np.ndarray, table: RowTable, on: np.ndarray, controlled: np.ndarray,
                     clipped: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Commands and statuses of the split QP of the landing rows ``on[0]`` and the pair rows ``on[1]``."""
+        """Commands and statuses of the split QP of the table's rows ``on`` (mask)."""
         velocity = clipped.copy()
         status = np.where(controlled, np.int8(STATUS_OK), np.int8(STATUS_IDLE))
-        self._solve_split(rows.nominal, _KeptRows.gather(rows.landing, on[0], rows.pairs, on[1], controlled),
-                          velocity, status)
+        blocks = split(table, on, velocity, nominal, self.backend.margin, self.gains.sigma)
+        if blocks.members.size:
+            self._solve_blocks(nominal, blocks, velocity, status)
         return velocity, status
 
-    # ------------------------------------------------------------------ pieces
     def _pair_rows(self, snap: Snapshot, radius: np.ndarray) -> PairRows:
         """The one QP's rows of every pair; for the pruned path, only the rows that can bind (``kept_pairs``)."""
         if self._one_qp_fleet:
             return pair_rows(self.gains, snap.position, snap.velocity, radius, snap.controlled, self._all_i, self._all_j)
         return kept_pair_rows(self.gains, snap.position, snap.velocity, radius, snap.controlled)
 
-    def _solve_split(self, nominal: np.ndarray, kept: _KeptRows, velocity: np.ndarray, status: np.ndarray) -> None:
-        """Solve the connected components of the kept rows independently (exactly equivalent).
-
-        A component of one UAV with one row gets the closed form; the others go to the backend.
-        Writes the commands and statuses of the UAVs that have rows.
-        """
-        n = velocity.shape[0]
-        label = connected_labels(n, *kept.links())
-        row_label = kept.row_labels(label)
-        row_count = np.bincount(row_label, minlength=n)
-        # a component whose rows all hold at its box-clipped nominal commands (``velocity`` now) is solved
-        needs_qp = np.bincount(row_label, weights=kept.gaps(velocity) < self.backend.margin, minlength=n) > 0
-        single = np.flatnonzero((np.bincount(label, minlength=n)[row_label] == 1) & (row_count[row_label] == 1)
-                                & needs_qp[row_label])
-        if single.size:
-            end = kept.an_end[single]
-            uav = kept.end_uav[end]
-            u, feasible = project_halfspace_box(nominal.take(uav, axis=0), kept.end_coefficient.take(end, axis=0),
-                                                kept.lb.take(single), self.gains.sigma)
-            velocity[uav[feasible]] = u[feasible]
-            needs_qp[label[uav[feasible]]] = False  # infeasible ones go to the backend, with the fallback
-        if np.count_nonzero(needs_qp):
-            self._solve_blocks(nominal, kept.blocks(label, row_label, needs_qp), velocity, status)
-
-    def _solve_blocks(self, nominal: np.ndarray, blocks: _Blocks, velocity: np.ndarray, status: np.ndarray) -> None:
-        """One backend call per block, every answer checked at once, the fallback where a check fails."""
+    def _solve_blocks(self, nominal: np.ndarray, blocks: Blocks, velocity: np.ndarray, status: np.ndarray) -> None:
+        """The blocks solved by the backend, every answer checked at once, the fallback where a check fails."""
         target = nominal.take(blocks.members, axis=0).ravel()
-        box = self._box
-        x, solved = self.backend.solve_blocks(target, blocks.A, blocks.lb + self.backend.margin,
+        box, sigma = self._box, self.gains.sigma
+        x, solved = self.backend.solve_blocks(target, blocks.entries, blocks.entry_at, blocks.lb + self.backend.margin,
                                               box.inner_upper[:target.size], blocks.x_at, blocks.row_at)
-        solved &= np.maximum.reduceat(np.abs(x), blocks.x_at[:-1]) <= self.gains.sigma + BOX_TOLERANCE
-        np.minimum(np.maximum(x, box.lower[:x.size]), box.upper[:x.size], out=x)
-        solved &= np.minimum.reduceat(blocks.gaps(x), blocks.row_at[:-1]) >= -ROW_TOLERANCE
+        solved &= block_answers(x, blocks.entries, blocks.entry_at, blocks.x_at, blocks.row_at, blocks.lb, sigma,
+                                BOX_TOLERANCE, ROW_TOLERANCE)
         velocity[blocks.members] = x.reshape(-1, 3)
         for k in np.flatnonzero(~solved).tolist():
-            members, A, lb = blocks.block(k)
-            fallback, code, _ = self._fallback(nominal[members].ravel(), A, lb, box, blocks.n_landing[k])
+            members = blocks.members[blocks.x_at[k] // 3:blocks.x_at[k + 1] // 3]
+            fallback, code, _ = self._fallback(nominal[members].ravel(), blocks.matrix(k),
+                                               blocks.lb[blocks.row_at[k]:blocks.row_at[k + 1]], box,
+                                               int(blocks.n_landing[k]))
             velocity[members] = fallback.reshape(-1, 3)
             status[members] = code
 
@@ -418,37 +384,16 @@ class SafetyFilter:
         """True when ``x`` (not empty) is finite and inside ``|x| <= sigma`` to 1e-9 (NaN fails the comparison)."""
         return bool(np.maximum.reduce(np.abs(x)) <= self.gains.sigma + BOX_TOLERANCE)
 
-    def _check(self, velocity: np.ndarray, status: np.ndarray, landing: LandingRows, landing_on: np.ndarray,
-               pairs: PairRows, kept: np.ndarray) -> tuple[float, int]:
-        """Verify the commands of every UAV reported ``ok`` on the kept rows; brake any that fail.
+    def _check(self, velocity: np.ndarray, status: np.ndarray, table: RowTable) -> tuple[float, int]:
+        """Verify the commands of every UAV reported ``ok`` on the table's rows; brake any that fail.
 
         Returns the largest row or box violation among ``ok`` UAVs (after braking the failures)
         and the number of kept rows active at the solution.
         """
-        ok = status == STATUS_OK
-        trusted = ok | (status == STATUS_IDLE)  # a pair row is checked where no end fell back
-        i, j = pairs.i.take(kept), pairs.j.take(kept)
-        landing_gap = row_dot(landing.a, velocity) - landing.lb
-        pair_gap = (row_dot(pairs.ci.take(kept, axis=0), velocity.take(i, axis=0))
-                    + row_dot(pairs.cj.take(kept, axis=0), velocity.take(j, axis=0)) - pairs.lb.take(kept))
-        landing_checked = landing_on & ok
-        pair_checked = trusted[i] & trusted[j]
-        failed = landing_checked & (landing_gap < -ROW_TOLERANCE)
-        bad_pairs = pair_checked & (pair_gap < -ROW_TOLERANCE)
-        failed[i[bad_pairs]] = True
-        failed[j[bad_pairs]] = True
-        failed &= ok
-        worst = 0.0
-        if np.count_nonzero(failed):
-            velocity[failed] = 0.0
-            status[failed] = STATUS_BRAKING
-        else:
-            gaps = np.concatenate((landing_gap[landing_checked], pair_gap[pair_checked]))
-            worst = _worst_violation(gaps)
+        worst, active = check_rows(table.end0, table.coef0, table.end1, table.coef1, table.lb, velocity, status,
+                                   STATUS_OK, STATUS_IDLE, STATUS_BRAKING, ROW_TOLERANCE, ACTIVE_TOLERANCE)
         box = float(max(0.0, np.abs(velocity).max() - self.gains.sigma)) if velocity.size else 0.0
-        active = int(np.count_nonzero(np.abs(landing_gap[landing_on]) < ACTIVE_TOLERANCE)
-                     + np.count_nonzero(np.abs(pair_gap) < ACTIVE_TOLERANCE))
-        return max(worst, box), active
+        return max(worst, box), int(active)
 
     def _braking_everyone(self, snap: Snapshot) -> Command:
         n = snap.n_uavs
@@ -474,13 +419,6 @@ def uav_tau(config: Config) -> np.ndarray:
                                   for u in config.uavs]))
 
 
-def _offsets(counts: np.ndarray) -> np.ndarray:
-    """``[0, c0, c0 + c1, ...]``: where each of consecutive runs of ``counts`` starts, and the total."""
-    at = np.zeros(counts.size + 1, dtype=int)
-    np.cumsum(counts, out=at[1:])
-    return at
-
-
 def _rows_hold(gaps: np.ndarray) -> bool:
     """True when every row gap ``A x - lb`` is at least ``-1e-6``."""
     return gaps.size == 0 or bool(np.minimum.reduce(gaps) >= -ROW_TOLERANCE)
@@ -489,145 +427,6 @@ def _rows_hold(gaps: np.ndarray) -> bool:
 def _worst_violation(gaps: np.ndarray) -> float:
     """``max(0, -min(gaps))``: how far the worst row is violated (0 when all hold or there are none)."""
     return float(max(0.0, -np.minimum.reduce(gaps))) if gaps.size else 0.0
-
-
-def _end_gaps(end_row: np.ndarray, end_of: np.ndarray, end_coefficient: np.ndarray, lb: np.ndarray,
-              x: np.ndarray) -> np.ndarray:
-    """``A x - lb`` of rows stored by their ends: end ``e`` adds ``end_coefficient[e] . x[end_of[e]]`` to row
-    ``end_row[e]`` (``x`` (M, 3), one command per member)."""
-    values = row_dot(end_coefficient, x.take(end_of, axis=0))
-    return np.bincount(end_row, weights=values, minlength=lb.size) - lb
-
-
-@dataclass(frozen=True)
-class _Blocks:
-    """The dense QPs of several components, back to back; landing rows first in each block.
-
-    Block ``k`` is ``A[k] x >= lb[row_at[k]:row_at[k+1]]`` over the commands
-    ``x[x_at[k]:x_at[k+1]]`` of ``members[x_at[k] // 3:x_at[k+1] // 3]``, its first
-    ``n_landing[k]`` rows landing rows. End ``e`` of a row puts ``end_coefficient[e]`` on member
-    ``end_member[e]`` in row ``end_row[e]`` (indices into ``members`` and ``lb``).
-    """
-
-    members: np.ndarray
-    A: list[np.ndarray]
-    lb: np.ndarray
-    x_at: list[int]
-    row_at: list[int]
-    n_landing: list[int]
-    end_row: np.ndarray
-    end_member: np.ndarray
-    end_coefficient: np.ndarray
-
-    def block(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(members, A, lb)`` of block ``k``."""
-        return (self.members[self.x_at[k] // 3:self.x_at[k + 1] // 3], self.A[k],
-                self.lb[self.row_at[k]:self.row_at[k + 1]])
-
-    def gaps(self, x: np.ndarray) -> np.ndarray:
-        """``A x - lb`` of every row of every block for the stacked commands ``x``."""
-        return _end_gaps(self.end_row, self.end_member, self.end_coefficient, self.lb, x.reshape(-1, 3))
-
-
-@dataclass(frozen=True)
-class _KeptRows:
-    """The kept rows of a pruned tick as one table: landing rows ``[0, n_landing)``, then pair rows.
-
-    A row has one or two *ends*: a controlled UAV and its 3 coefficients in the row (an obstacle
-    has no decision variable and so no end). ``an_end[r]`` is one end of row ``r``.
-    """
-
-    lb: np.ndarray
-    n_landing: int
-    end_row: np.ndarray
-    end_uav: np.ndarray
-    end_coefficient: np.ndarray
-    an_end: np.ndarray
-    link_i: np.ndarray
-    link_j: np.ndarray
-
-    @classmethod
-    def gather(cls, landing: LandingRows, landing_on: np.ndarray, pairs: PairRows, pair_on: np.ndarray,
-               controlled: np.ndarray) -> "_KeptRows":
-        """The table of the landing rows where ``landing_on`` and the pair rows where ``pair_on``."""
-        l_rows = np.flatnonzero(landing_on)
-        p_rows = np.flatnonzero(pair_on)
-        i, j = pairs.i[p_rows], pairs.j[p_rows]
-        i_on, j_on = controlled[i], controlled[j]
-        pair_row = l_rows.size + np.arange(p_rows.size)
-        end_row = np.concatenate((np.arange(l_rows.size), pair_row[i_on], pair_row[j_on]))
-        an_end = np.empty(l_rows.size + p_rows.size, dtype=int)
-        an_end[end_row] = np.arange(end_row.size)
-        both = i_on & j_on
-        return cls(
-            lb=np.concatenate((landing.lb[l_rows], pairs.lb[p_rows])), n_landing=l_rows.size, end_row=end_row,
-            end_uav=np.concatenate((l_rows, i[i_on], j[j_on])),
-            end_coefficient=np.concatenate((landing.a.take(l_rows, axis=0), pairs.ci.take(p_rows[i_on], axis=0),
-                                            pairs.cj.take(p_rows[j_on], axis=0))),
-            an_end=an_end, link_i=i[both], link_j=j[both])
-
-    def select(self, rows: np.ndarray, landing_on: np.ndarray, pair_on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The masks ``(landing, pair)`` of :meth:`gather` that keep only the table's ``rows`` of ``landing_on``
-        and ``pair_on`` (the masks this table was gathered with)."""
-        landing, pair = np.zeros_like(landing_on), np.zeros_like(pair_on)
-        landing[np.flatnonzero(landing_on)[rows[rows < self.n_landing]]] = True
-        pair[np.flatnonzero(pair_on)[rows[rows >= self.n_landing] - self.n_landing]] = True
-        return landing, pair
-
-    def gaps(self, velocity: np.ndarray) -> np.ndarray:
-        """``a . u - lb`` of every row for the commands ``velocity`` (N, 3) of every UAV."""
-        return _end_gaps(self.end_row, self.end_uav, self.end_coefficient, self.lb, velocity)
-
-    def row_labels(self, label: np.ndarray) -> np.ndarray:
-        """The component label of each row (the one of its ends, which agree)."""
-        row_label = np.empty(self.lb.size, dtype=label.dtype)
-        row_label[self.end_row] = label[self.end_uav]
-        return row_label
-
-    def blocks(self, label: np.ndarray, row_label: np.ndarray, chosen: np.ndarray) -> _Blocks:
-        """The dense QPs of the components whose label is ``chosen``, in label order.
-
-        All blocks are filled by one scatter into one buffer; members and rows keep their
-        ascending order inside a block (so landing rows come first).
-        """
-        n = label.size
-        # members and rows of the chosen components, grouped by component
-        members = np.flatnonzero(chosen[label])
-        members = members[np.argsort(label[members], kind="stable")]
-        rows = np.flatnonzero(chosen[row_label])
-        rows = rows[np.argsort(row_label[rows], kind="stable")]
-        components = np.flatnonzero(chosen)
-        size = np.bincount(label[members], minlength=n)[components]
-        height = np.bincount(row_label[rows], minlength=n)[components]
-        member_at = _offsets(size)
-        row_at = _offsets(height)
-        entry_at = _offsets(3 * size * height)
-        # where each end's 3 coefficients go: its block, its row in the block, its member's columns
-        block_of = np.empty(n, dtype=int)
-        block_of[components] = np.arange(components.size)
-        position = np.empty(n, dtype=int)  # of each member in `members`
-        position[members] = np.arange(members.size)
-        row_position = np.empty(self.lb.size, dtype=int)
-        row_position[rows] = np.arange(rows.size)
-        ends = np.flatnonzero(chosen[row_label[self.end_row]])
-        end_row = row_position[self.end_row[ends]]
-        end_member = position[self.end_uav[ends]]
-        block = block_of[row_label[self.end_row[ends]]]
-        start = (entry_at[block] + (end_row - row_at[block]) * (3 * size[block])
-                 + 3 * (end_member - member_at[block]))
-        coefficient = self.end_coefficient.take(ends, axis=0)
-        entries = np.zeros(entry_at[-1])
-        entries[start[:, None] + np.arange(3)] = coefficient
-        return _Blocks(
-            members=members, A=[entries[e0:e1].reshape(-1, 3 * m) for e0, e1, m in
-                                zip(entry_at[:-1].tolist(), entry_at[1:].tolist(), size.tolist())],
-            lb=self.lb[rows], x_at=(3 * member_at).tolist(), row_at=row_at.tolist(),
-            n_landing=np.bincount(row_label[:self.n_landing], minlength=n)[components].tolist(),
-            end_row=end_row, end_member=end_member, end_coefficient=coefficient)
-
-    def links(self) -> tuple[np.ndarray, np.ndarray]:
-        """The UAV pairs joined by a row with two controlled ends (what couples the QP)."""
-        return self.link_i, self.link_j
 
 
 @dataclass(frozen=True)
@@ -691,23 +490,3 @@ class _OneQpLayout:
                             box=_Box.around(np.repeat(np.where(controlled, self._sigma, 0.0), 3)),
                             status=tuple(np.where(controlled, code, STATUS_IDLE).astype(np.int8)
                                          for code in range(len(STATUS_NAMES))))
-
-
-def connected_labels(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-    """Component label (the smallest member index) of each of ``n`` nodes joined by edges ``(i, j)``.
-
-    Min-label propagation with pointer jumping, vectorized: at the fixed point every edge joins
-    equal labels and every label is its own label, so each component carries one label.
-    """
-    label = np.arange(n)
-    if i.size == 0:
-        return label
-    while True:
-        lowest = np.minimum(label[i], label[j])
-        new = label.copy()
-        np.minimum.at(new, i, lowest)
-        np.minimum.at(new, j, lowest)
-        new = new[new]
-        if np.array_equal(new, label):
-            return label
-        label = new

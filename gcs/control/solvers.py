@@ -26,8 +26,7 @@ from typing import Any, Hashable, Protocol
 
 import numpy as np
 import scipy.sparse as sp
-
-from gcs.control.barriers import row_dot
+from numba import njit
 
 DAQP_INF = 1e30
 GROUP_VARIABLES = 24
@@ -53,12 +52,13 @@ class QpBackend(Protocol):
         """
         ...
 
-    def solve_blocks(self, target: np.ndarray, A: list[np.ndarray], lb: np.ndarray, half_width: np.ndarray,
-                     x_at: list[int], row_at: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    def solve_blocks(self, target: np.ndarray, entries: np.ndarray, entry_at: np.ndarray, lb: np.ndarray,
+                     half_width: np.ndarray, x_at: np.ndarray, row_at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Independent unit-weight problems stored back to back; returns ``(x, solved per block)``.
 
-        Block ``k``: ``min ||x_k - t_k||^2 s.t. A[k] x_k >= lb_k, |x_k| <= w_k`` with
-        ``x_k, t_k, w_k = x, target, half_width [x_at[k]:x_at[k+1]]`` and ``lb_k = lb[row_at[k]:row_at[k+1]]``.
+        Block ``k``: ``min ||x_k - t_k||^2 s.t. A_k x_k >= lb_k, |x_k| <= w_k`` with
+        ``x_k, t_k, w_k = x, target, half_width [x_at[k]:x_at[k+1]]``, ``lb_k = lb[row_at[k]:row_at[k+1]]``
+        and ``A_k`` stored row by row in ``entries[entry_at[k]:entry_at[k+1]]``.
         """
         ...
 
@@ -119,30 +119,32 @@ class DaqpBackend:
         work.upper[:hi.size] = hi
         return self._call(work.hessian, work.neg_weights * target, A, work.upper, np.concatenate((lo, lb)), work.sense)
 
-    def solve_blocks(self, target: np.ndarray, A: list[np.ndarray], lb: np.ndarray, half_width: np.ndarray,
-                     x_at: list[int], row_at: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    def solve_blocks(self, target: np.ndarray, entries: np.ndarray, entry_at: np.ndarray, lb: np.ndarray,
+                     half_width: np.ndarray, x_at: np.ndarray, row_at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Consecutive blocks are solved together, as one block-diagonal QP of about
         ``GROUP_VARIABLES`` variables (the blocks are independent, so its solution is theirs);
         the blocks of a group that fails are solved one by one, so a failing block fails alone."""
-        runs = _groups(x_at, GROUP_VARIABLES)
-        group_x_at = [x_at[first] for first, _ in runs] + [x_at[-1]]
-        group_row_at = [row_at[first] for first, _ in runs] + [row_at[-1]]
+        first, group_x_at, group_row_at, group_entry_at, group_entries, upper, lower = _daqp_groups(
+            entries, entry_at, lb, half_width, x_at, row_at, GROUP_VARIABLES)
         x = np.empty(target.size)
-        solved = np.empty(len(A), dtype=bool)
+        solved = np.empty(x_at.size - 1, dtype=bool)
         f = -target
-        upper, lower, sense = _daqp_bounds(half_width, lb, group_x_at, group_row_at)
-        for (first, last), x0, x1, r0, r1 in zip(runs, group_x_at[:-1], group_x_at[1:], group_row_at[:-1],
-                                                 group_row_at[1:]):
-            group = A[first] if last - first == 1 else _block_diagonal(A[first:last], x_at[first:last + 1],
-                                                                       row_at[first:last + 1])
-            x[x0:x1], solved[first:last] = self._call(self._identity(x1 - x0), f[x0:x1], group,
-                                                      upper[x0 + r0:x1 + r1], lower[x0 + r0:x1 + r1],
-                                                      sense[x0 + r0:x1 + r1])
-            if last - first > 1 and not solved[first]:
-                for k in range(first, last):
+        sense = np.zeros(upper.size, dtype=np.intc)
+        for g, (x0, x1, r0, r1, e0, e1) in enumerate(zip(group_x_at[:-1].tolist(), group_x_at[1:].tolist(),
+                                                         group_row_at[:-1].tolist(), group_row_at[1:].tolist(),
+                                                         group_entry_at[:-1].tolist(), group_entry_at[1:].tolist())):
+            at, to = x0 + r0, x1 + r1
+            x[x0:x1], ok = self._call(self._identity(x1 - x0), f[x0:x1], group_entries[e0:e1].reshape(-1, x1 - x0),
+                                      upper[at:to], lower[at:to], sense[at:to])
+            blocks = range(first[g], first[g + 1])
+            solved[blocks.start:blocks.stop] = ok
+            if not ok and len(blocks) > 1:
+                for k in blocks:
                     y0, y1, s0, s1 = x_at[k], x_at[k + 1], row_at[k], row_at[k + 1]
-                    alone = _daqp_bounds(half_width[y0:y1], lb[s0:s1], [0, y1 - y0], [0, s1 - s0])
-                    x[y0:y1], solved[k] = self._call(self._identity(y1 - y0), f[y0:y1], A[k], *alone)
+                    w = half_width[y0:y1]
+                    x[y0:y1], solved[k] = self.solve(target[y0:y1], np.ones(y1 - y0),
+                                                     entries[entry_at[k]:entry_at[k + 1]].reshape(-1, y1 - y0),
+                                                     lb[s0:s1], -w, w)
         return x, solved
 
     def _identity(self, n: int) -> np.ndarray:
@@ -193,13 +195,16 @@ class OsqpBackend:
         # CSC data of [A; I] with A stored densely: column k holds A[:, k] then the 1 of I.
         return np.vstack((A, np.ones((1, A.shape[1])))).T.ravel()
 
-    def solve_blocks(self, target: np.ndarray, A: list[np.ndarray], lb: np.ndarray, half_width: np.ndarray,
-                     x_at: list[int], row_at: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    def solve_blocks(self, target: np.ndarray, entries: np.ndarray, entry_at: np.ndarray, lb: np.ndarray,
+                     half_width: np.ndarray, x_at: np.ndarray, row_at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x = np.empty(target.size)
-        solved = np.empty(len(A), dtype=bool)
-        for k, (x0, x1, r0, r1) in enumerate(zip(x_at[:-1], x_at[1:], row_at[:-1], row_at[1:])):
+        solved = np.empty(x_at.size - 1, dtype=bool)
+        for k, (x0, x1, r0, r1) in enumerate(zip(x_at[:-1].tolist(), x_at[1:].tolist(), row_at[:-1].tolist(),
+                                                 row_at[1:].tolist())):
             w = half_width[x0:x1]
-            x[x0:x1], solved[k] = self.solve(target[x0:x1], np.ones(x1 - x0), A[k], lb[r0:r1], -w, w)
+            x[x0:x1], solved[k] = self.solve(target[x0:x1], np.ones(x1 - x0),
+                                             entries[entry_at[k]:entry_at[k + 1]].reshape(-1, x1 - x0), lb[r0:r1],
+                                             -w, w)
         return x, solved
 
     def solve(self, target: np.ndarray, weights: np.ndarray, A: np.ndarray, lb: np.ndarray,
@@ -225,49 +230,58 @@ def make_backend(name: str) -> QpBackend:
     raise ValueError(f"unknown QP backend {name!r} (expected 'daqp' or 'osqp')")
 
 
-def _groups(x_at: list[int], size: int) -> list[tuple[int, int]]:
-    """Runs ``[first, last)`` of consecutive blocks (block ``k`` spans ``x_at[k]:x_at[k+1]``) whose first
-    variables fall in the same window of ``size`` variables (a run ends with the block that crosses the
-    window's end, so it has fewer than ``size`` variables plus its last block's)."""
-    window = np.array(x_at[:-1]) // size
-    bounds = [0] + (np.flatnonzero(np.diff(window)) + 1).tolist() + [len(x_at) - 1]
-    return list(zip(bounds[:-1], bounds[1:])) if len(x_at) > 1 else []
+@njit(cache=True)
+def _daqp_groups(entries, entry_at, lb, half_width, x_at, row_at, size):
+    """The blocks (as in :meth:`QpBackend.solve_blocks`) gathered into groups for DAQP.
 
-
-def _daqp_bounds(half_width: np.ndarray, lb: np.ndarray, x_at: list[int],
-                 row_at: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """DAQP's ``(upper, lower, sense)`` of blocks stored back to back, each block as ``[box; rows]``.
-
-    Block ``k`` (variables ``x_at[k]:x_at[k+1]``, rows ``row_at[k]:row_at[k+1]``) occupies
-    ``[x_at[k] + row_at[k], x_at[k+1] + row_at[k+1])``: its box ``|x| <= half_width``, then its rows ``>= lb``.
+    A group is a run of consecutive blocks whose first variables fall in the same window of ``size``
+    variables (it ends with the block that crosses the window's end). Returns ``first`` (the first
+    block of each group, and the number of blocks), the groups' variable, row and entry offsets, their
+    block-diagonal matrices row by row, and DAQP's ``upper`` and ``lower``: group ``g`` occupies
+    ``[x_at + row_at, ...)`` of its own offsets, its box ``|x| <= half_width`` first, then its rows ``>= lb``.
     """
-    x_start, row_start = np.array(x_at), np.array(row_at)
-    box_at = np.arange(half_width.size) + np.repeat(row_start[:-1], np.diff(x_start))
-    rows_at = np.arange(lb.size) + np.repeat(x_start[1:], np.diff(row_start))
-    upper = np.empty(half_width.size + lb.size)
+    blocks = x_at.size - 1
+    groups = 0
+    first = np.empty(blocks + 1, dtype=np.int64)
+    for k in range(blocks):
+        if k == 0 or x_at[k] // size != x_at[k - 1] // size:
+            first[groups] = k
+            groups += 1
+    first[groups] = blocks
+    first = first[:groups + 1]
+    group_x_at = np.empty(groups + 1, dtype=np.int64)
+    group_row_at = np.empty(groups + 1, dtype=np.int64)
+    group_entry_at = np.zeros(groups + 1, dtype=np.int64)
+    for g in range(groups + 1):
+        group_x_at[g] = x_at[first[g]]
+        group_row_at[g] = row_at[first[g]]
+    for g in range(groups):
+        group_entry_at[g + 1] = group_entry_at[g] + ((group_x_at[g + 1] - group_x_at[g])
+                                                     * (group_row_at[g + 1] - group_row_at[g]))
+    group_entries = np.zeros(group_entry_at[groups])
+    upper = np.empty(x_at[blocks] + row_at[blocks])
     lower = np.empty_like(upper)
-    upper[box_at], lower[box_at] = half_width, -half_width
-    upper[rows_at], lower[rows_at] = DAQP_INF, lb
-    return upper, lower, np.zeros(upper.size, dtype=np.intc)
-
-
-def _block_diagonal(A: list[np.ndarray], x_at: list[int], row_at: list[int]) -> np.ndarray:
-    """The blocks ``A[k]`` on the diagonal of one matrix, block ``k`` at rows ``row_at[k] - row_at[0]``
-    and columns ``x_at[k] - x_at[0]``."""
-    out = np.zeros((row_at[-1] - row_at[0], x_at[-1] - x_at[0]))
-    for block, x0, r0 in zip(A, x_at, row_at):
-        out[r0 - row_at[0]:r0 - row_at[0] + block.shape[0], x0 - x_at[0]:x0 - x_at[0] + block.shape[1]] = block
-    return out
+    for g in range(groups):
+        width = group_x_at[g + 1] - group_x_at[g]
+        at = group_x_at[g] + group_row_at[g]
+        for v in range(width):
+            upper[at + v] = half_width[group_x_at[g] + v]
+            lower[at + v] = -half_width[group_x_at[g] + v]
+        for t in range(group_row_at[g + 1] - group_row_at[g]):
+            upper[at + width + t] = DAQP_INF
+            lower[at + width + t] = lb[group_row_at[g] + t]
+        for k in range(first[g], first[g + 1]):
+            block_width = x_at[k + 1] - x_at[k]
+            column = x_at[k] - group_x_at[g]
+            for t in range(row_at[k + 1] - row_at[k]):
+                to = group_entry_at[g] + (row_at[k] - group_row_at[g] + t) * width + column
+                start = entry_at[k] + t * block_width
+                group_entries[to:to + block_width] = entries[start:start + block_width]
+    return first, group_x_at, group_row_at, group_entry_at, group_entries, upper, lower
 
 
 def project_halfspace_box(target: np.ndarray, a: np.ndarray, b: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact ``argmin ||u - t||^2  s.t.  a . u >= b,  |u_k| <= sigma`` for K independent UAVs.
-
-    KKT: ``u(lam) = clip(t + lam a, -sigma, sigma)`` with ``lam >= 0``; ``g(lam) = a . u(lam)`` is
-    continuous, nondecreasing and piecewise linear with breakpoints where a coordinate enters or
-    leaves the box, so the smallest ``lam`` with ``g(lam) >= b`` is found exactly by evaluating
-    ``g`` at the sorted breakpoints and interpolating in the bracketing segment. Where the box
-    projection of ``t`` already satisfies the row (``lam = 0``), it is the answer.
 
     Parameters
     ----------
@@ -277,46 +291,66 @@ def project_halfspace_box(target: np.ndarray, a: np.ndarray, b: np.ndarray, sigm
     -------
     u : (K, 3) the solution (the box projection of ``t`` where infeasible).
     feasible : (K,) bool, False where no box point satisfies the row.
+
+    Each UAV as :func:`project_one_halfspace_box`.
     """
-    u = np.minimum(np.maximum(target, -sigma), sigma)
-    feasible = np.ones(target.shape[0], dtype=bool)
-    need = np.flatnonzero(row_dot(a, u) < b)
-    if need.size:
-        u[need], feasible[need] = _move_onto_row(target.take(need, axis=0), a.take(need, axis=0), b.take(need),
-                                                 u.take(need, axis=0), sigma)
+    return _project_many(np.ascontiguousarray(target, dtype=float), np.ascontiguousarray(a, dtype=float),
+                         np.ascontiguousarray(b, dtype=float), float(sigma))
+
+
+@njit(cache=True)
+def _project_many(target, a, b, sigma):
+    """:func:`project_halfspace_box`."""
+    u = np.empty_like(target)
+    feasible = np.empty(b.size, dtype=np.bool_)
+    for k in range(b.size):
+        feasible[k] = project_one_halfspace_box(target[k], a[k], b[k], sigma, u[k])
     return u, feasible
 
 
-def _move_onto_row(target: np.ndarray, a: np.ndarray, b: np.ndarray, base: np.ndarray,
-                   sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`project_halfspace_box` where the box projection ``base`` of ``target`` violates the row.
+@njit(cache=True, error_model="numpy")
+def project_one_halfspace_box(target, a, b, sigma, out):
+    """``argmin ||u - t||^2  s.t.  a . u >= b,  |u_k| <= sigma`` for one UAV (``t``, ``a`` of 3, m/s), into ``out``.
 
-    For ``lam >= 0`` coordinate ``k`` of ``u(lam)`` moves, at rate ``a_k``, from where it enters the
-    box (``lam = e_k``) to where it leaves it (``lam = l_k``), both clipped at 0 (both 0 when
-    ``a_k = 0``), so ``g(lam) = g(0) + sum_k a_k^2 (clip(lam, e_k, l_k) - e_k)``. Its breakpoints are
-    the ``e_k`` and ``l_k``; since ``g`` is nondecreasing, those where ``g < b`` all lie below those
-    where ``g >= b``, and ``g`` is linear between the largest of the former (or 0) and the smallest
-    of the latter. Arrays are axis-major ((3, K), (6, K), (6, 3, K)): numpy's inner loops run over rows.
+    KKT: ``u(lam) = clip(t + lam a, -sigma, sigma)`` with ``lam >= 0``; ``g(lam) = a . u(lam)`` is
+    continuous, nondecreasing and piecewise linear. Where the box projection of ``t`` already satisfies
+    the row (``lam = 0``), it is the answer. Otherwise coordinate ``k`` of ``u(lam)`` moves, at rate
+    ``a_k``, from where it enters the box (``lam = e_k``) to where it leaves it (``lam = l_k``), both
+    clipped at 0 (both 0 when ``a_k = 0``), so ``g(lam) = g(0) + sum_k a_k^2 (clip(lam, e_k, l_k) - e_k)``.
+    Its breakpoints are the ``e_k`` and ``l_k``; since ``g`` is nondecreasing, those where ``g < b`` all
+    lie below those where ``g >= b``, and ``g`` is linear between the largest of the former (or 0) and
+    the smallest of the latter: the smallest ``lam`` with ``g(lam) >= b`` is found exactly by
+    interpolating there. Returns False (``out`` the box projection) where no box point satisfies the row.
     """
-    t, a_t = np.ascontiguousarray(target.T), np.ascontiguousarray(a.T)
-    moving = np.abs(a_t) > 1e-12
-    inverse = np.divide(1.0, a_t, out=np.zeros_like(a_t), where=moving)
-    to_lower, to_upper = (-sigma - t) * inverse, (sigma - t) * inverse
-    enter = np.maximum(np.minimum(to_lower, to_upper), 0.0)
-    leave = np.maximum(np.maximum(to_lower, to_upper), 0.0)
-    rate = a_t * a_t
-    breaks = np.concatenate((enter, leave))  # (6, K)
-    # G = sum_k a_k^2 clip(lam, e_k, l_k) at every breakpoint; G(0) = sum_k a_k^2 e_k
-    level = (np.minimum(np.maximum(breaks[:, None, :], enter), leave) * rate).sum(axis=1)
-    at_zero = (rate * enter).sum(axis=0)
-    needed = b - row_dot(a, base) + at_zero  # the row holds where G reaches this
-    below = level < needed
-    lam_lo = np.where(below, breaks, 0.0).max(axis=0)
-    level_lo = np.where(below, level, at_zero).max(axis=0)
-    lam_hi = np.where(below, np.inf, breaks).min(axis=0)
-    level_hi = np.where(below, np.inf, level).min(axis=0)
-    feasible = lam_hi < np.inf
-    step = np.divide(lam_hi - lam_lo, level_hi - level_lo, out=np.zeros_like(lam_lo), where=feasible)
-    lam = np.where(feasible, lam_lo + (needed - level_lo) * step, 0.0)  # infeasible: the box projection
-    return np.minimum(np.maximum(target + lam[:, None] * a, -sigma), sigma), feasible
-
+    base_value = 0.0
+    for k in range(3):
+        out[k] = min(max(target[k], -sigma), sigma)
+        base_value += a[k] * out[k]
+    if base_value >= b:
+        return True
+    enter = np.empty(3)
+    leave = np.empty(3)
+    at_zero = 0.0
+    for k in range(3):
+        inverse = 1.0 / a[k] if abs(a[k]) > 1e-12 else 0.0
+        to_lower, to_upper = (-sigma - target[k]) * inverse, (sigma - target[k]) * inverse
+        enter[k] = max(min(to_lower, to_upper), 0.0)
+        leave[k] = max(max(to_lower, to_upper), 0.0)
+        at_zero += a[k] * a[k] * enter[k]
+    needed = b - base_value + at_zero  # the row holds where G = sum_k a_k^2 clip(lam, e_k, l_k) reaches this
+    lam_lo, level_lo, lam_hi, level_hi = 0.0, at_zero, np.inf, np.inf
+    for m in range(6):
+        lam = enter[m] if m < 3 else leave[m - 3]
+        level = 0.0
+        for k in range(3):
+            level += min(max(lam, enter[k]), leave[k]) * (a[k] * a[k])
+        if level < needed:
+            lam_lo, level_lo = max(lam_lo, lam), max(level_lo, level)
+        else:
+            lam_hi, level_hi = min(lam_hi, lam), min(level_hi, level)
+    if lam_hi == np.inf:
+        return False
+    lam = lam_lo + (needed - level_lo) * ((lam_hi - lam_lo) / (level_hi - level_lo))
+    for k in range(3):
+        out[k] = min(max(target[k] + lam * a[k], -sigma), sigma)
+    return True
