@@ -11,7 +11,7 @@ from gcs.config import ControlConfig
 from gcs.control.filter import SCALAR_UP_TO, SafetyFilter, per_axis_tau
 from gcs.control.kept_pairs import kept_pair_rows, within_pair_candidate_radius
 from gcs.control.rows import (LawGains, candidate_points, candidate_radius, landing_rows, pair_candidate_radius,
-                              pair_radius_quadratic, pair_rows, rows_that_can_bind)
+                              pair_rows, rows_that_can_bind)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_LANDING_RELAXED, STATUS_OK,
                                   Snapshot)
 from gcs.control.solvers import project_halfspace_box
@@ -320,8 +320,8 @@ def test_within_pair_candidate_radius_is_the_radius_test(tau_fast_ratio):
     closing_speed = rng.uniform(0.0, 6.0, 20000)
     radius = pair_candidate_radius(gains, reach, closing_speed)
     distance = radius * rng.uniform(0.5, 1.5, closing_speed.size)
-    quadratic = np.array(pair_radius_quadratic(gains, reach))
-    inside = np.array([within_pair_candidate_radius(d * d, w, quadratic) for d, w in zip(distance, closing_speed)])
+    quadratic = tuple(gains.radius_quadratic)
+    inside = np.array([within_pair_candidate_radius(d * d, reach, w, quadratic) for d, w in zip(distance, closing_speed)])
     clear = np.abs(distance / radius - 1.0) > 1e-12  # rounding decides on the boundary itself
     np.testing.assert_array_equal(inside[clear], (distance <= radius)[clear])
     assert 0 < np.count_nonzero(inside) < inside.size

@@ -266,15 +266,13 @@ class SafetyFilter:
         larger candidate radii) and would otherwise join the fleet into large components.
         """
         margin = self.backend.margin
-        held = held_rows(table.end0, table.coef0, table.end1, table.coef1, table.lb, clipped, margin,
-                         HELD_FRACTION * self.gains.sigma)
+        held = held_rows(table.gaps(clipped), table.coef0, table.coef1, margin, HELD_FRACTION * self.gains.sigma)
         n_controlled = np.count_nonzero(controlled)
         velocity, status = self._solve_rows(nominal, table, ~held, controlled, clipped)
         for _ in range(GENERATION_ROUNDS):
             if np.count_nonzero(status == STATUS_OK) != n_controlled:
                 break
-            again, changed = grown_rows(table.end0, table.end1, table.lb, table.coef0, table.coef1, held, velocity,
-                                        margin, controlled.size)
+            again, changed = grown_rows(table.end0, table.end1, held, table.gaps(velocity), margin, controlled.size)
             if not changed.any():
                 return velocity, status
             again_velocity, again_status = self._solve_rows(nominal, table, again, controlled, clipped)
@@ -390,8 +388,8 @@ class SafetyFilter:
         Returns the largest row or box violation among ``ok`` UAVs (after braking the failures)
         and the number of kept rows active at the solution.
         """
-        worst, active = check_rows(table.end0, table.coef0, table.end1, table.coef1, table.lb, velocity, status,
-                                   STATUS_OK, STATUS_IDLE, STATUS_BRAKING, ROW_TOLERANCE, ACTIVE_TOLERANCE)
+        worst, active = check_rows(table.end0, table.end1, table.gaps(velocity), velocity, status, STATUS_OK,
+                                   STATUS_IDLE, STATUS_BRAKING, ROW_TOLERANCE, ACTIVE_TOLERANCE)
         box = float(max(0.0, np.abs(velocity).max() - self.gains.sigma)) if velocity.size else 0.0
         return max(worst, box), int(active)
 

@@ -38,8 +38,10 @@ it (:func:`rows_that_can_bind`). For order 1 and two controlled UAVs this is the
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 
@@ -76,6 +78,11 @@ class LawGains:
     def tau_min(self) -> float:
         """The shortest time constant of the fleet, s."""
         return float(np.min(self.tau))
+
+    @cached_property
+    def radius_quadratic(self) -> "RadiusQuadratic":
+        """The pruning radius of this law (:class:`RadiusQuadratic`)."""
+        return RadiusQuadratic.of(self)
 
 
 @dataclass(frozen=True)
@@ -169,17 +176,55 @@ def rows_that_can_bind(lb: np.ndarray, sigma: float, *coefficients: np.ndarray) 
     return lb > -sigma * least
 
 
+def candidate_lag(gains: LawGains) -> float:
+    """``lambda`` (s) of :func:`candidate_points`: 0 for order 1, ``(k1 + k2) / (k1 k2)`` for order 2."""
+    return 0.0 if gains.order == 1 else (gains.k1 + gains.k2) / (gains.k1 * gains.k2)
+
+
 def candidate_points(gains: LawGains, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
     """(N, 3) points, m, whose distance decides which pairs may bind (:func:`candidate_radius`).
 
-    Order 1: the positions. Order 2: ``q = p + lambda v`` with ``lambda = (k1 + k2) / (k1 k2)`` (s),
-    where a pair's ``rest`` is ``k1 k2 (|q_i - q_j|^2 - S^2) - mu |v_i - v_j|^2`` with
-    ``mu = (k1 + k2)^2 / (k1 k2) - 2`` (>= 2): the term ``2 (k1 + k2) r . dv`` of closing pairs is in
+    Order 1: the positions. Order 2: ``q = p + lambda v`` with ``lambda = (k1 + k2) / (k1 k2)`` (s,
+    :func:`candidate_lag`), where a pair's ``rest`` is ``k1 k2 (|q_i - q_j|^2 - S^2) - mu |v_i - v_j|^2``
+    with ``mu = (k1 + k2)^2 / (k1 k2) - 2`` (>= 2): the term ``2 (k1 + k2) r . dv`` of closing pairs is in
     the distance of their ``q`` points.
     """
     if gains.order == 1:
         return position
-    return position + ((gains.k1 + gains.k2) / (gains.k1 * gains.k2)) * velocity
+    return position + candidate_lag(gains) * velocity
+
+
+class RadiusQuadratic(NamedTuple):
+    """The pruning radius as the positive root of ``a D^2 - b D - c`` in the distance ``D`` (m) of
+    :func:`candidate_points`, with ``b = b1 w + b0`` and ``c = c_reach S^2 + w (c2 w + c1)`` for a reach
+    ``S`` (m, at least the sum of the radii) and a closing speed ``w`` (m/s); see
+    :func:`candidate_radius` and :func:`pair_candidate_radius`. ``a > 0`` and ``c >= 0``, so ``D`` is
+    within the radius exactly when ``a D^2 - b D - c <= 0``.
+    """
+
+    a: float
+    b1: float
+    b0: float
+    c2: float
+    c1: float
+    c_reach: float
+
+    @classmethod
+    def of(cls, gains: LawGains) -> "RadiusQuadratic":
+        """The quadratic of ``gains``'s law (order 1 or 2)."""
+        box = 4.0 * math.sqrt(3.0) * gains.sigma
+        if gains.order == 1:
+            return cls(a=gains.rho_s, b1=1.0, b0=box, c2=0.0, c1=0.0, c_reach=gains.rho_s)
+        k_product, k_sum, s = gains.k1 * gains.k2, gains.k1 + gains.k2, gains.tau_fast_ratio
+        lag, mu = k_sum / k_product, k_sum * k_sum / k_product - 2.0
+        b1, b0 = 2.0 / gains.tau_min, box / gains.tau_min
+        return cls(a=s * k_product, b1=b1, b0=b0, c2=s * mu + lag * b1, c1=lag * b0, c_reach=s * k_product)
+
+    def root(self, reach: np.ndarray | float, closing_speed: np.ndarray | float) -> np.ndarray | float:
+        """The radius (m) for ``S = reach`` and ``w = closing_speed``, per pair or for the whole fleet."""
+        b = self.b1 * closing_speed + self.b0
+        c = self.c_reach * reach * reach + closing_speed * (self.c2 * closing_speed + self.c1)
+        return (b + np.sqrt(b * b + 4.0 * self.a * c)) / (2.0 * self.a)
 
 
 def candidate_radius(gains: LawGains, max_radius: float, max_speed: float) -> float:
@@ -187,13 +232,11 @@ def candidate_radius(gains: LawGains, max_radius: float, max_speed: float) -> fl
 
     With ``S = 2 max_radius``, speeds at most ``V``, ``r = p_i - p_j`` and ``||r||_1 <= sqrt(3) |r|``,
     order 1 reduces to the sufficient condition ``a D^2 - b D - c >= 0`` on ``D = |r|``, with
-    ``a = rho_s``, ``b = 4 sqrt(3) sigma + 2 V``, ``c = rho_s S^2``; its positive root is the radius.
-    Order 2: :func:`pair_candidate_radius` with ``S`` and ``w = 2 V``.
+    ``a = rho_s``, ``b = 4 sqrt(3) sigma + 2 V``, ``c = rho_s S^2``; its positive root is the radius
+    (:class:`RadiusQuadratic` with ``w = 2 V``). Order 2: :func:`pair_candidate_radius` with ``S`` and
+    ``w = 2 V``.
     """
-    if gains.order == 2:
-        return float(pair_candidate_radius(gains, 2.0 * max_radius, 2.0 * max_speed))
-    a, b = gains.rho_s, 4.0 * np.sqrt(3.0) * gains.sigma + 2.0 * max_speed
-    return _positive_root(a, b, a * (2.0 * max_radius) ** 2)
+    return float(gains.radius_quadratic.root(2.0 * max_radius, 2.0 * max_speed))
 
 
 def pair_candidate_radius(gains: LawGains, reach: np.ndarray | float,
@@ -206,28 +249,7 @@ def pair_candidate_radius(gains: LawGains, reach: np.ndarray | float,
     row holds in the whole box when ``s (k1 k2 (D^2 - S^2) - mu w^2) >= (D + lambda w) b`` with
     ``b = (2 w + 4 sqrt(3) sigma) / tau_min`` and ``s = tau_fast_ratio`` (such a row has ``rest > 0``,
     so its bound is the fast side's): ``a D^2 - b D - c >= 0`` with ``a = s k1 k2`` and
-    ``c = s (k1 k2 S^2 + mu w^2) + lambda w b``; its positive root is the radius.
+    ``c = s (k1 k2 S^2 + mu w^2) + lambda w b``; its positive root is the radius
+    (:class:`RadiusQuadratic`).
     """
-    k_product, k_sum, s = gains.k1 * gains.k2, gains.k1 + gains.k2, gains.tau_fast_ratio
-    lag, mu = k_sum / k_product, k_sum * k_sum / k_product - 2.0
-    b = (2.0 * closing_speed + 4.0 * np.sqrt(3.0) * gains.sigma) / gains.tau_min
-    c = s * (k_product * reach * reach + mu * closing_speed * closing_speed) + lag * closing_speed * b
-    return _positive_root(s * k_product, b, c)
-
-
-def pair_radius_quadratic(gains: LawGains, reach: float) -> tuple[float, float, float, float, float, float]:
-    """Order 2: ``(a, b1, b0, c2, c1, c0)``, the quadratic of :func:`pair_candidate_radius` as a function of
-    the closing speed ``w`` (m/s): its radius is the positive root of ``a D^2 - b D - c`` with
-    ``b = b1 w + b0`` and ``c = c0 + w (c2 w + c1)``, for one ``reach`` ``S`` (m) for every pair (a
-    larger ``S`` only keeps more pairs). :func:`gcs.control.kept_pairs.within_pair_candidate_radius`
-    tests a pair against it without the square root of the root.
-    """
-    k_product, k_sum, s = gains.k1 * gains.k2, gains.k1 + gains.k2, gains.tau_fast_ratio
-    lag, mu = k_sum / k_product, k_sum * k_sum / k_product - 2.0
-    b1, b0 = 2.0 / gains.tau_min, 4.0 * np.sqrt(3.0) * gains.sigma / gains.tau_min
-    return s * k_product, b1, b0, s * mu + lag * b1, lag * b0, s * k_product * reach * reach
-
-
-def _positive_root(a: float, b: np.ndarray | float, c: np.ndarray | float) -> np.ndarray | float:
-    """The positive root of ``a D^2 - b D - c`` (``a > 0``, ``c >= 0``)."""
-    return (b + np.sqrt(b * b + 4.0 * a * c)) / (2.0 * a)
+    return gains.radius_quadratic.root(reach, closing_speed)

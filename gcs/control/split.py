@@ -82,7 +82,7 @@ def split(table: RowTable, rows: np.ndarray, velocity: np.ndarray, nominal: np.n
     ``margin`` at ``velocity``, and single rows no box point satisfies).
     """
     return Blocks(*_split(table.end0, table.coef0, table.end1, table.coef1, table.lb, table.n_landing, rows,
-                          velocity, nominal, margin, sigma))
+                          table.gaps(velocity), velocity, nominal, margin, sigma))
 
 
 @njit(cache=True)
@@ -94,7 +94,13 @@ def connected_labels(n, i, j):
     """
     parent = np.arange(n)
     for k in range(i.size):
-        a, b = _root(parent, i[k]), _root(parent, j[k])
+        a, b = i[k], j[k]
+        while parent[a] != a:  # the roots of both ends, halving the paths on the way
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        while parent[b] != b:
+            parent[b] = parent[parent[b]]
+            b = parent[b]
         if a < b:
             parent[b] = a
         elif b < a:
@@ -102,15 +108,6 @@ def connected_labels(n, i, j):
     for node in range(n):
         parent[node] = parent[parent[node]]  # parents precede their nodes: one pass settles every label
     return parent
-
-
-@njit(cache=True, inline="always")
-def _root(parent, node):
-    """The root of ``node``'s tree (halving the path on the way)."""
-    while parent[node] != node:
-        parent[node] = parent[parent[node]]
-        node = parent[node]
-    return node
 
 
 @njit(cache=True)
@@ -129,32 +126,22 @@ def _gather(landing_a, landing_lb, landing_on, pair_i, pair_j, pair_ci, pair_cj,
     for k in range(landing_on.size):
         if landing_on[k]:
             end0[r] = k
-            coef0[r] = landing_a[k]
+            for axis in range(3):
+                coef0[r, axis] = landing_a[k, axis]
             lb[r] = landing_lb[k]
             r += 1
     for k in range(pair_i.size):
         i, j = pair_i[k], pair_j[k]
         lb[r] = pair_lb[k]
-        if controlled[i]:
-            end0[r] = i
-            coef0[r] = pair_ci[k]
-            if controlled[j]:
-                end1[r] = j
-                coef1[r] = pair_cj[k]
-        else:
-            end0[r] = j
-            coef0[r] = pair_cj[k]
+        end0[r] = i if controlled[i] else j
+        if controlled[i] and controlled[j]:
+            end1[r] = j
+        for axis in range(3):
+            coef0[r, axis] = pair_ci[k, axis] if controlled[i] else pair_cj[k, axis]
+            if end1[r] >= 0:
+                coef1[r, axis] = pair_cj[k, axis]
         r += 1
     return end0, coef0, end1, coef1, lb
-
-
-@njit(cache=True, inline="always")
-def _gap(end0, coef0, end1, coef1, lb, r, x):
-    """``a . u - lb`` of row ``r`` at the commands ``x`` (N, 3)."""
-    value = coef0[r, 0] * x[end0[r], 0] + coef0[r, 1] * x[end0[r], 1] + coef0[r, 2] * x[end0[r], 2]
-    if end1[r] >= 0:
-        value += coef1[r, 0] * x[end1[r], 0] + coef1[r, 1] * x[end1[r], 1] + coef1[r, 2] * x[end1[r], 2]
-    return value - lb[r]
 
 
 @njit(cache=True)
@@ -162,62 +149,65 @@ def _gaps(end0, coef0, end1, coef1, lb, x):
     """:meth:`RowTable.gaps`."""
     out = np.empty(lb.size)
     for r in range(lb.size):
-        out[r] = _gap(end0, coef0, end1, coef1, lb, r, x)
+        a, b = end0[r], end1[r]
+        value = coef0[r, 0] * x[a, 0] + coef0[r, 1] * x[a, 1] + coef0[r, 2] * x[a, 2]
+        if b >= 0:
+            value += coef1[r, 0] * x[b, 0] + coef1[r, 1] * x[b, 1] + coef1[r, 2] * x[b, 2]
+        out[r] = value - lb[r]
     return out
 
 
 @njit(cache=True)
-def held_rows(table_end0, table_coef0, table_end1, table_coef1, table_lb, x, margin, fraction):
-    """(R,) bool: rows whose gap at ``x`` is at least ``max(margin, fraction * (||coef0||_1 + ||coef1||_1))``
+def held_rows(gaps, coef0, coef1, margin, fraction):
+    """(R,) bool: rows whose gap is at least ``max(margin, fraction * (||coef0||_1 + ||coef1||_1))``
     (``fraction`` in m/s: how far a share of the box moves the row's value)."""
-    out = np.empty(table_lb.size, dtype=np.bool_)
-    for r in range(table_lb.size):
+    out = np.empty(gaps.size, dtype=np.bool_)
+    for r in range(gaps.size):
         reach = 0.0
         for axis in range(3):
-            reach += abs(table_coef0[r, axis]) + abs(table_coef1[r, axis])
-        out[r] = _gap(table_end0, table_coef0, table_end1, table_coef1, table_lb, r, x) >= max(margin,
-                                                                                               fraction * reach)
+            reach += abs(coef0[r, axis]) + abs(coef1[r, axis])
+        out[r] = gaps[r] >= max(margin, fraction * reach)
     return out
 
 
 @njit(cache=True)
-def grown_rows(table_end0, table_end1, table_lb, table_coef0, table_coef1, held, velocity, margin, n):
-    """One round of row generation: the rows left out (``held``) that ``velocity`` violates within ``margin``
-    join the rows (``held`` is updated in place). Returns ``(rows, changed)``: the rows of the components
-    of the grown row set that hold a new row, and those components' UAVs (N,) bool; ``rows`` is empty of
-    ``True`` when no row was violated."""
-    size = table_lb.size
+def grown_rows(end0, end1, held, gaps, margin, n):
+    """One round of row generation: the rows left out (``held``) whose ``gaps`` at the last answer are below
+    ``margin`` join the rows (``held`` is updated in place). Returns ``(rows, changed)``: the rows of the
+    components of the grown row set that hold a new row, and those components' UAVs (N,) bool; no UAV
+    changes when no row was violated."""
+    size = gaps.size
     violated = np.zeros(size, dtype=np.bool_)
     links = 0
     for r in range(size):
-        if held[r] and _gap(table_end0, table_coef0, table_end1, table_coef1, table_lb, r, velocity) < margin:
+        if held[r] and gaps[r] < margin:
             violated[r] = True
             held[r] = False
-        if not held[r] and table_end1[r] >= 0:
+        if not held[r] and end1[r] >= 0:
             links += 1
     link_i = np.empty(links, dtype=np.int64)
     link_j = np.empty(links, dtype=np.int64)
     links = 0
     for r in range(size):
-        if not held[r] and table_end1[r] >= 0:
-            link_i[links], link_j[links] = table_end0[r], table_end1[r]
+        if not held[r] and end1[r] >= 0:
+            link_i[links], link_j[links] = end0[r], end1[r]
             links += 1
     label = connected_labels(n, link_i, link_j)
     touched = np.zeros(n, dtype=np.bool_)
     for r in range(size):
         if violated[r]:
-            touched[label[table_end0[r]]] = True
+            touched[label[end0[r]]] = True
     changed = np.empty(n, dtype=np.bool_)
     for node in range(n):
         changed[node] = touched[label[node]]
     rows = np.empty(size, dtype=np.bool_)
     for r in range(size):
-        rows[r] = not held[r] and changed[table_end0[r]]
+        rows[r] = not held[r] and changed[end0[r]]
     return rows, changed
 
 
 @njit(cache=True)
-def _split(end0, coef0, end1, coef1, lb, n_landing, rows, velocity, nominal, margin, sigma):
+def _split(end0, coef0, end1, coef1, lb, n_landing, rows, gaps, velocity, nominal, margin, sigma):
     """:func:`split`: labels, the solved and closed-form components, then the blocks' arrays."""
     n = velocity.shape[0]
     size = lb.size
@@ -246,7 +236,7 @@ def _split(end0, coef0, end1, coef1, lb, n_landing, rows, velocity, nominal, mar
             has_row[end0[r]] = True
             if end1[r] >= 0:
                 has_row[end1[r]] = True
-            if _gap(end0, coef0, end1, coef1, lb, r, velocity) < margin:
+            if gaps[r] < margin:
                 needs_qp[component] = True
     for node in range(n):
         member_count[label[node]] += has_row[node]
@@ -332,11 +322,11 @@ def block_answers(x, entries, entry_at, x_at, row_at, lb, sigma, box_tolerance, 
 
 
 @njit(cache=True)
-def check_rows(end0, coef0, end1, coef1, lb, velocity, status, ok, idle, braking, row_tolerance,
-               active_tolerance):
+def check_rows(end0, end1, gaps, velocity, status, ok, idle, braking, row_tolerance, active_tolerance):
     """The final check of :meth:`gcs.control.filter.SafetyFilter._check` on the table's rows.
 
-    A row is checked where every end is ``ok`` or ``idle`` (a landing row: ``ok``); a checked row
+    ``gaps`` are the rows' gaps at ``velocity``. A row is checked where every end is ``ok`` or ``idle`` (a
+    landing row: ``ok``); a checked row
     violated by more than ``row_tolerance`` brakes its ``ok`` ends (``velocity`` and ``status`` in
     place). Returns the largest violation of a checked row (0 when some UAV braked) and the number
     of rows within ``active_tolerance`` of their bound.
@@ -345,8 +335,8 @@ def check_rows(end0, coef0, end1, coef1, lb, velocity, status, ok, idle, braking
     failed = np.zeros(n, dtype=np.bool_)
     worst = 0.0
     active = 0
-    for r in range(lb.size):
-        gap = _gap(end0, coef0, end1, coef1, lb, r, velocity)
+    for r in range(gaps.size):
+        gap = gaps[r]
         active += abs(gap) < active_tolerance
         a, b = end0[r], end1[r]
         checked = status[a] == ok or status[a] == idle
