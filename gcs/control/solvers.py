@@ -304,13 +304,17 @@ def _project_many(target, a, b, sigma):
     u = np.empty_like(target)
     feasible = np.empty(b.size, dtype=np.bool_)
     for k in range(b.size):
-        feasible[k] = project_one_halfspace_box(target[k], a[k], b[k], sigma, u[k])
+        feasible[k], u[k, 0], u[k, 1], u[k, 2] = project_one_halfspace_box(
+            (target[k, 0], target[k, 1], target[k, 2]), (a[k, 0], a[k, 1], a[k, 2]), b[k], sigma)
     return u, feasible
 
 
 @njit(cache=True, error_model="numpy")
-def project_one_halfspace_box(target, a, b, sigma, out):
-    """``argmin ||u - t||^2  s.t.  a . u >= b,  |u_k| <= sigma`` for one UAV (``t``, ``a`` of 3, m/s), into ``out``.
+def project_one_halfspace_box(target, a, b, sigma):
+    """``argmin ||u - t||^2  s.t.  a . u >= b,  |u_k| <= sigma`` for one UAV (``t``, ``a`` tuples of 3, m/s).
+
+    Returns ``(feasible, u_x, u_y, u_z)``; where no box point satisfies the row, ``feasible`` is False and
+    ``u`` the box projection of ``t``.
 
     KKT: ``u(lam) = clip(t + lam a, -sigma, sigma)`` with ``lam >= 0``; ``g(lam) = a . u(lam)`` is
     continuous, nondecreasing and piecewise linear. Where the box projection of ``t`` already satisfies
@@ -320,23 +324,18 @@ def project_one_halfspace_box(target, a, b, sigma, out):
     Its breakpoints are the ``e_k`` and ``l_k``; since ``g`` is nondecreasing, those where ``g < b`` all
     lie below those where ``g >= b``, and ``g`` is linear between the largest of the former (or 0) and
     the smallest of the latter: the smallest ``lam`` with ``g(lam) >= b`` is found exactly by
-    interpolating there. Returns False (``out`` the box projection) where no box point satisfies the row.
+    interpolating there.
     """
-    base_value = 0.0
-    for k in range(3):
-        out[k] = min(max(target[k], -sigma), sigma)
-        base_value += a[k] * out[k]
+    base = (min(max(target[0], -sigma), sigma), min(max(target[1], -sigma), sigma),
+            min(max(target[2], -sigma), sigma))
+    base_value = a[0] * base[0] + a[1] * base[1] + a[2] * base[2]
     if base_value >= b:
-        return True
-    enter = np.empty(3)
-    leave = np.empty(3)
-    at_zero = 0.0
-    for k in range(3):
-        inverse = 1.0 / a[k] if abs(a[k]) > 1e-12 else 0.0
-        to_lower, to_upper = (-sigma - target[k]) * inverse, (sigma - target[k]) * inverse
-        enter[k] = max(min(to_lower, to_upper), 0.0)
-        leave[k] = max(max(to_lower, to_upper), 0.0)
-        at_zero += a[k] * a[k] * enter[k]
+        return True, base[0], base[1], base[2]
+    e_x, l_x = _box_interval(target[0], a[0], sigma)
+    e_y, l_y = _box_interval(target[1], a[1], sigma)
+    e_z, l_z = _box_interval(target[2], a[2], sigma)
+    enter, leave = (e_x, e_y, e_z), (l_x, l_y, l_z)
+    at_zero = a[0] * a[0] * enter[0] + a[1] * a[1] * enter[1] + a[2] * a[2] * enter[2]
     needed = b - base_value + at_zero  # the row holds where G = sum_k a_k^2 clip(lam, e_k, l_k) reaches this
     lam_lo, level_lo, lam_hi, level_hi = 0.0, at_zero, np.inf, np.inf
     for m in range(6):
@@ -349,8 +348,16 @@ def project_one_halfspace_box(target, a, b, sigma, out):
         else:
             lam_hi, level_hi = min(lam_hi, lam), min(level_hi, level)
     if lam_hi == np.inf:
-        return False
+        return False, base[0], base[1], base[2]
     lam = lam_lo + (needed - level_lo) * ((lam_hi - lam_lo) / (level_hi - level_lo))
-    for k in range(3):
-        out[k] = min(max(target[k] + lam * a[k], -sigma), sigma)
-    return True
+    return (True, min(max(target[0] + lam * a[0], -sigma), sigma), min(max(target[1] + lam * a[1], -sigma), sigma),
+            min(max(target[2] + lam * a[2], -sigma), sigma))
+
+
+@njit(cache=True, inline="always")
+def _box_interval(target, a, sigma):
+    """``(e, l)``: where ``t + lam a`` enters and leaves ``[-sigma, sigma]`` as ``lam`` grows, clipped at 0
+    (both 0 when ``a = 0``)."""
+    inverse = 1.0 / a if abs(a) > 1e-12 else 0.0
+    to_lower, to_upper = (-sigma - target) * inverse, (sigma - target) * inverse
+    return max(min(to_lower, to_upper), 0.0), max(max(to_lower, to_upper), 0.0)

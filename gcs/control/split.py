@@ -241,13 +241,15 @@ def _split(end0, coef0, end1, coef1, lb, n_landing, rows, gaps, velocity, nomina
     for node in range(n):
         member_count[label[node]] += has_row[node]
     # one UAV with one row: the closed form
-    answer = np.empty(3)
     for component in range(n):
         if needs_qp[component] and member_count[component] == 1 and row_count[component] == 1:
             r = a_row[component]
             uav = end0[r]
-            if project_one_halfspace_box(nominal[uav], coef0[r], lb[r], sigma, answer):
-                velocity[uav] = answer
+            feasible, u_x, u_y, u_z = project_one_halfspace_box(
+                (nominal[uav, 0], nominal[uav, 1], nominal[uav, 2]), (coef0[r, 0], coef0[r, 1], coef0[r, 2]), lb[r],
+                sigma)
+            if feasible:
+                velocity[uav, 0], velocity[uav, 1], velocity[uav, 2] = u_x, u_y, u_z
                 needs_qp[component] = False
     # the blocks, in label order; members and rows ascending in each
     block_of = np.full(n, -1, dtype=np.int64)
