@@ -143,6 +143,8 @@ class SafetyFilter:
                         else None)
         self._box = _Box.around(np.full(3 * self.n_uavs, self.gains.sigma))
         self._unit_weights = np.ones(3 * self.n_uavs)
+        if not self._one_qp_fleet:
+            self.step(_crossing_pair(self.n_uavs))  # compiles (or loads) the pruned path's kernels now, not in a tick
 
     @classmethod
     def from_config(cls, config: Config, **overrides) -> "SafetyFilter":
@@ -399,6 +401,16 @@ class SafetyFilter:
         zeros = np.zeros((n, 3))
         return Command(velocity=zeros, nominal=zeros.copy(), status=status, h_landing=np.zeros(n),
                        in_touchdown_zone=np.zeros(n, dtype=bool))
+
+
+def _crossing_pair(n: int) -> Snapshot:
+    """``n`` UAVs 20 m apart, of which the first two, 0.8 m apart, head for each other's side: a tick with a
+    closed-form row and a QP block, to run every kernel of the pruned path once (world ENU, m)."""
+    position = np.stack((20.0 * np.arange(n), np.zeros(n), np.full(n, 2.0)), axis=1)
+    position[1, 0] = 0.8
+    pad = position * [1.0, 1.0, 0.0] + [0.0, 0.0, 0.1]
+    pad[:2, 0] = [5.0, -4.2]
+    return Snapshot.landing_fleet(0.0, position, np.zeros((n, 3)), pad, np.zeros((n, 3)), np.full(n, 0.25))
 
 
 def per_axis_tau(tau: np.ndarray) -> np.ndarray:

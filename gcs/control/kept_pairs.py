@@ -16,6 +16,8 @@ fleet). Order 2 then holds each such pair to its own radius from its speeds
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -93,13 +95,23 @@ def _near_pairs(points, speed, controlled, order, distance, reach, quadratic, ne
     if n < 2:
         return 0
     cell = distance * _CELL_GROWTH
-    x_low, y_low = points[:, 0].min(), points[:, 1].min()
-    column = np.floor((points[:, 0] - x_low) / cell).astype(np.int64)
-    row = np.floor((points[:, 1] - y_low) / cell).astype(np.int64)
-    rows = row.max() + 1
-    key = column * rows + row
-    by_cell = np.argsort(key)
-    sorted_key = key[by_cell]
+    x_low, y_low = points[0, 0], points[0, 1]
+    for k in range(n):
+        x_low, y_low = min(x_low, points[k, 0]), min(y_low, points[k, 1])
+    column = np.empty(n, dtype=np.int64)
+    row = np.empty(n, dtype=np.int64)
+    rows = 0
+    for k in range(n):
+        column[k] = int(math.floor((points[k, 0] - x_low) / cell))
+        row[k] = int(math.floor((points[k, 1] - y_low) / cell))
+        rows = max(rows, row[k] + 1)
+    key = np.empty(n, dtype=np.int64)
+    for k in range(n):
+        key[k] = column[k] * rows + row[k]
+    by_cell = _argsort(key)
+    sorted_key = np.empty(n, dtype=np.int64)
+    for k in range(n):
+        sorted_key[k] = key[by_cell[k]]
     distance_limit = distance * distance
     capacity = near.shape[1]
     found = np.empty(n, dtype=np.int64)
@@ -194,3 +206,31 @@ def _binding_rows(near_i, near_j, position, velocity, radius, controlled, factor
             i[at], j[at] = a, b
             at += 1
     return i[:at], j[:at], h[:at], ci[:at], cj[:at], lb[:at]
+
+
+@njit(cache=True)
+def _argsort(key):
+    """Indices that sort ``key`` (heapsort, written out: numba's own sorts take seconds to compile)."""
+    n = key.size
+    order = np.empty(n, dtype=np.int64)
+    for k in range(n):
+        order[k] = k
+    for start in range(n // 2 - 1, -1, -1):
+        _sift_down(key, order, start, n)
+    for end in range(n - 1, 0, -1):
+        order[0], order[end] = order[end], order[0]
+        _sift_down(key, order, 0, end)
+    return order
+
+
+@njit(cache=True)
+def _sift_down(key, order, root, end):
+    """Restore the max-heap of ``key[order[root:end]]`` below ``root``."""
+    while 2 * root + 1 < end:
+        child = 2 * root + 1
+        if child + 1 < end and key[order[child + 1]] > key[order[child]]:
+            child += 1
+        if key[order[root]] >= key[order[child]]:
+            return
+        order[root], order[child] = order[child], order[root]
+        root = child

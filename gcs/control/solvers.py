@@ -260,7 +260,7 @@ def _daqp_groups(entries, entry_at, lb, half_width, x_at, row_at, size):
                                                      * (group_row_at[g + 1] - group_row_at[g]))
     group_entries = np.zeros(group_entry_at[groups])
     upper = np.empty(x_at[blocks] + row_at[blocks])
-    lower = np.empty_like(upper)
+    lower = np.empty(upper.size)
     for g in range(groups):
         width = group_x_at[g + 1] - group_x_at[g]
         at = group_x_at[g] + group_row_at[g]
@@ -276,7 +276,8 @@ def _daqp_groups(entries, entry_at, lb, half_width, x_at, row_at, size):
             for t in range(row_at[k + 1] - row_at[k]):
                 to = group_entry_at[g] + (row_at[k] - group_row_at[g] + t) * width + column
                 start = entry_at[k] + t * block_width
-                group_entries[to:to + block_width] = entries[start:start + block_width]
+                for v in range(block_width):
+                    group_entries[to + v] = entries[start + v]
     return first, group_x_at, group_row_at, group_entry_at, group_entries, upper, lower
 
 
@@ -301,7 +302,7 @@ def project_halfspace_box(target: np.ndarray, a: np.ndarray, b: np.ndarray, sigm
 @njit(cache=True)
 def _project_many(target, a, b, sigma):
     """:func:`project_halfspace_box`."""
-    u = np.empty_like(target)
+    u = np.empty((b.size, 3))
     feasible = np.empty(b.size, dtype=np.bool_)
     for k in range(b.size):
         feasible[k], u[k, 0], u[k, 1], u[k, 2] = project_one_halfspace_box(

@@ -92,7 +92,9 @@ def connected_labels(n, i, j):
     Union-find: each edge joins the trees of its ends under the smaller root, so every root is the
     smallest node of its tree; paths are halved as they are walked.
     """
-    parent = np.arange(n)
+    parent = np.empty(n, dtype=np.int64)
+    for node in range(n):
+        parent[node] = node
     for k in range(i.size):
         a, b = i[k], j[k]
         while parent[a] != a:  # the roots of both ends, halving the paths on the way
@@ -276,7 +278,9 @@ def _split(end0, coef0, end1, coef1, lb, n_landing, rows, gaps, velocity, nomina
         row_at[k + 1] += row_at[k]
     members = np.empty(member_at[blocks], dtype=np.int64)
     column = np.empty(n, dtype=np.int64)  # of each member's first variable in its block
-    filled = member_at[:blocks].copy()
+    filled = np.empty(blocks, dtype=np.int64)  # members (then rows) placed so far, per block
+    for k in range(blocks):
+        filled[k] = member_at[k]
     for node in range(n):
         if has_row[node] and block_of[label[node]] >= 0:
             k = block_of[label[node]]
@@ -285,7 +289,8 @@ def _split(end0, coef0, end1, coef1, lb, n_landing, rows, gaps, velocity, nomina
             filled[k] += 1
     entries = np.zeros(entry_at[blocks])
     block_lb = np.empty(row_at[blocks])
-    filled = row_at[:blocks].copy()
+    for k in range(blocks):
+        filled[k] = row_at[k]
     for r in range(size):
         if rows[r] and block_of[label[end0[r]]] >= 0:
             k = block_of[label[end0[r]]]
@@ -298,7 +303,10 @@ def _split(end0, coef0, end1, coef1, lb, n_landing, rows, gaps, velocity, nomina
                     entries[start + column[end1[r]] + axis] = coef1[r, axis]
             block_lb[filled[k]] = lb[r]
             filled[k] += 1
-    return members, entries, entry_at, block_lb, 3 * member_at, row_at, n_landing_of
+    x_at = np.empty(blocks + 1, dtype=np.int64)
+    for k in range(blocks + 1):
+        x_at[k] = 3 * member_at[k]
+    return members, entries, entry_at, block_lb, x_at, row_at, n_landing_of
 
 
 @njit(cache=True)
@@ -353,7 +361,8 @@ def check_rows(end0, end1, gaps, velocity, status, ok, idle, braking, row_tolera
     braked = False
     for node in range(n):
         if failed[node] and status[node] == ok:
-            velocity[node] = 0.0
+            for axis in range(3):
+                velocity[node, axis] = 0.0
             status[node] = braking
             braked = True
     return (0.0 if braked else worst), active
