@@ -142,7 +142,7 @@ def test_pruned_filter_equals_all_pairs_filter(order, tau_fast_ratio, seed, n):
 def test_row_generation_equals_the_all_pairs_filter_when_it_needs_more_rounds(order, tau_fast_ratio, monkeypatch):
     """Rows left out of the first round that its answer violates are added and their components solved
     again; the commands are those of the all-pairs QP, including on ticks that took several rounds."""
-    rounds = []
+    rounds = [0]  # rounds of the tick under test (the last entry; a filter's warm-up tick counts in the one before)
     solve_rows = SafetyFilter._solve_rows
 
     def counting(self, *args):
@@ -158,7 +158,7 @@ def test_row_generation_equals_the_all_pairs_filter_when_it_needs_more_rounds(or
         snap = _random_snapshot(rng, n, spread=float(rng.uniform(2.0, 8.0)), controlled=controlled)
         tau = np.full(n, 0.5)
         pruned_filter = SafetyFilter(_control(order=order, tau_fast_ratio=tau_fast_ratio), tau)
-        rounds.append(0)  # after the construction's warm-up tick
+        rounds.append(0)
         pruned = pruned_filter.step(snap)
         full = SafetyFilter(_control(order=order, pruning=False, tau_fast_ratio=tau_fast_ratio), tau).step(snap)
         if (full.status[controlled] == STATUS_OK).all():
