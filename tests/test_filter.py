@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from scipy.optimize import minimize, nnls
 
 from gcs.config import ControlConfig
-from gcs.control.filter import SCALAR_UP_TO, SafetyFilter, connected_labels, per_axis_tau
+from gcs.control.filter import ONE_QP_UP_TO, SafetyFilter, connected_labels, per_axis_tau
 from gcs.control.rows import (LawGains, candidate_points, candidate_radius, landing_rows, pair_candidate_radius,
                               pair_rows, rows_that_can_bind, within_pair_candidate_radius)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_LANDING_RELAXED, STATUS_OK,
@@ -185,20 +185,20 @@ def _fleet_near_touchdown(rng, n, order):
 
 
 @pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
-def test_small_fleet_float_path_equals_vectorized_path(order, tau_fast_ratio):
-    """Fleets up to SCALAR_UP_TO build their QP on floats (gcs.control.small_fleet); the all-pairs
+def test_small_fleet_kernel_equals_vectorized_path(order, tau_fast_ratio):
+    """One-QP fleets build their QP with a compiled kernel (gcs.control.small_fleet); the all-pairs
     filter builds the same fixed-shape QP with numpy. Every output must agree, commands to 1e-9."""
     rng = np.random.default_rng(order * 100 + int(10 * tau_fast_ratio))
     fallbacks = 0
     for case in range(300):
-        n = 1 + case % SCALAR_UP_TO
+        n = 1 + case % ONE_QP_UP_TO["daqp"]
         snap = _fleet_near_touchdown(rng, n, order)
         tau = [np.full(n, 0.5), rng.uniform(0.3, 0.9, (n, 2)), rng.uniform(0.3, 0.9, (n, 3))][case % 3]
         barrier = dict(tau_fast_ratio=tau_fast_ratio, radius_margin_m=[0.0, 0.1][case % 2])
-        floats = SafetyFilter(_control(order=order, **barrier), tau)
-        assert floats._scalar is not None  # the path under test
+        kernel = SafetyFilter(_control(order=order, **barrier), tau)
+        assert kernel._small is not None  # the path under test
         vectorized = SafetyFilter(_control(order=order, pruning=False, **barrier), tau)
-        a, b = floats.step(snap), vectorized.step(snap)
+        a, b = kernel.step(snap), vectorized.step(snap)
         np.testing.assert_array_equal(a.status, b.status)
         np.testing.assert_allclose(a.velocity, b.velocity, atol=1e-9, rtol=0)
         for name in ("nominal", "h_landing", "h_pairs"):
@@ -210,8 +210,9 @@ def test_small_fleet_float_path_equals_vectorized_path(order, tau_fast_ratio):
     assert 0 < fallbacks < 300  # both the QP and the fallback chain were exercised
 
 
-def test_small_fleet_float_path_brakes_on_non_finite_snapshots():
-    """The float path's finiteness test (a finite sum) leaves anything else to the exact test."""
+def test_small_fleet_kernel_brakes_on_non_finite_snapshots():
+    """The kernel hands a snapshot with a number that is not finite, in it or in the rows computed from
+    it, to the vectorized path, which brakes (or decides as it decides when only the rows overflow)."""
     rng = np.random.default_rng(5)
     for value in (np.inf, -np.inf, np.nan):
         snap = _random_snapshot(rng, 3)
@@ -225,10 +226,10 @@ def test_small_fleet_float_path_brakes_on_non_finite_snapshots():
     position[:, 0] = [1e308, 1e308, -1e308]
     huge = dataclasses.replace(huge, position=position)
     with np.errstate(all="ignore"):
-        floats = SafetyFilter(_control(order=1), np.full(3, 0.5)).step(huge)
+        kernel = SafetyFilter(_control(order=1), np.full(3, 0.5)).step(huge)
         vectorized = SafetyFilter(_control(order=1, pruning=False), np.full(3, 0.5)).step(huge)
-    np.testing.assert_array_equal(floats.status, vectorized.status)
-    np.testing.assert_array_equal(floats.velocity, vectorized.velocity)
+    np.testing.assert_array_equal(kernel.status, vectorized.status)
+    np.testing.assert_array_equal(kernel.velocity, vectorized.velocity)
 
 
 @pytest.mark.parametrize("n", [3, 30])

@@ -28,8 +28,8 @@ pair row): rows that are dropped or cannot bind get no lower bound, UAVs that ar
 controlled get the bounds ``[0, 0]`` and zero coefficients. For small fleets the split costs more
 than it saves, and the answer is the same while every row holds; when the QP fails, the one QP
 falls back as a whole; it too needs no solve when every row holds at the clipped nominal
-command. Up to ``SCALAR_UP_TO`` UAVs its rows are built on Python floats
-(:mod:`gcs.control.small_fleet`): numpy's cost per call dominates there. With DAQP the one QP is
+command. With pruning its rows are built, and first checked at the clipped nominal command, by one
+compiled kernel (:mod:`gcs.control.small_fleet`): numpy's cost per call dominates there. With DAQP the one QP is
 the faster path up to about 20 UAVs (timed on the states of ``safeland bench filter``). With
 OSQP the split is already faster from about 4 UAVs (its one-QP pattern has N (N + 1) / 2 dense
 rows), but it stays at 8: OSQP answers to its tolerance only, so moving the threshold would move
@@ -68,7 +68,7 @@ from gcs.control.rows import (LandingRows, LawGains, PairRows, candidate_points,
                               pair_rows, rows_that_can_bind, within_pair_candidate_radius)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_IDLE, STATUS_LANDING_RELAXED,
                                   STATUS_NAMES, STATUS_OK, Command, Snapshot)
-from gcs.control.small_fleet import ScalarLaw, ScalarTick
+from gcs.control.small_fleet import SmallFleetLaw, SmallFleetTick, Tolerances
 from gcs.control.solvers import QpBackend, make_backend, project_halfspace_box
 
 ROW_TOLERANCE = 1e-6
@@ -81,7 +81,6 @@ ALL_PAIRS_UP_TO = 40
 ONE_QP_UP_TO = {"daqp": 20, "osqp": 8}
 HELD_FRACTION = 0.1  # row generation starts without rows this far inside, as a fraction of sigma ||c||_1
 GENERATION_ROUNDS = 6  # rounds of row generation before the pruned QP is solved with every row
-SCALAR_UP_TO = 6  # fleets this small build their rows on floats (gcs.control.small_fleet), faster there
 _ONE_QP_UP_TO_OTHER = 8  # for a backend not in ONE_QP_UP_TO
 _NO_BOUND = -1e30
 _INNER = 1.0 - 1e-12  # the solver sees the box shrunk by this factor, so its answer is inside the true box
@@ -142,10 +141,12 @@ class SafetyFilter:
             self._all_i, self._all_j = np.triu_indices(self.n_uavs, k=1)
         if self._one_qp_fleet:
             self._one_qp = _OneQpLayout(self.n_uavs, self._all_i, self._all_j, self.gains.sigma)
-        self._scalar = (ScalarLaw(control, self.gains, _NO_BOUND) if self.pruning and self.n_uavs <= SCALAR_UP_TO
-                        else None)
         self._box = _Box.around(np.full(3 * self.n_uavs, self.gains.sigma))
         self._unit_weights = np.ones(3 * self.n_uavs)
+        self._small = (SmallFleetLaw(control, self.gains, self._all_i, self._all_j, self._one_qp.A,
+                                     Tolerances(no_bound=_NO_BOUND, margin=self.backend.margin, box=BOX_TOLERANCE,
+                                                row=ROW_TOLERANCE, active=ACTIVE_TOLERANCE))
+                       if self.pruning and self._one_qp_fleet else None)
 
     @classmethod
     def from_config(cls, config: Config, **overrides) -> "SafetyFilter":
@@ -156,9 +157,11 @@ class SafetyFilter:
     def step(self, snap: Snapshot) -> Command:
         """The safe velocity setpoints for ``snap`` (world ENU, m/s)."""
         solve_before = self.backend.solve_time_s
-        scalar = self._scalar.tick(snap) if self._scalar is not None else None
-        if scalar is not None:
-            return self._step_scalar(snap, scalar, solve_before)
+        if self._small is not None:
+            fleet = self._one_qp.masked(snap.controlled.tobytes())
+            small = self._small.tick(snap, fleet.kept.size)
+            if small is not None:
+                return self._step_small(fleet, small, solve_before)
         if not snap.is_finite():
             return self._braking_everyone(snap)
         rows = self._tick_rows(snap)
@@ -169,16 +172,27 @@ class SafetyFilter:
         return self._command(solution, rows.nominal, rows.landing.h, rows.zone, rows.pairs.h[solution.kept],
                              solve_before)
 
-    def _step_scalar(self, snap: Snapshot, tick: ScalarTick, solve_before: float) -> Command:
-        """:meth:`step` for a small fleet from the rows :class:`ScalarLaw` built."""
-        fleet = self._one_qp.masked(snap.controlled.tobytes())
-        if fleet.any_controlled:
-            solution = self._solve_fixed_qp(fleet, np.array(tick.target), self._one_qp.fill(tick.coefficients),
-                                            np.array(tick.lb), np.array(tick.held))
-        else:
+    def _step_small(self, fleet: _MaskedFleet, tick: SmallFleetTick, solve_before: float) -> Command:
+        """:meth:`step` for a one-QP fleet from the QP :class:`SmallFleetLaw` built."""
+        if not fleet.any_controlled:
             solution = self._idle(fleet)
-        return self._command(solution, np.array(tick.nominal).reshape(-1, 3), np.array(tick.h_landing),
-                             np.array(tick.zone), np.array(tick.h_pairs)[solution.kept], solve_before)
+        elif tick.holds:  # the box's nearest point to the nominal command satisfies every row
+            solution = self._fixed_qp_solution(fleet, tick.x, STATUS_OK, tick.worst, tick.active)
+        else:
+            solution = self._solve_small(fleet, tick)
+        return self._command(solution, tick.nominal, tick.h_landing, tick.zone, tick.h_pairs, solve_before)
+
+    def _solve_small(self, fleet: _MaskedFleet, tick: SmallFleetTick) -> _Solution:
+        """The one QP of ``tick`` solved and checked, with the fallback chain."""
+        box, size = fleet.box, tick.target.size
+        x, solved = self.backend.solve(tick.target, self._unit_weights[:size], tick.A, tick.lb + self.backend.margin,
+                                       box.inner_lower, box.inner_upper)
+        if solved:
+            accepted, x, worst, active = self._small.settle(x, box.upper)
+            if accepted:
+                return self._fixed_qp_solution(fleet, x, STATUS_OK, worst, active)
+        x, code, gaps = self._fallback(tick.target, tick.A, tick.lb, box, self.n_uavs)
+        return self._fixed_qp_solution(fleet, x, code, 0.0, _active(gaps[tick.held]))
 
     def _command(self, solution: _Solution, nominal: np.ndarray, h_landing: np.ndarray, zone: np.ndarray,
                  h_pairs: np.ndarray, solve_before: float) -> Command:
@@ -232,14 +246,16 @@ class SafetyFilter:
     def _solve_fixed_qp(self, fleet: _MaskedFleet, target: np.ndarray, A: np.ndarray, lb: np.ndarray,
                         held: np.ndarray) -> _Solution:
         """Solve and check the fixed-shape QP (``lb`` is ``_NO_BOUND`` where a row is not ``held``)."""
-        n = self.n_uavs
-        x, code, gaps = self._solve_with_fallback(target, A, lb, fleet.box, n)
+        x, code, gaps = self._solve_with_fallback(target, A, lb, fleet.box, self.n_uavs)
         gaps = gaps[held]
-        return _Solution(
-            velocity=x.reshape(n, 3), status=fleet.status[code].copy(),
-            max_violation=_worst_violation(gaps) if code == STATUS_OK else 0.0,
-            active_rows=int(np.count_nonzero(np.abs(gaps) < ACTIVE_TOLERANCE)), kept=fleet.kept,
-            pairs=fleet.kept_pairs)
+        return self._fixed_qp_solution(fleet, x, code, _worst_violation(gaps) if code == STATUS_OK else 0.0,
+                                       _active(gaps))
+
+    def _fixed_qp_solution(self, fleet: _MaskedFleet, x: np.ndarray, code: int, worst: float,
+                           active: int) -> _Solution:
+        """The fixed-shape QP's answer ``x`` (3N) with status ``code`` for the controlled UAVs."""
+        return _Solution(velocity=x.reshape(self.n_uavs, 3), status=fleet.status[code].copy(), max_violation=worst,
+                         active_rows=active, kept=fleet.kept, pairs=fleet.kept_pairs)
 
     def _solve_pruned(self, rows: _TickRows, controlled: np.ndarray) -> _Solution:
         """Leave out the rows that cannot bind, solve the rest split into components, check everything."""
@@ -509,6 +525,11 @@ def _worst_violation(gaps: np.ndarray) -> float:
     return float(max(0.0, -np.minimum.reduce(gaps))) if gaps.size else 0.0
 
 
+def _active(gaps: np.ndarray) -> int:
+    """How many rows hold with equality (a gap within ``ACTIVE_TOLERANCE`` of zero)."""
+    return int(np.count_nonzero(np.abs(gaps) < ACTIVE_TOLERANCE))
+
+
 def _end_gaps(end_row: np.ndarray, end_of: np.ndarray, end_coefficient: np.ndarray, lb: np.ndarray,
               x: np.ndarray) -> np.ndarray:
     """``A x - lb`` of rows stored by their ends: end ``e`` adds ``end_coefficient[e] . x[end_of[e]]`` to row
@@ -672,13 +693,12 @@ class _OneQpLayout:
     def __init__(self, n: int, i: np.ndarray, j: np.ndarray, sigma: float):
         cols = 3 * n
         span = np.arange(3)
-        self._A = np.zeros((n + i.size, cols))
-        self._flat = self._A.reshape(-1)
+        self.A = np.zeros((n + i.size, cols))
+        self._flat = self.A.reshape(-1)
         self.landing_at = ((np.arange(n) * cols)[:, None] + 3 * np.arange(n)[:, None] + span).ravel()
         pair_rows_at = ((n + np.arange(i.size)) * cols)[:, None]
         self.pair_i_at = (pair_rows_at + 3 * i[:, None] + span).ravel()
         self.pair_j_at = (pair_rows_at + 3 * j[:, None] + span).ravel()
-        self._coefficients_at = np.concatenate((self.landing_at, self.pair_i_at, self.pair_j_at))
         self._i, self._j, self._sigma = i, j, sigma
         self.masked = functools.lru_cache(maxsize=16)(self._masked)
 
@@ -690,12 +710,7 @@ class _OneQpLayout:
         self._flat[self.landing_at] = a.ravel()
         self._flat[self.pair_i_at] = ci.ravel()
         self._flat[self.pair_j_at] = cj.ravel()
-        return self._A
-
-    def fill(self, coefficients: list[float]) -> np.ndarray:
-        """:meth:`assemble` from the flat list of :class:`~gcs.control.small_fleet.ScalarTick`."""
-        self._flat[self._coefficients_at] = coefficients
-        return self._A
+        return self.A
 
     def _masked(self, controlled_bytes: bytes) -> _MaskedFleet:
         """The constants for ``controlled`` given as ``controlled.tobytes()`` (hashable, for the cache)."""

@@ -1,177 +1,281 @@
-"""The one QP of a small fleet, built in plain float arithmetic.
+"""The one QP of a small fleet, built and first checked by one compiled kernel.
 
-For a few UAVs a tick is dominated by numpy's cost per call (about a microsecond on arrays of
-three numbers), and building the rows with numpy takes some forty calls. :class:`ScalarLaw`
-computes the same quantities as :mod:`gcs.control.rows` and :mod:`gcs.control.nominal` (same
-formulas, see there) UAV by UAV and pair by pair on Python floats, straight into the layout of
-the filter's fixed-shape QP: N landing rows, then one row per pair ``i < j`` in
-``numpy.triu_indices`` order. World ENU frame, SI units. The filter uses it up to
-``SCALAR_UP_TO`` UAVs, where it is faster than the vectorized path; tests hold the two equal.
+For a few UAVs a tick is dominated by per-call overhead: numpy's is about a microsecond a call
+on arrays of three numbers, and building the rows with numpy takes some forty calls.
+:func:`_one_qp_tick` computes the same quantities as :mod:`gcs.control.rows` and
+:mod:`gcs.control.nominal` (same formulas, see there) in one numba-compiled loop over the UAVs
+and the pairs, straight into the layout of the filter's fixed-shape QP: N landing rows, then one
+row per pair ``i < j`` in ``numpy.triu_indices`` order (``A`` (N + P, 3N), UAV ``k``'s command
+at columns ``3k:3k+3``). In the same pass it evaluates every row at the nominal command clipped
+to the box, so a tick whose clipped nominal command satisfies every row needs no solver at all;
+:func:`_settle` checks a solver's answer the same way. World ENU frame, SI units. Tests hold
+this path equal to the vectorized one.
+
+The kernels compile on first use (a second or so; numba caches them on disk for later
+processes); :class:`SmallFleetLaw` compiles them when it is built, not on the first tick.
 """
 from __future__ import annotations
 
 import math
-from itertools import chain
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from gcs.config import ControlConfig
 from gcs.control.barriers import AXIS_DISTANCE_FLOOR
 from gcs.control.rows import LawGains
 from gcs.control.snapshot import Snapshot
 
-Vec3 = tuple[float, float, float]
-_ZERO: Vec3 = (0.0, 0.0, 0.0)
+# where each law constant sits in the vector the kernel takes (numba is cheapest with one array)
+(_ORDER, _ALPHA, _ALPHA_BETA, _RHO_L, _RHO_S, _K_SUM, _K_PRODUCT, _TAU_FAST_RATIO, _KP, _AXIS_EPSILON,
+ _RADIUS_MARGIN, _ZONE_RADIUS, _ZONE_HEIGHT, _ZONE_SPEED_SQ, _EXIT_RADIUS, _EXIT_HEIGHT, _DESCENT, _SIGMA,
+ _NO_BOUND, _MARGIN, _BOX_TOLERANCE, _ROW_TOLERANCE, _ACTIVE_TOLERANCE, _LAW_SIZE) = range(24)
 
 
-class ScalarTick(NamedTuple):
-    """One tick's QP data as flat lists (UAV ``k``'s 3 numbers at ``3k:3k+3``).
+class SmallFleetTick(NamedTuple):
+    """One tick's QP data and what the kernel learnt at the clipped nominal command.
 
-    ``coefficients``: every UAV's landing coefficients (3N), then each pair's ``c_i`` (3P), then each
-    pair's ``c_j`` (3P). ``lb``: N landing bounds then P pair bounds, ``no_bound`` where a row is
-    off. ``held``: which rows are on. ``target``: the nominal command where the UAV is controlled,
-    zero for an obstacle.
+    ``target`` (3N), ``A`` and ``lb`` are the filter's buffers, rewritten by the next tick (``lb``
+    is ``no_bound`` where a row is off, ``held`` says which rows are on); the other arrays are new
+    each tick. ``x`` is the nominal command clipped to the box (zero for an obstacle) and
+    ``holds`` is True when every row holds there with the backend's margin: then ``x`` is the QP's
+    exact optimum, ``worst`` the largest violation among held rows (0) and ``active`` how many
+    held rows hold with equality (within ``active_tolerance``).
     """
 
-    nominal: list[float]
-    target: list[float]
-    coefficients: list[float]
-    lb: list[float]
-    held: list[bool]
-    h_landing: list[float]
-    zone: list[bool]
-    h_pairs: list[float]
+    nominal: np.ndarray  # (N, 3) m/s
+    target: np.ndarray
+    A: np.ndarray
+    lb: np.ndarray
+    held: np.ndarray
+    h_landing: np.ndarray  # (N,) m
+    zone: np.ndarray  # (N,) bool
+    h_pairs: np.ndarray  # (K,) m^2, the pairs with a controlled end, in pair order
+    x: np.ndarray  # (N, 3) m/s
+    holds: bool
+    worst: float
+    active: int
 
 
-_LandingRow = tuple[float, float, Vec3, float]  # h (m), axis distance (m), coefficients a, lb
-_PairRow = tuple[float, Vec3, Vec3, float]  # h (m^2), coefficients c_i and c_j, lb
+class Tolerances(NamedTuple):
+    """The filter's numerical margins (see :mod:`gcs.control.filter`)."""
+
+    no_bound: float  # the lower bound of a row that is off
+    margin: float  # a row holds at a point without a solve when its gap there is at least this
+    box: float  # m/s: how far outside the box a solver's answer may be
+    row: float  # how far a row of an accepted answer may be violated
+    active: float  # a row with a gap smaller than this in magnitude holds with equality
 
 
-class ScalarLaw:
-    """:func:`~gcs.control.rows.landing_rows`, :func:`~gcs.control.rows.pair_rows`, the touchdown zone
-    and the nominal command of a small fleet, on floats (see the module docstring)."""
+class SmallFleetLaw:
+    """The landing and pair rows, touchdown zone and nominal command of a one-QP fleet, compiled.
 
-    def __init__(self, control: ControlConfig, gains: LawGains, no_bound: float):
+    ``pair_i``, ``pair_j`` are every pair ``i < j`` (``numpy.triu_indices`` order); ``A`` is the
+    filter's (N + P, 3N) buffer, zero outside the entries the kernel writes.
+    """
+
+    def __init__(self, control: ControlConfig, gains: LawGains, pair_i: np.ndarray, pair_j: np.ndarray,
+                 A: np.ndarray, tolerances: Tolerances):
         barrier, touchdown = control.barrier, control.touchdown
-        self._order, self._alpha, self._rho_l, self._rho_s = gains.order, gains.alpha, gains.rho_l, gains.rho_s
-        self._tau_fast_ratio = gains.tau_fast_ratio
-        self._kp = control.kp
-        self._axis_epsilon = barrier.axis_epsilon_m
-        self._radius_margin = barrier.radius_margin_m
-        self._touchdown = touchdown
-        self._descent = touchdown.descent_speed_mps
-        self._no_bound = no_bound
-        self._ab = gains.alpha * gains.beta
-        self._k_sum, self._k_product = gains.k1 + gains.k2, gains.k1 * gains.k2
-        self._inv_tau: list[Vec3] = [tuple(row) for row in gains.inv_tau.tolist()]
-        n = len(self._inv_tau)
-        self._pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+        law = np.zeros(_LAW_SIZE)
+        law[_ORDER], law[_ALPHA], law[_ALPHA_BETA] = gains.order, gains.alpha, gains.alpha * gains.beta
+        law[_RHO_L], law[_RHO_S] = gains.rho_l, gains.rho_s
+        law[_K_SUM], law[_K_PRODUCT] = gains.k1 + gains.k2, gains.k1 * gains.k2
+        law[_TAU_FAST_RATIO], law[_KP], law[_SIGMA] = gains.tau_fast_ratio, control.kp, gains.sigma
+        law[_AXIS_EPSILON], law[_RADIUS_MARGIN] = barrier.axis_epsilon_m, barrier.radius_margin_m
+        law[_ZONE_RADIUS], law[_ZONE_HEIGHT] = touchdown.radius_m, touchdown.height_m
+        law[_ZONE_SPEED_SQ] = touchdown.max_relative_speed_mps ** 2
+        law[_EXIT_RADIUS], law[_EXIT_HEIGHT] = touchdown.exit_radius_m, touchdown.exit_height_m
+        law[_DESCENT] = touchdown.descent_speed_mps
+        law[_NO_BOUND], law[_MARGIN], law[_BOX_TOLERANCE] = tolerances.no_bound, tolerances.margin, tolerances.box
+        law[_ROW_TOLERANCE], law[_ACTIVE_TOLERANCE] = tolerances.row, tolerances.active
+        self._law = law
+        self._inv_tau = np.ascontiguousarray(gains.inv_tau)
+        self._pair_i = np.ascontiguousarray(pair_i, dtype=np.int64)
+        self._pair_j = np.ascontiguousarray(pair_j, dtype=np.int64)
+        n = self._inv_tau.shape[0]
+        self._A = A
+        self._target = np.zeros(3 * n)
+        self._lb = np.zeros(A.shape[0])
+        self._held = np.zeros(A.shape[0], dtype=bool)
+        self.tick(_resting_fleet(n), self._pair_i.size)  # compile now (or load from numba's cache), not on the first tick
 
-    def tick(self, snap: Snapshot) -> ScalarTick | None:
-        """The QP data of ``snap``, or None when some number in it is not finite."""
-        p, v = snap.position.tolist(), snap.velocity.tolist()
-        pad_p, pad_v, pad_a = snap.pad_position.tolist(), snap.pad_velocity.tolist(), snap.pad_acceleration.tolist()
-        target_p, target_v = snap.target_position.tolist(), snap.target_velocity.tolist()
-        radius = snap.radius.tolist()
-        if not math.isfinite(snap.t + sum(chain.from_iterable(p + v + pad_p + pad_v + pad_a + target_p + target_v))
-                             + sum(radius)):
-            return None  # a finite sum has finite terms; a non-finite one is left to the exact test
-        controlled, landing, was_in_zone = snap.controlled.tolist(), snap.landing.tolist(), snap.touchdown.tolist()
-        tick = ScalarTick(nominal=[], target=[], coefficients=[], lb=[], held=[], h_landing=[], zone=[], h_pairs=[])
-        for k, (pk, vk, pdk, vdk) in enumerate(zip(p, v, pad_p, pad_v)):
-            e = (pk[0] - pdk[0], pk[1] - pdk[1], pk[2] - pdk[2])
-            w = (vk[0] - vdk[0], vk[1] - vdk[1], vk[2] - vdk[2])
-            h, axis_distance, a, row_lb = self._landing_row(e, w, vk, vdk, pad_a[k], self._inv_tau[k])
-            in_zone = self._in_touchdown_zone(axis_distance, e[2], w, was_in_zone[k])
-            u = self._nominal(pk, target_p[k], target_v[k], vdk[2] if in_zone else None)
-            on = axis_distance >= self._axis_epsilon and controlled[k] and landing[k] and not in_zone
-            tick.nominal.extend(u)
-            tick.target.extend(u if controlled[k] else _ZERO)
-            tick.coefficients.extend(a)
-            tick.lb.append(row_lb if on else self._no_bound)
-            tick.held.append(on)
-            tick.h_landing.append(h)
-            tick.zone.append(in_zone)
-        self._add_pair_rows(tick, p, v, radius, controlled)
-        return tick
+    def tick(self, snap: Snapshot, n_kept: int) -> SmallFleetTick | None:
+        """The QP data of ``snap``, or None when a number in it, or one computed from it, is not finite.
 
-    def _add_pair_rows(self, tick: ScalarTick, p: list[list[float]], v: list[list[float]], radius: list[float],
-                       controlled: list[bool]) -> None:
-        """Append every pair's row to ``tick`` (its ``c_i`` after all landing rows, its ``c_j`` after all ``c_i``)."""
-        if self._radius_margin:
-            radius = [r + self._radius_margin for r in radius]
-        rows = [self._pair_row(p[i], p[j], v[i], v[j], radius[i] + radius[j], controlled[i], controlled[j],
-                               self._inv_tau[i], self._inv_tau[j]) for i, j in self._pairs]
-        for (h, ci, _, row_lb), (i, j) in zip(rows, self._pairs):
-            on = controlled[i] or controlled[j]
-            tick.coefficients.extend(ci)
-            tick.lb.append(row_lb if on else self._no_bound)
-            tick.held.append(on)
-            tick.h_pairs.append(h)
-        for _, _, cj, _ in rows:
-            tick.coefficients.extend(cj)
+        ``n_kept`` is the number of pairs with a controlled end. The arrays the kernel returns are
+        allocated here: numba's own arrays cost about a microsecond each to hand back.
+        """
+        n = self._inv_tau.shape[0]
+        nominal, x, h_landing, h_pairs = np.empty((n, 3)), np.empty((n, 3)), np.empty(n), np.empty(n_kept)
+        zone = np.empty(n, dtype=bool)
+        finite, holds, worst, active = _one_qp_tick(
+            self._law, self._inv_tau, self._pair_i, self._pair_j, snap.position, snap.velocity, snap.pad_position,
+            snap.pad_velocity, snap.pad_acceleration, snap.target_position, snap.target_velocity, snap.radius,
+            snap.controlled, snap.landing, snap.touchdown, self._target, self._A, self._lb, self._held, nominal,
+            x, h_landing, zone, h_pairs)
+        if not (finite and math.isfinite(snap.t)):
+            return None
+        return SmallFleetTick(nominal=nominal, target=self._target, A=self._A, lb=self._lb, held=self._held,
+                              h_landing=h_landing, zone=zone, h_pairs=h_pairs, x=x, holds=holds, worst=worst,
+                              active=active)
 
-    def _landing_row(self, e: Vec3, w: Vec3, v: Vec3, pad_v: Vec3, pad_a: list[float],
-                     inv_tau: Vec3) -> _LandingRow:
-        """One UAV's landing row from ``e = p - p_d`` (m) and ``w = v - p_d'`` (m/s)."""
-        alpha, (ex, ey, ez), (wx, wy, wz) = self._alpha, e, w
+    def settle(self, x: np.ndarray, half_width: np.ndarray) -> tuple[bool, np.ndarray, float, int]:
+        """A solver's answer ``x`` (3N) checked against the last tick: ``(accepted, x clipped, worst, active)``.
+
+        Accepted when ``x`` is finite, inside ``|x| <= sigma`` to ``tolerances.box`` and, clipped to
+        ``|x| <= half_width``, meets every row to ``tolerances.row``; ``worst`` and ``active`` as in
+        :class:`SmallFleetTick`.
+        """
+        return _settle(self._law, x, half_width, self._A, self._lb, self._held, self._pair_i, self._pair_j)
+
+
+def _resting_fleet(n: int) -> Snapshot:
+    """A finite snapshot of ``n`` UAVs (only used to compile the kernels)."""
+    zeros = np.zeros((n, 3))
+    return Snapshot.landing_fleet(0.0, zeros + [0.0, 0.0, 1.0], zeros, zeros, zeros, np.full(n, 0.25))
+
+
+@njit(cache=True)
+def _one_qp_tick(law, inv_tau, pair_i, pair_j, p, v, pad_p, pad_v, pad_a, target_p, target_v, radius, controlled,
+                 landing, was_in_zone, target, A, lb, held, nominal, x, h_landing, zone, h_pairs):  # pragma: no cover
+    """Fill ``target``, ``A``, ``lb``, ``held`` and the arrays after them (see :class:`SmallFleetTick`);
+    return ``(finite, holds, worst, active)`` (``finite`` is False when an input or a row is not)."""
+    n, n_pairs = p.shape[0], pair_i.shape[0]
+    order, alpha, ab, rho_l = law[_ORDER], law[_ALPHA], law[_ALPHA_BETA], law[_RHO_L]
+    k_sum, k_product, fast, sigma, no_bound = law[_K_SUM], law[_K_PRODUCT], law[_TAU_FAST_RATIO], law[_SIGMA], law[_NO_BOUND]
+    finite = True
+    for k in range(n):
+        for axis in range(3):
+            finite &= (math.isfinite(p[k, axis]) and math.isfinite(v[k, axis]) and math.isfinite(pad_p[k, axis])
+                       and math.isfinite(pad_v[k, axis]) and math.isfinite(pad_a[k, axis])
+                       and math.isfinite(target_p[k, axis]) and math.isfinite(target_v[k, axis]))
+        finite &= math.isfinite(radius[k])
+        ex, ey, ez = p[k, 0] - pad_p[k, 0], p[k, 1] - pad_p[k, 1], p[k, 2] - pad_p[k, 2]
+        wx, wy, wz = v[k, 0] - pad_v[k, 0], v[k, 1] - pad_v[k, 1], v[k, 2] - pad_v[k, 2]
+        # the landing row (rows.landing_rows_relative)
         d = math.hypot(ex, ey)
-        scaled_decay = self._ab * math.exp(-alpha * d)
+        scaled_decay = ab * math.exp(-alpha * d)
         c = (alpha * d - 1.0) * scaled_decay / max(d, AXIS_DISTANCE_FLOOR)
         h = ez - d * scaled_decay
         gx, gy = c * ex, c * ey
-        if self._order == 1:
-            return h, d, (gx, gy, 1.0), gx * pad_v[0] + gy * pad_v[1] + pad_v[2] - self._rho_l * h
-        a = (gx * inv_tau[0], gy * inv_tau[1], inv_tau[2])
-        along = (ex * wx + ey * wy) / d if d > AXIS_DISTANCE_FLOOR else wx
-        radial = alpha * (2.0 - alpha * d) * scaled_decay
-        curvature = (radial - c) * along * along + c * (wx * wx + wy * wy)
-        k_sum = self._k_sum
-        rest = (curvature + self._k_product * h + gx * (k_sum * wx - pad_a[0]) + gy * (k_sum * wy - pad_a[1])
-                + (k_sum * wz - pad_a[2]))
-        return h, d, a, self._lag_robust_bound(a[0] * v[0] + a[1] * v[1] + a[2] * v[2], rest)
-
-    def _pair_row(self, p_i: list[float], p_j: list[float], v_i: list[float], v_j: list[float], reach: float,
-                  controlled_i: bool, controlled_j: bool, inv_tau_i: Vec3, inv_tau_j: Vec3) -> _PairRow:
-        """The collision row of one pair, ``reach = s_i + s_j`` (m)."""
-        rx, ry, rz = p_i[0] - p_j[0], p_i[1] - p_j[1], p_i[2] - p_j[2]
+        if order == 1:
+            ax, ay, az = gx, gy, 1.0
+            row_lb = gx * pad_v[k, 0] + gy * pad_v[k, 1] + pad_v[k, 2] - rho_l * h
+        else:
+            ax, ay, az = gx * inv_tau[k, 0], gy * inv_tau[k, 1], inv_tau[k, 2]
+            along = (ex * wx + ey * wy) / d if d > AXIS_DISTANCE_FLOOR else wx
+            radial = alpha * (2.0 - alpha * d) * scaled_decay
+            curvature = (radial - c) * along * along + c * (wx * wx + wy * wy)
+            rest = (curvature + k_product * h + gx * (k_sum * wx - pad_a[k, 0]) + gy * (k_sum * wy - pad_a[k, 1])
+                    + (k_sum * wz - pad_a[k, 2]))
+            row_lb = _lag_robust_bound(ax * v[k, 0] + ay * v[k, 1] + az * v[k, 2], rest, fast)
+        # the touchdown zone (nominal.touchdown_zone) and the nominal command (nominal.nominal_command)
+        in_zone = (d < law[_ZONE_RADIUS] and ez < law[_ZONE_HEIGHT]
+                   and wx * wx + wy * wy + wz * wz < law[_ZONE_SPEED_SQ])
+        in_zone = in_zone or (was_in_zone[k] and d < law[_EXIT_RADIUS] and ez < law[_EXIT_HEIGHT])
+        kp = law[_KP]
+        for axis in range(3):
+            nominal[k, axis] = kp * (target_p[k, axis] - p[k, axis]) + target_v[k, axis]
+        if in_zone:
+            nominal[k, 2] = min(nominal[k, 2], pad_v[k, 2] - law[_DESCENT])
+        on = d >= law[_AXIS_EPSILON] and controlled[k] and landing[k] and not in_zone
+        column = 3 * k
+        A[k, column], A[k, column + 1], A[k, column + 2] = ax, ay, az
+        for axis in range(3):
+            target[column + axis] = nominal[k, axis] if controlled[k] else 0.0
+            x[k, axis] = min(max(nominal[k, axis], -sigma), sigma) if controlled[k] else 0.0
+        lb[k] = row_lb if on else no_bound
+        held[k] = on
+        h_landing[k] = h
+        zone[k] = in_zone
+        finite &= math.isfinite(h) and math.isfinite(ax) and math.isfinite(ay) and math.isfinite(row_lb)
+    kept = 0
+    for q in range(n_pairs):
+        i, j = pair_i[q], pair_j[q]
+        row = n + q
+        reach = (radius[i] + law[_RADIUS_MARGIN]) + (radius[j] + law[_RADIUS_MARGIN])
+        rx, ry, rz = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
         h = rx * rx + ry * ry + rz * rz - reach * reach
         fx, fy, fz = 2.0 * rx, 2.0 * ry, 2.0 * rz
-        if self._order == 1:
-            lb = -self._rho_s * h
-            if not controlled_i:  # an obstacle keeps its velocity: known in h_s'
-                lb -= fx * v_i[0] + fy * v_i[1] + fz * v_i[2]
-            if not controlled_j:
-                lb += fx * v_j[0] + fy * v_j[1] + fz * v_j[2]
-            return h, (fx, fy, fz) if controlled_i else _ZERO, (-fx, -fy, -fz) if controlled_j else _ZERO, lb
-        gi = inv_tau_i if controlled_i else _ZERO
-        gj = inv_tau_j if controlled_j else _ZERO
-        dx, dy, dz = v_i[0] - v_j[0], v_i[1] - v_j[1], v_i[2] - v_j[2]
-        rest = 2.0 * (dx * dx + dy * dy + dz * dz) + self._k_product * h + self._k_sum * (fx * dx + fy * dy + fz * dz)
-        known = (fx * (gi[0] * v_i[0] - gj[0] * v_j[0]) + fy * (gi[1] * v_i[1] - gj[1] * v_j[1])
-                 + fz * (gi[2] * v_i[2] - gj[2] * v_j[2]))
-        return (h, (fx * gi[0], fy * gi[1], fz * gi[2]), (-(fx * gj[0]), -(fy * gj[1]), -(fz * gj[2])),
-                self._lag_robust_bound(known, rest))
+        # the pair row (rows.pair_rows): a UAV that is not controlled has zero coefficients
+        gi = 1.0 if controlled[i] else 0.0
+        gj = 1.0 if controlled[j] else 0.0
+        if order == 1:
+            ci0, ci1, ci2 = fx * gi, fy * gi, fz * gi
+            cj0, cj1, cj2 = -(fx * gj), -(fy * gj), -(fz * gj)
+            row_lb = -law[_RHO_S] * h
+            if not controlled[i]:  # an obstacle keeps its velocity: known in h_s'
+                row_lb -= fx * v[i, 0] + fy * v[i, 1] + fz * v[i, 2]
+            if not controlled[j]:
+                row_lb += fx * v[j, 0] + fy * v[j, 1] + fz * v[j, 2]
+        else:
+            ti0, ti1, ti2 = inv_tau[i, 0] * gi, inv_tau[i, 1] * gi, inv_tau[i, 2] * gi
+            tj0, tj1, tj2 = inv_tau[j, 0] * gj, inv_tau[j, 1] * gj, inv_tau[j, 2] * gj
+            ci0, ci1, ci2 = fx * ti0, fy * ti1, fz * ti2
+            cj0, cj1, cj2 = -(fx * tj0), -(fy * tj1), -(fz * tj2)
+            dx, dy, dz = v[i, 0] - v[j, 0], v[i, 1] - v[j, 1], v[i, 2] - v[j, 2]
+            rest = 2.0 * (dx * dx + dy * dy + dz * dz) + k_product * h + k_sum * (fx * dx + fy * dy + fz * dz)
+            known = (fx * (ti0 * v[i, 0] - tj0 * v[j, 0]) + fy * (ti1 * v[i, 1] - tj1 * v[j, 1])
+                     + fz * (ti2 * v[i, 2] - tj2 * v[j, 2]))
+            row_lb = _lag_robust_bound(known, rest, fast)
+        A[row, 3 * i], A[row, 3 * i + 1], A[row, 3 * i + 2] = ci0, ci1, ci2
+        A[row, 3 * j], A[row, 3 * j + 1], A[row, 3 * j + 2] = cj0, cj1, cj2
+        on = controlled[i] or controlled[j]
+        lb[row] = row_lb if on else no_bound
+        held[row] = on
+        if on:
+            h_pairs[kept] = h
+            kept += 1
+        finite &= math.isfinite(h) and math.isfinite(row_lb)
+    holds, worst, active = _gaps_at(x.ravel(), A, lb, held, pair_i, pair_j, law[_MARGIN], law[_ACTIVE_TOLERANCE])
+    return finite, holds, worst, active
 
-    def _lag_robust_bound(self, known: float, rest: float) -> float:
-        """:func:`~gcs.control.rows.lag_robust_bound` of one row."""
-        return known - (self._tau_fast_ratio * rest if rest > 0.0 else rest)
 
-    def _in_touchdown_zone(self, axis_distance: float, height: float, w: Vec3, was_in_zone: bool) -> bool:
-        """:func:`~gcs.control.nominal.touchdown_zone` of one UAV (``height`` above the pad, m)."""
-        zone = self._touchdown
-        if (axis_distance < zone.radius_m and height < zone.height_m
-                and w[0] * w[0] + w[1] * w[1] + w[2] * w[2] < zone.max_relative_speed_mps ** 2):
-            return True
-        return was_in_zone and axis_distance < zone.exit_radius_m and height < zone.exit_height_m
+@njit(cache=True)
+def _settle(law, x, half_width, A, lb, held, pair_i, pair_j):  # pragma: no cover - compiled
+    """See :meth:`SmallFleetLaw.settle`."""
+    sigma = law[_SIGMA]
+    clipped = np.empty(x.size)
+    for column in range(x.size):
+        if not abs(x[column]) <= sigma + law[_BOX_TOLERANCE]:  # NaN fails the comparison
+            return False, clipped, 0.0, 0
+        clipped[column] = min(max(x[column], -half_width[column]), half_width[column])
+    holds, worst, active = _gaps_at(clipped, A, lb, held, pair_i, pair_j, -law[_ROW_TOLERANCE], law[_ACTIVE_TOLERANCE])
+    return holds, clipped, worst, active
 
-    def _nominal(self, p: list[float], target_p: list[float], target_v: list[float],
-                 pad_vz_in_zone: float | None) -> Vec3:
-        """:func:`~gcs.control.nominal.nominal_command`, its vertical part capped in the touchdown zone
-        (``pad_vz_in_zone``: the pad's vertical speed there, m/s, None outside)."""
-        kp = self._kp
-        uz = kp * (target_p[2] - p[2]) + target_v[2]
-        if pad_vz_in_zone is not None:
-            uz = min(uz, pad_vz_in_zone - self._descent)
-        return kp * (target_p[0] - p[0]) + target_v[0], kp * (target_p[1] - p[1]) + target_v[1], uz
+
+@njit(cache=True)
+def _gaps_at(x, A, lb, held, pair_i, pair_j, margin, active_tolerance):  # pragma: no cover - compiled
+    """``(every gap A x - lb >= margin, largest violation among held rows, held rows active)``.
+
+    ``A`` has the fixed layout (the module docstring): landing row ``k`` touches UAV ``k``'s
+    columns only, pair row ``n + q`` those of ``pair_i[q]`` and ``pair_j[q]``.
+    """
+    n = A.shape[0] - pair_i.shape[0]
+    holds, least, active = True, math.inf, 0
+    for row in range(A.shape[0]):
+        gap = -lb[row]
+        if row < n:
+            gap += _dot3(A, row, 3 * row, x)
+        else:
+            gap += _dot3(A, row, 3 * pair_i[row - n], x) + _dot3(A, row, 3 * pair_j[row - n], x)
+        holds &= gap >= margin
+        if held[row]:
+            least = min(least, gap)
+            if abs(gap) < active_tolerance:
+                active += 1
+    return holds, max(0.0, -least) if least < math.inf else 0.0, active
+
+
+@njit(cache=True)
+def _dot3(A, row, first, x):  # pragma: no cover - compiled
+    """``A[row, first:first + 3] . x[first:first + 3]``."""
+    return A[row, first] * x[first] + A[row, first + 1] * x[first + 1] + A[row, first + 2] * x[first + 2]
+
+
+@njit(cache=True)
+def _lag_robust_bound(known, rest, tau_fast_ratio):  # pragma: no cover - compiled
+    """:func:`~gcs.control.rows.lag_robust_bound` of one row."""
+    return known - (tau_fast_ratio * rest if rest > 0.0 else rest)

@@ -1,6 +1,7 @@
 """What the control law sees at one tick, and what it returns.
 
-Both are plain frozen containers of numpy arrays; world ENU frame, SI units, UAVs indexed
+Both are plain immutable containers of numpy arrays (``Command`` a named tuple: it is built every
+tick, and a frozen dataclass costs some 3 us to build); world ENU frame, SI units, UAVs indexed
 from 0 in config order. The law is a pure function ``SafetyFilter.step(Snapshot) -> Command``:
 no clock, no I/O, so the offline harness, the live supervisor and log replay compute the
 same command from the same snapshot.
@@ -8,7 +9,8 @@ same command from the same snapshot.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -18,6 +20,10 @@ STATUS_BRAKING = 2
 STATUS_IDLE = 3
 STATUS_COLLISIONS_RELAXED = 4
 STATUS_NAMES = ("ok", "landing_relaxed", "braking", "idle", "collisions_relaxed")
+_NO_PAIRS = np.zeros((0, 2), dtype=int)  # empty and read-only: commands share them
+_NO_PAIR_VALUES = np.zeros(0)
+_NO_PAIRS.flags.writeable = _NO_PAIR_VALUES.flags.writeable = False
+
 
 
 @dataclass(frozen=True)
@@ -96,8 +102,7 @@ class Snapshot:
         return math.isfinite(self.t) and np.count_nonzero(np.isfinite(numbers)) == numbers.size
 
 
-@dataclass(frozen=True)
-class Command:
+class Command(NamedTuple):
     """The filter's answer for one snapshot.
 
     Attributes
@@ -121,8 +126,8 @@ class Command:
     status: np.ndarray
     h_landing: np.ndarray
     in_touchdown_zone: np.ndarray
-    pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=int))
-    h_pairs: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    pairs: np.ndarray = _NO_PAIRS
+    h_pairs: np.ndarray = _NO_PAIR_VALUES
     active_rows: int = 0
     max_violation: float = 0.0
     solve_time_s: float = 0.0
