@@ -99,7 +99,9 @@ class SmallFleetLaw:
         self._target = np.zeros(3 * n)
         self._lb = np.zeros(A.shape[0])
         self._held = np.zeros(A.shape[0], dtype=bool)
-        self.tick(_resting_fleet(n), self._pair_i.size)  # compile now (or load from numba's cache), not on the first tick
+        # compile the kernels now (or load them from numba's cache), not in flight
+        self.tick(_resting_fleet(n), self._pair_i.size)
+        self.settle(self._target.copy(), self._target.copy())
 
     def tick(self, snap: Snapshot, n_kept: int) -> SmallFleetTick | None:
         """The QP data of ``snap``, or None when a number in it, or one computed from it, is not finite.
