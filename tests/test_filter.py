@@ -14,7 +14,7 @@ from gcs.control.rows import (LawGains, candidate_points, candidate_radius, land
                               pair_rows, rows_that_can_bind)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_LANDING_RELAXED, STATUS_OK,
                                   Snapshot)
-from gcs.control.solvers import project_halfspace_box
+from gcs.control.solvers import project_one_halfspace_box
 from gcs.control.split import connected_labels
 
 SIGMA = 2.0
@@ -354,6 +354,12 @@ def test_pruned_rows_hold_for_every_command_in_the_box():
 @given(st.lists(st.floats(-5, 5), min_size=3, max_size=3), st.lists(st.floats(-3, 3), min_size=3, max_size=3),
        st.floats(-15, 15))
 @example(target=[0.0, 0.0, -4.3468], a=[0.0, 0.5, 1.5], b=4.0)  # b is the row's largest value over the box
+def _project(target, a, b):
+    """``project_one_halfspace_box`` on each row of ``target``, ``a`` (K, 3) and ``b`` (K,): ``(u, feasible)``."""
+    answers = [project_one_halfspace_box(tuple(t), tuple(c), float(bound), SIGMA) for t, c, bound in zip(target, a, b)]
+    return np.array([answer[1:] for answer in answers]), np.array([answer[0] for answer in answers])
+
+
 def test_closed_form_projection_matches_dense_solve(target, a, b):
     """Where ``b`` is the row's largest value over the box (to rounding) only the corner reaches it,
     and rounding may call the row infeasible: either answer is right there, a claimed solution
@@ -361,7 +367,7 @@ def test_closed_form_projection_matches_dense_solve(target, a, b):
     target, a = np.array(target), np.array(a)
     if np.abs(a).sum() < 1e-3:
         return
-    u, feasible = project_halfspace_box(target[None], a[None], np.array([b]), SIGMA)
+    u, feasible = _project(target[None], a[None], np.array([b]))
     reach = SIGMA * np.abs(a).sum()
     reachable = reach >= b
     if abs(reach - b) > 1e-9 * (1.0 + abs(b)):
@@ -374,9 +380,9 @@ def test_closed_form_projection_matches_dense_solve(target, a, b):
             assert 0.5 * np.sum((u[0] - target) ** 2) <= 0.5 * np.sum((ref.x - target) ** 2) + 1e-7
 
 
-def test_closed_form_projection_of_many_rows_at_once_matches_one_qp_each():
-    """The vectorized closed form on many UAVs at once (zero coefficients, targets on a face and
-    rows no box point satisfies among them) against DAQP solving each UAV's QP alone."""
+def test_closed_form_projection_of_many_rows_matches_one_qp_each():
+    """The closed form on many UAVs (zero coefficients, targets on a face and rows no box point
+    satisfies among them) against DAQP solving each UAV's QP."""
     daqp = pytest.importorskip("daqp")
     rng = np.random.default_rng(11)
     k = 400
@@ -385,7 +391,7 @@ def test_closed_form_projection_of_many_rows_at_once_matches_one_qp_each():
     a = rng.normal(0.0, 1.0, (k, 3))
     a[rng.random((k, 3)) < 0.15] = 0.0
     b = rng.normal(2.0, 5.0, k)
-    u, feasible = project_halfspace_box(target, a, b, SIGMA)
+    u, feasible = _project(target, a, b)
     np.testing.assert_array_equal(feasible, SIGMA * np.abs(a).sum(axis=1) >= b)
     assert 0 < np.count_nonzero(~feasible) < k
     clipped = np.clip(target, -SIGMA, SIGMA)

@@ -15,7 +15,7 @@ How a tick is solved (``pruning: true``, the default):
 2. UAVs that share no kept row are independent: the QP splits into the connected components
    of the kept pair rows, each solved alone. A component whose rows all hold at its nominal
    commands clipped to the box has that point as its exact optimum and needs no solve; a UAV
-   with one row gets the exact closed form (:func:`~gcs.control.solvers.project_halfspace_box`);
+   with one row gets the exact closed form (:func:`~gcs.control.solvers.project_one_halfspace_box`);
    larger components go to the backend (compiled bookkeeping: :mod:`gcs.control.split`).
 3. The split is solved first without the kept rows that hold comfortably at the clipped nominal
    commands, then again, component by component, with the rows that answer violates, until none
@@ -261,8 +261,10 @@ class SafetyFilter:
         landing, pairs = rows.landing, rows.pairs  # pairs: only the rows that can bind (kept_pair_rows)
         landing_on = rows.landing_on & rows_that_can_bind(landing.lb, sigma, landing.a)
         table = RowTable.gather(landing, landing_on, pairs, controlled)
-        clipped = np.where(controlled[:, None], np.clip(rows.nominal, -sigma, sigma), 0.0)
-        velocity, status = self._solve_generated(rows.nominal, table, controlled, clipped)
+        # C order throughout: the kernels are compiled for it (another layout would compile them again)
+        nominal = np.ascontiguousarray(rows.nominal)
+        clipped = np.ascontiguousarray(np.where(controlled[:, None], np.clip(nominal, -sigma, sigma), 0.0))
+        velocity, status = self._solve_generated(nominal, table, controlled, clipped)
         np.clip(velocity, -sigma, sigma, out=velocity)
         violation, active = self._check(velocity, status, table)
         return _Solution(velocity=velocity, status=status, max_violation=violation, active_rows=active,
@@ -310,7 +312,8 @@ class SafetyFilter:
     def _pair_rows(self, snap: Snapshot, radius: np.ndarray) -> PairRows:
         """The one QP's rows of every pair; for the pruned path, only the rows that can bind (``kept_pairs``)."""
         if self._one_qp_fleet:
-            return pair_rows(self.gains, snap.position, snap.velocity, radius, snap.controlled, self._all_i, self._all_j)
+            return pair_rows(self.gains, snap.position, snap.velocity, radius, snap.controlled, self._all_i,
+                             self._all_j)
         return kept_pair_rows(self.gains, snap.position, snap.velocity, radius, snap.controlled)
 
     def _solve_blocks(self, nominal: np.ndarray, blocks: Blocks, velocity: np.ndarray, status: np.ndarray) -> None:

@@ -37,7 +37,7 @@ def kept_pair_rows(gains: LawGains, position: np.ndarray, velocity: np.ndarray, 
     return PairRows(*_kept_pairs(
         np.ascontiguousarray(position, dtype=float), np.ascontiguousarray(velocity, dtype=float),
         np.ascontiguousarray(radius, dtype=float), np.ascontiguousarray(controlled, dtype=np.bool_),
-        gains.inv_tau, gains.order, candidate_lag(gains), tuple(gains.radius_quadratic), gains.rho_s,
+        np.ascontiguousarray(gains.inv_tau), gains.order, candidate_lag(gains), tuple(gains.radius_quadratic), gains.rho_s,
         gains.k1, gains.k2, gains.tau_fast_ratio, gains.sigma))
 
 
@@ -219,7 +219,7 @@ def _argsort(key):
         _sift_down(key, order, start, n)
     for end in range(n - 1, 0, -1):
         order[0], order[end] = order[end], order[0]
-        _sift_down(key, order, 0, end)
+        _sift_down(key, order, np.int64(0), end)  # an int64, not the literal 0: one compiled version
     return order
 
 

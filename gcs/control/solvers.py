@@ -15,8 +15,8 @@ with ``A`` dense (the filter's sub-problems are small). Backends:
   The filter additionally tightens every row by a small margin before the solve and checks
   every returned command, so a command that fails the check is never used.
 
-:func:`project_halfspace_box` solves the one-row case exactly in closed form, vectorized over
-many UAVs: ``min ||u - t||^2 s.t. a . u >= b, |u_k| <= sigma``.
+:func:`project_one_halfspace_box` solves the one-row case exactly in closed form (compiled, called
+from the filter's kernels for each UAV with one row): ``min ||u - t||^2 s.t. a . u >= b, |u_k| <= sigma``.
 """
 from __future__ import annotations
 
@@ -281,37 +281,9 @@ def _daqp_groups(entries, entry_at, lb, half_width, x_at, row_at, size):
     return first, group_x_at, group_row_at, group_entry_at, group_entries, upper, lower
 
 
-def project_halfspace_box(target: np.ndarray, a: np.ndarray, b: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact ``argmin ||u - t||^2  s.t.  a . u >= b,  |u_k| <= sigma`` for K independent UAVs.
-
-    Parameters
-    ----------
-    target, a : (K, 3); b : (K,); sigma : box half-width (m/s).
-
-    Returns
-    -------
-    u : (K, 3) the solution (the box projection of ``t`` where infeasible).
-    feasible : (K,) bool, False where no box point satisfies the row.
-
-    Each UAV as :func:`project_one_halfspace_box`.
-    """
-    return _project_many(np.ascontiguousarray(target, dtype=float), np.ascontiguousarray(a, dtype=float),
-                         np.ascontiguousarray(b, dtype=float), float(sigma))
-
-
-@njit(cache=True)
-def _project_many(target, a, b, sigma):
-    """:func:`project_halfspace_box`."""
-    u = np.empty((b.size, 3))
-    feasible = np.empty(b.size, dtype=np.bool_)
-    for k in range(b.size):
-        feasible[k], u[k, 0], u[k, 1], u[k, 2] = project_one_halfspace_box(
-            (target[k, 0], target[k, 1], target[k, 2]), (a[k, 0], a[k, 1], a[k, 2]), b[k], sigma)
-    return u, feasible
-
-
 @njit(cache=True, error_model="numpy")
-def project_one_halfspace_box(target, a, b, sigma):
+def project_one_halfspace_box(target: tuple[float, float, float], a: tuple[float, float, float], b: float,
+                              sigma: float) -> tuple[bool, float, float, float]:
     """``argmin ||u - t||^2  s.t.  a . u >= b,  |u_k| <= sigma`` for one UAV (``t``, ``a`` tuples of 3, m/s).
 
     Returns ``(feasible, u_x, u_y, u_z)``; where no box point satisfies the row, ``feasible`` is False and

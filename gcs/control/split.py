@@ -13,7 +13,7 @@ the QP of a set of rows splits exactly into the connected components of the rows
 - its rows all hold at the box-clipped nominal commands: that point is the component's exact
   optimum, no solve;
 - one UAV with one row: the exact closed form
-  (:func:`~gcs.control.solvers.project_halfspace_box`), when a box point satisfies the row;
+  (:func:`~gcs.control.solvers.project_one_halfspace_box`), when a box point satisfies the row;
 - otherwise a dense block for the backend: its members' commands as variables (members and rows
   in ascending order, so landing rows come first), see :class:`Blocks`.
 """
@@ -43,8 +43,8 @@ class RowTable(NamedTuple):
                controlled: np.ndarray) -> "RowTable":
         """The landing rows where ``landing_on`` (each of a controlled UAV) and every row of ``pairs`` (each
         with a controlled end)."""
-        return cls(*_gather(landing.a, landing.lb, landing_on, pairs.i, pairs.j, pairs.ci, pairs.cj, pairs.lb,
-                            controlled), n_landing=int(np.count_nonzero(landing_on)))
+        return cls(*_gather(np.ascontiguousarray(landing.a), np.ascontiguousarray(landing.lb), landing_on, pairs.i,
+                            pairs.j, pairs.ci, pairs.cj, pairs.lb, controlled), n_landing=int(np.count_nonzero(landing_on)))
 
     def gaps(self, velocity: np.ndarray) -> np.ndarray:
         """``a . u - lb`` of every row for the commands ``velocity`` (N, 3)."""
@@ -86,7 +86,7 @@ def split(table: RowTable, rows: np.ndarray, velocity: np.ndarray, nominal: np.n
 
 
 @njit(cache=True)
-def connected_labels(n, i, j):
+def connected_labels(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     """Component label (the smallest member index) of each of ``n`` nodes joined by edges ``(i, j)``.
 
     Union-find: each edge joins the trees of its ends under the smaller root, so every root is the
@@ -160,7 +160,7 @@ def _gaps(end0, coef0, end1, coef1, lb, x):
 
 
 @njit(cache=True)
-def held_rows(gaps, coef0, coef1, margin, fraction):
+def held_rows(gaps: np.ndarray, coef0: np.ndarray, coef1: np.ndarray, margin: float, fraction: float) -> np.ndarray:
     """(R,) bool: rows whose gap is at least ``max(margin, fraction * (||coef0||_1 + ||coef1||_1))``
     (``fraction`` in m/s: how far a share of the box moves the row's value)."""
     out = np.empty(gaps.size, dtype=np.bool_)
@@ -173,7 +173,8 @@ def held_rows(gaps, coef0, coef1, margin, fraction):
 
 
 @njit(cache=True)
-def grown_rows(end0, end1, held, gaps, margin, n):
+def grown_rows(end0: np.ndarray, end1: np.ndarray, held: np.ndarray, gaps: np.ndarray, margin: float,
+               n: int) -> tuple[np.ndarray, np.ndarray]:
     """One round of row generation: the rows left out (``held``) whose ``gaps`` at the last answer are below
     ``margin`` join the rows (``held`` is updated in place). Returns ``(rows, changed)``: the rows of the
     components of the grown row set that hold a new row, and those components' UAVs (N,) bool; no UAV
@@ -310,7 +311,8 @@ def _split(end0, coef0, end1, coef1, lb, n_landing, rows, gaps, velocity, nomina
 
 
 @njit(cache=True)
-def block_answers(x, entries, entry_at, x_at, row_at, lb, sigma, box_tolerance, row_tolerance):
+def block_answers(x: np.ndarray, entries: np.ndarray, entry_at: np.ndarray, x_at: np.ndarray, row_at: np.ndarray,
+                  lb: np.ndarray, sigma: float, box_tolerance: float, row_tolerance: float) -> np.ndarray:
     """(B,) bool: blocks whose answer ``x`` is inside the box to ``box_tolerance`` and, clipped to the box
     (in place), satisfies its rows to ``row_tolerance``."""
     blocks = x_at.size - 1
@@ -332,7 +334,8 @@ def block_answers(x, entries, entry_at, x_at, row_at, lb, sigma, box_tolerance, 
 
 
 @njit(cache=True)
-def check_rows(end0, end1, gaps, velocity, status, ok, idle, braking, row_tolerance, active_tolerance):
+def check_rows(end0: np.ndarray, end1: np.ndarray, gaps: np.ndarray, velocity: np.ndarray, status: np.ndarray, ok: int,
+               idle: int, braking: int, row_tolerance: float, active_tolerance: float) -> tuple[float, int]:
     """The final check of :meth:`gcs.control.filter.SafetyFilter._check` on the table's rows.
 
     ``gaps`` are the rows' gaps at ``velocity``. A row is checked where every end is ``ok`` or ``idle`` (a
