@@ -350,16 +350,16 @@ def test_pruned_rows_hold_for_every_command_in_the_box():
             assert np.min(corners @ row) >= lb[landing_count + k] - 1e-9
 
 
-@settings(max_examples=200, deadline=None)
-@given(st.lists(st.floats(-5, 5), min_size=3, max_size=3), st.lists(st.floats(-3, 3), min_size=3, max_size=3),
-       st.floats(-15, 15))
-@example(target=[0.0, 0.0, -4.3468], a=[0.0, 0.5, 1.5], b=4.0)  # b is the row's largest value over the box
 def _project(target, a, b):
     """``project_one_halfspace_box`` on each row of ``target``, ``a`` (K, 3) and ``b`` (K,): ``(u, feasible)``."""
     answers = [project_one_halfspace_box(tuple(t), tuple(c), float(bound), SIGMA) for t, c, bound in zip(target, a, b)]
     return np.array([answer[1:] for answer in answers]), np.array([answer[0] for answer in answers])
 
 
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-5, 5), min_size=3, max_size=3), st.lists(st.floats(-3, 3), min_size=3, max_size=3),
+       st.floats(-15, 15))
+@example(target=[0.0, 0.0, -4.3468], a=[0.0, 0.5, 1.5], b=4.0)  # b is the row's largest value over the box
 def test_closed_form_projection_matches_dense_solve(target, a, b):
     """Where ``b`` is the row's largest value over the box (to rounding) only the corner reaches it,
     and rounding may call the row infeasible: either answer is right there, a claimed solution
