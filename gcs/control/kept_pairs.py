@@ -9,10 +9,12 @@ and the test is the one of :func:`~gcs.control.rows.rows_that_can_bind`.
 Which pairs are looked at (exact, see :mod:`gcs.control.rows`): no pair farther apart than
 :func:`~gcs.control.rows.candidate_radius` in the space of
 :func:`~gcs.control.rows.candidate_points` can bind, so the search visits only pairs of points in
-the same or neighbouring cells of a horizontal grid with that spacing (points sorted by cell; a
-cell found by binary search, so the grid costs ``O(N log N)`` however sparse the
-fleet). Order 2 then holds each such pair to its own radius from its speeds
-(:func:`within_pair_candidate_radius`) before its row is built.
+nearby cells of a horizontal grid with half that spacing (points sorted by cell; a cell found by
+binary search, so the grid costs ``O(N log N)`` however sparse the fleet). Order 2 bounds the
+radius of every pair of UAV ``k`` by the radius for the closing speed ``|v_k| + max |v|`` (it
+grows with the speed), searches only the cells within that bound of each point, and then holds
+each pair found to its own radius from its speeds (:func:`within_pair_candidate_radius`) before its
+row is built.
 """
 from __future__ import annotations
 
@@ -24,7 +26,8 @@ from numba import njit
 from gcs.control.rows import LawGains, PairRows, candidate_lag
 
 _CELL_GROWTH = 1.0 + 1e-9  # grid cells a little wider than the radius: rounding never splits a pair 2 cells apart
-_FIRST_CAPACITY_PER_UAV = 16  # room for this many pairs per UAV before the search runs again with room for all
+_CELLS_PER_RADIUS = 2  # grid cells this many to the radius: a point's own reach covers fewer of them
+_FIRST_CAPACITY_PER_UAV = 64  # room for this many pairs per UAV before the search runs again with room for all
 
 
 def kept_pair_rows(gains: LawGains, position: np.ndarray, velocity: np.ndarray, radius: np.ndarray,
@@ -48,6 +51,14 @@ def within_pair_candidate_radius(distance_sq: float, reach: float, closing_speed
     ``quadratic`` (as a tuple) for the reach ``S`` (m) and closing speed ``w`` (m/s): ``a D^2 - b D - c <= 0``."""
     a, b, c = _radius_terms(quadratic, reach, closing_speed)
     return a * distance_sq - b * np.sqrt(distance_sq) - c <= 0.0
+
+
+@njit(cache=True, inline="always")
+def _root(quadratic, reach, closing_speed):
+    """The radius (m) of :class:`~gcs.control.rows.RadiusQuadratic` ``quadratic`` for ``S = reach`` and
+    ``w = closing_speed`` (as ``RadiusQuadratic.root``)."""
+    a, b, c = _radius_terms(quadratic, reach, closing_speed)
+    return (b + np.sqrt(b * b + 4.0 * a * c)) / (2.0 * a)
 
 
 @njit(cache=True, inline="always")
@@ -75,26 +86,28 @@ def _kept_pairs(position, velocity, radius, controlled, inv_tau, order, lag, qua
             points[k, x] = position[k, x] + lag * velocity[k, x]
             factor[k, x] = (1.0 if order == 1 else inv_tau[k, x]) if controlled[k] else 0.0
     reach = 2.0 * max_radius
-    a, b, c = _radius_terms(quadratic, reach, 2.0 * max_speed)
-    distance = (b + np.sqrt(b * b + 4.0 * a * c)) / (2.0 * a)  # the fleet's radius: candidate_radius
+    distance = _root(quadratic, reach, 2.0 * max_speed)  # the fleet's radius: candidate_radius
+    point_reach = np.empty(n)  # no pair of UAV k is farther apart than this and can bind
+    for k in range(n):
+        point_reach[k] = distance if order == 1 else min(distance, _root(quadratic, reach, speed[k] + max_speed))
     near = np.empty((2, _FIRST_CAPACITY_PER_UAV * n + 16), dtype=np.int64)
-    count = _near_pairs(points, speed, controlled, order, distance, reach, quadratic, near)
+    count = _near_pairs(points, speed, point_reach, controlled, order, distance, reach, quadratic, near)
     if count > near.shape[1]:  # more pairs than room for them: once more with room for all
         near = np.empty((2, count), dtype=np.int64)
-        _near_pairs(points, speed, controlled, order, distance, reach, quadratic, near)
+        _near_pairs(points, speed, point_reach, controlled, order, distance, reach, quadratic, near)
     return _binding_rows(near[0, :count], near[1, :count], position, velocity, radius, controlled, factor, order,
                          rho_s, k1, k2, tau_fast_ratio, sigma)
 
 
 @njit(cache=True)
-def _near_pairs(points, speed, controlled, order, distance, reach, quadratic, near):
+def _near_pairs(points, speed, point_reach, controlled, order, distance, reach, quadratic, near):
     """The grid search of the module docstring: writes the pairs ``i < j`` within the radius with a controlled
     end into ``near`` (2, capacity), sorted by ``(i, j)`` (for each ``i`` in turn, its neighbours ``j > i`` in
-    the 9 cells around its own), as many as fit; returns how many there are."""
+    the cells around its own within ``point_reach[i]``), as many as fit; returns how many there are."""
     n = points.shape[0]
     if n < 2:
         return 0
-    cell = distance * _CELL_GROWTH
+    cell = distance * _CELL_GROWTH / _CELLS_PER_RADIUS
     x_low, y_low = points[0, 0], points[0, 1]
     for k in range(n):
         x_low, y_low = min(x_low, points[k, 0]), min(y_low, points[k, 1])
@@ -112,14 +125,14 @@ def _near_pairs(points, speed, controlled, order, distance, reach, quadratic, ne
     sorted_key = np.empty(n, dtype=np.int64)
     for k in range(n):
         sorted_key[k] = key[by_cell[k]]
-    distance_limit = distance * distance
     capacity = near.shape[1]
     found = np.empty(n, dtype=np.int64)
     count = 0
     for a in range(n):
         m = 0
-        for dc in range(-1, 2):
-            for dr in range(-1, 2):
+        span = min(_CELLS_PER_RADIUS, int(math.ceil(point_reach[a] * _CELL_GROWTH / cell)))
+        for dc in range(-span, span + 1):
+            for dr in range(-span, span + 1):
                 r = row[a] + dr
                 if r < 0 or r >= rows:
                     continue
@@ -141,7 +154,8 @@ def _near_pairs(points, speed, controlled, order, distance, reach, quadratic, ne
                     d1 = points[a, 1] - points[b, 1]
                     d2 = points[a, 2] - points[b, 2]
                     distance_sq = d0 * d0 + d1 * d1 + d2 * d2
-                    if distance_sq > distance_limit:
+                    limit = min(point_reach[a], point_reach[b])
+                    if distance_sq > limit * limit:
                         continue
                     if order == 2 and not within_pair_candidate_radius(distance_sq, reach, speed[a] + speed[b],
                                                                                 quadratic):
