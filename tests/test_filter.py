@@ -323,7 +323,8 @@ def test_within_pair_candidate_radius_is_the_radius_test(tau_fast_ratio):
     radius = pair_candidate_radius(gains, reach, closing_speed)
     distance = radius * rng.uniform(0.5, 1.5, closing_speed.size)
     quadratic = tuple(gains.radius_quadratic)
-    inside = np.array([within_pair_candidate_radius(d * d, reach, w, quadratic) for d, w in zip(distance, closing_speed)])
+    inside = np.array([within_pair_candidate_radius(d * d, reach, w, quadratic)
+                       for d, w in zip(distance, closing_speed)])
     clear = np.abs(distance / radius - 1.0) > 1e-12  # rounding decides on the boundary itself
     np.testing.assert_array_equal(inside[clear], (distance <= radius)[clear])
     assert 0 < np.count_nonzero(inside) < inside.size

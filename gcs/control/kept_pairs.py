@@ -9,7 +9,7 @@ and the test is the one of :func:`~gcs.control.rows.rows_that_can_bind`.
 Which pairs are looked at (exact, see :mod:`gcs.control.rows`): no pair farther apart than
 :func:`~gcs.control.rows.candidate_radius` in the space of
 :func:`~gcs.control.rows.candidate_points` can bind, so the search visits only pairs of points in
-nearby cells of a horizontal grid with half that spacing (points sorted by cell; a cell found by
+nearby cells of a horizontal grid with half that spacing (points sorted by cell; a run of cells found by
 binary search, so the grid costs ``O(N log N)`` however sparse the fleet). Order 2 bounds the
 radius of every pair of UAV ``k`` by the radius for the closing speed ``|v_k| + max |v|`` (it
 grows with the speed), searches only the cells within that bound of each point, and then holds
@@ -40,8 +40,8 @@ def kept_pair_rows(gains: LawGains, position: np.ndarray, velocity: np.ndarray, 
     return PairRows(*_kept_pairs(
         np.ascontiguousarray(position, dtype=float), np.ascontiguousarray(velocity, dtype=float),
         np.ascontiguousarray(radius, dtype=float), np.ascontiguousarray(controlled, dtype=np.bool_),
-        np.ascontiguousarray(gains.inv_tau), gains.order, candidate_lag(gains), tuple(gains.radius_quadratic), gains.rho_s,
-        gains.k1, gains.k2, gains.tau_fast_ratio, gains.sigma))
+        np.ascontiguousarray(gains.inv_tau), gains.order, candidate_lag(gains), tuple(gains.radius_quadratic),
+        gains.rho_s, gains.k1, gains.k2, gains.tau_fast_ratio, gains.sigma))
 
 
 @njit(cache=True)
@@ -131,41 +131,38 @@ def _near_pairs(points, speed, point_reach, controlled, order, distance, reach, 
     for a in range(n):
         m = 0
         span = min(_CELLS_PER_RADIUS, int(math.ceil(point_reach[a] * _CELL_GROWTH / cell)))
-        for dc in range(-span, span + 1):
-            for dr in range(-span, span + 1):
-                r = row[a] + dr
-                if r < 0 or r >= rows:
+        first_row, last_row = max(row[a] - span, 0), min(row[a] + span, rows - 1)
+        for dc in range(-span, span + 1):  # per column, the cells of the rows around a's are consecutive keys
+            first = (column[a] + dc) * rows + first_row
+            last = (column[a] + dc) * rows + last_row
+            low, high = 0, n  # the first point at or after the first cell: binary search
+            while low < high:
+                middle = (low + high) >> 1
+                if sorted_key[middle] < first:
+                    low = middle + 1
+                else:
+                    high = middle
+            for at in range(low, n):
+                if sorted_key[at] > last:
+                    break
+                b = by_cell[at]
+                if b <= a or not (controlled[a] or controlled[b]):
                     continue
-                other = (column[a] + dc) * rows + r
-                low, high = 0, n  # the cell's first point: binary search
-                while low < high:
-                    middle = (low + high) >> 1
-                    if sorted_key[middle] < other:
-                        low = middle + 1
-                    else:
-                        high = middle
-                for at in range(low, n):
-                    if sorted_key[at] != other:
-                        break
-                    b = by_cell[at]
-                    if b <= a or not (controlled[a] or controlled[b]):
-                        continue
-                    d0 = points[a, 0] - points[b, 0]
-                    d1 = points[a, 1] - points[b, 1]
-                    d2 = points[a, 2] - points[b, 2]
-                    distance_sq = d0 * d0 + d1 * d1 + d2 * d2
-                    limit = min(point_reach[a], point_reach[b])
-                    if distance_sq > limit * limit:
-                        continue
-                    if order == 2 and not within_pair_candidate_radius(distance_sq, reach, speed[a] + speed[b],
-                                                                                quadratic):
-                        continue
-                    k = m  # insertion sort: a handful of neighbours
-                    while k > 0 and found[k - 1] > b:
-                        found[k] = found[k - 1]
-                        k -= 1
-                    found[k] = b
-                    m += 1
+                d0 = points[a, 0] - points[b, 0]
+                d1 = points[a, 1] - points[b, 1]
+                d2 = points[a, 2] - points[b, 2]
+                distance_sq = d0 * d0 + d1 * d1 + d2 * d2
+                limit = min(point_reach[a], point_reach[b])
+                if distance_sq > limit * limit:
+                    continue
+                if order == 2 and not within_pair_candidate_radius(distance_sq, reach, speed[a] + speed[b], quadratic):
+                    continue
+                k = m  # insertion sort: a handful of neighbours
+                while k > 0 and found[k - 1] > b:
+                    found[k] = found[k - 1]
+                    k -= 1
+                found[k] = b
+                m += 1
         for k in range(m):
             if count < capacity:
                 near[0, count] = a

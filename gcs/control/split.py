@@ -44,7 +44,8 @@ class RowTable(NamedTuple):
         """The landing rows where ``landing_on`` (each of a controlled UAV) and every row of ``pairs`` (each
         with a controlled end)."""
         return cls(*_gather(np.ascontiguousarray(landing.a), np.ascontiguousarray(landing.lb), landing_on, pairs.i,
-                            pairs.j, pairs.ci, pairs.cj, pairs.lb, controlled), n_landing=int(np.count_nonzero(landing_on)))
+                            pairs.j, pairs.ci, pairs.cj, pairs.lb, controlled),
+                   n_landing=int(np.count_nonzero(landing_on)))
 
     def gaps(self, velocity: np.ndarray) -> np.ndarray:
         """``a . u - lb`` of every row for the commands ``velocity`` (N, 3)."""
