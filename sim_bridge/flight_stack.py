@@ -11,9 +11,9 @@ thrust and body moments for the mixer. Two velocity loops are offered:
   gains, setpoint limits, tilt and horizontal acceleration limits and anti-windup.
 
 Frames: world ENU (z up) for velocities and accelerations, body FLU for moments and rates.
-SI units; arrays shaped (N, 3). As in :mod:`sim_bridge.physics`, the per-step work is in place
-on preallocated buffers with numpy outputs passed positionally (cheaper per call than ``out=``)
-and 2-D products as ``a.dot(b, out)``.
+SI units; arrays shaped (N, 3). As in :mod:`sim_bridge.physics`, the per-step arithmetic of the
+PX4 loop and the attitude controller is compiled (:mod:`sim_bridge.flight_kernels`) and works in
+place on preallocated buffers; the classes hold the state and fold the gains into constants.
 """
 from __future__ import annotations
 
@@ -22,10 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_bridge.physics import GRAVITY_MPS2, HAT_MAP, PelicanParams
-
-# sums of the rows of (N, 3, 3) blocks flattened to (N, 9): blocks.reshape(N, 9) @ ROW_SUMS
-ROW_SUMS = np.kron(np.eye(3), np.ones((3, 1)))
+from sim_bridge import flight_kernels
+from sim_bridge.physics import GRAVITY_MPS2, PelicanParams
 
 
 class PaperVelocityLoop:
@@ -119,44 +117,34 @@ class Px4VelocityLoop:
     def __init__(self, count: int, gains: Px4VelocityGains | None = None, gravity_mps2: float = GRAVITY_MPS2):
         self.gains = g = gains or Px4VelocityGains()
         self.gravity = gravity_mps2
-        self.p = np.array([g.xy_p, g.xy_p, g.z_p])
-        self.i = np.array([g.xy_i, g.xy_i, g.z_i])
-        self.d = np.array([g.xy_d, g.xy_d, g.z_d])
         self.acc_z_min = gravity_mps2 * (g.thr_min / g.thr_hover - 1.0)
         self.acc_z_max = gravity_mps2 * (g.thr_max / g.thr_hover - 1.0)
         self.tan_tilt = math.tan(math.radians(g.tilt_max_deg))
         inf = math.inf
-        # per-axis bounds (x, y unbounded here: their limits act on the horizontal norm)
-        self._sp_low, self._sp_high = np.array([-inf, -inf, -g.z_vel_max_down_mps]), np.array([inf, inf, g.z_vel_max_up_mps])
-        self._acc_low, self._acc_high = np.array([-inf, -inf, self.acc_z_min]), np.array([inf, inf, self.acc_z_max])
-        self._integral_low, self._integral_high = np.array([-inf, -inf, -gravity_mps2]), np.array([inf, inf, gravity_mps2])
-        # tracking anti-windup gain per axis (none on z, whose integrator stops instead) and the
-        # threshold on excess * error below which an axis keeps integrating (always for x, y)
-        self._windup_gain = np.array([2.0 / g.xy_p, 2.0 / g.xy_p, 0.0])
-        self._windup_threshold = np.array([inf, inf, 0.0])
+        # per axis (rows of flight_kernels.px4_velocity's axis constants): P, I dt and D / dt (set with
+        # dt); the bounds of the setpoint, the command and the integrator (x, y unbounded here: their
+        # limits act on the horizontal norm); the tracking anti-windup gain (none on z, whose
+        # integrator stops instead) and the threshold on excess * error below which an axis keeps
+        # integrating (always for x, y)
+        self._axis = np.array([
+            [g.xy_p, g.xy_p, g.z_p], [g.xy_i, g.xy_i, g.z_i], [g.xy_d, g.xy_d, g.z_d],
+            [-inf, -inf, -g.z_vel_max_down_mps], [inf, inf, g.z_vel_max_up_mps],
+            [-inf, -inf, self.acc_z_min], [inf, inf, self.acc_z_max],
+            [-inf, -inf, -gravity_mps2], [inf, inf, gravity_mps2],
+            [2.0 / g.xy_p, 2.0 / g.xy_p, 0.0], [inf, inf, 0.0]])
+        self.p, self.i, self.d = self._axis[0].copy(), self._axis[1].copy(), self._axis[2].copy()
+        self._limits = np.array([g.xy_vel_max_mps, gravity_mps2, self.tan_tilt, g.acc_xy_max_mps2])
         self.integral = np.zeros((count, 3))
         self._previous_velocity = np.zeros((count, 3))
         self._fresh = np.ones(count, dtype=bool)
-        self._any_fresh = True
         self._dt = math.nan
         self._setpoint = np.zeros((count, 3))
-        self._error = np.zeros((count, 3))
-        self._windup = np.zeros((count, 3))
-        self._integrating = np.zeros((count, 3), dtype=bool)
         self._acc = np.zeros((count, 3))
-        self._acc_x, self._acc_y, self._acc_z = self._acc[:, 0], self._acc[:, 1], self._acc[:, 2]
-        self._acc_xy = self._acc[:, :2]
-        self._limit_xy = np.zeros(count)
-        self._norm_xy = np.zeros(count)
-        self._limit_column = self._limit_xy[:, None]
-        self._demanded = np.zeros((count, 3))
-        self._change = np.zeros((count, 3))
 
     def reset(self, mask: np.ndarray) -> None:
         """Clear the integrators and the derivative history of the vehicles in ``mask`` (N,) bool."""
         self.integral[mask] = 0.0
         self._fresh |= mask
-        self._any_fresh = bool(self._fresh.any())
 
     def acceleration(self, velocity_sp: np.ndarray, velocity: np.ndarray, dt: float) -> np.ndarray:
         """Acceleration command (N, 3), m/s^2, world ENU, from setpoint and measured velocity (m/s); updates the integrators.
@@ -167,13 +155,8 @@ class Px4VelocityLoop:
         return self.track(velocity, dt)
 
     def set_setpoint(self, velocity_sp: np.ndarray) -> None:
-        """Hold velocity setpoints (N, 3), m/s, world ENU, clipped to the velocity limits, for :meth:`track`."""
-        g = self.gains
-        sp = np.minimum(velocity_sp, self._sp_high, out=self._setpoint)
-        np.maximum(sp, self._sp_low, out=sp)
-        speed_xy = np.hypot(sp[:, 0], sp[:, 1])
-        if max(speed_xy.tolist()) > g.xy_vel_max_mps:  # builtin max: cheaper than numpy's at these sizes
-            sp[:, :2] *= np.minimum(1.0, g.xy_vel_max_mps / speed_xy)[:, None]
+        """Hold velocity setpoints (N, 3), m/s, world ENU, for :meth:`track` (which clips them to the velocity limits)."""
+        self._setpoint[...] = velocity_sp
 
     def track(self, velocity: np.ndarray, dt: float) -> np.ndarray:
         """Acceleration command (N, 3), m/s^2, world ENU, towards the held setpoints from the measured
@@ -182,51 +165,11 @@ class Px4VelocityLoop:
         The result is a buffer overwritten by the next call.
         """
         if dt != self._dt:
-            self._dt, self._d_per_dt, self._i_dt = dt, self.d / dt, self.i * dt
-        error = np.subtract(self._setpoint, velocity, self._error)
-        acc, demanded = self._acc, self._demanded
-        self._pid(error, velocity, out=demanded)
-        self._saturate(demanded, out=acc)
-
-        # anti-windup: x, y integrate the error less the clipped excess (zero when unclipped),
-        # z stops integrating while saturated in the direction of its error
-        excess = np.subtract(demanded, acc, demanded)
-        error -= np.multiply(self._windup_gain, excess, self._windup)
-        excess *= error
-        error *= np.less_equal(excess, self._windup_threshold, self._integrating)
-        error *= self._i_dt
-        integral = self.integral
-        integral += error
-        np.minimum(integral, self._integral_high, out=integral)
-        np.maximum(integral, self._integral_low, out=integral)
-        return acc
-
-    def _pid(self, error: np.ndarray, velocity: np.ndarray, out: np.ndarray) -> None:
-        """``P e + I - D dv/dt`` into ``out`` (N, 3), m/s^2; remembers the velocity for the next derivative."""
-        previous = self._previous_velocity
-        if self._any_fresh:
-            previous[self._fresh] = velocity[self._fresh]
-            self._fresh[:] = False
-            self._any_fresh = False
-        change = np.subtract(velocity, previous, self._change)
-        previous[...] = velocity
-        np.multiply(self.p, error, out)
-        out += self.integral
-        change *= self._d_per_dt
-        out -= change
-
-    def _saturate(self, demanded: np.ndarray, out: np.ndarray) -> None:
-        """Clip the vertical command to the thrust range, then the horizontal one to the tilt and acceleration limits."""
-        np.minimum(demanded, self._acc_high, out=out)
-        np.maximum(out, self._acc_low, out=out)
-        limit_xy = np.add(self._acc_z, self.gravity, self._limit_xy)
-        limit_xy *= self.tan_tilt
-        np.minimum(limit_xy, self.gains.acc_xy_max_mps2, out=limit_xy)
-        norm_xy = np.hypot(self._acc_x, self._acc_y, self._norm_xy)
-        np.maximum(norm_xy, 1e-12, out=norm_xy)
-        np.divide(limit_xy, norm_xy, limit_xy)
-        np.minimum(limit_xy, 1.0, out=limit_xy)
-        self._acc_xy *= self._limit_column
+            self._dt = dt
+            self._axis[1], self._axis[2] = self.i * dt, self.d / dt
+        flight_kernels.px4_velocity(self._setpoint, velocity, self.integral, self._previous_velocity, self._fresh,
+                                    self._axis, self._limits, self._acc)
+        return self._acc
 
 
 @dataclass(frozen=True)
@@ -282,49 +225,20 @@ class GeometricAttitudeController:
         self.params = p = params or PelicanParams()
         self.gains = gains or AttitudeGains()
         self.min_vertical = min_vertical_acc_mps2
-        self._gravity = np.array([0.0, 0.0, p.gravity_mps2])
+        jx, jy, jz = p.inertia_kgm2
+        # rows K1 / 2, -K2 and the inertia differences of W x J W: (W x J W)_i = (J_k - J_j) W_j W_k, (i, j, k) cyclic
+        self._moment_gains = np.array([0.5 * np.array(self.gains.k_r, dtype=float), -np.array(self.gains.k_w, dtype=float),
+                                       [jz - jy, jx - jz, jy - jx]])
+        self._heading = np.zeros((count, 2))  # cos and sin of the yaw setpoints
         self._force = np.zeros((count, 3))
-        self._force_z = self._force[:, 2]
-        self._force_column = self._force[:, :, None]
-        # rows of Rd^T (unnormalized, then normalized in place) and their column views for matmul
-        self._desired_t = np.zeros((count, 3, 3))
-        self._rows_column = [self._desired_t[:, k, :, None] for k in range(3)]
-        self._second_row = self._desired_t[:, 1, :]
-        self._squares = np.zeros((count, 3, 3))
-        self._squares_flat = self._squares.reshape(count, 9)
-        self._norms = np.zeros((count, 3))
-        self._norms_column = self._norms[:, :, None]
-        self._force_norm = self._norms[:, 2]
-        self._heading_cross = np.zeros((count, 3, 3))
-        # features [Rd^T R (9, row-major), W (3), W_x, W_y (again), W_y W_z, W_z W_x, W_x W_y] and their
-        # views: columns 10..12 times columns 11..13 are the three rate products
-        self._features = np.zeros((count, 17))
-        self._product = self._features[:, :9].reshape(count, 3, 3)
-        self._thrust_cosine = self._features[:, 8]
-        self._rates = self._features[:, 9:12]
-        self._rates_copy, self._rates_source = self._features[:, 12:14], self._features[:, 9:11]
-        self._rates_next, self._rates_after = self._features[:, 10:13], self._features[:, 11:14]
-        self._rate_products = self._features[:, 14:17]
+        self._desired_t = np.zeros((count, 3, 3))  # Rd^T
         self._thrust = np.zeros(count)
-        self._moment_map = self._moment_matrix(p, self.gains)
+        self._moment = np.zeros((count, 3))
+        # the controller's arguments of flight_kernels.fly (heading to desired_t)
+        self.kernel_arguments = (self._heading, p.gravity_mps2, self.min_vertical, p.mass_kg, self._moment_gains,
+                                 self._force, self._desired_t)
         self._yaw_values: list[float] | None = None
         self.set_yaw(np.zeros(count))
-
-    @staticmethod
-    def _moment_matrix(p: PelicanParams, gains: AttitudeGains) -> np.ndarray:
-        """(17, 3) map from the features to ``M = -K1 e_R - K2 W + W x J W``, N m.
-
-        ``e_R = (P - P^T)^vee / 2`` with ``P = Rd^T R``: ``e_R = (P21 - P12, P02 - P20, P10 - P01) / 2``;
-        ``(W x J W)_i = (J_k - J_j) W_j W_k`` for the cyclic (i, j, k).
-        """
-        k_r, k_w = np.array(gains.k_r, dtype=float), np.array(gains.k_w, dtype=float)
-        jx, jy, jz = p.inertia_kgm2
-        matrix = np.zeros((17, 3))
-        for axis, (plus, minus) in enumerate(((7, 5), (2, 6), (3, 1))):
-            matrix[plus, axis], matrix[minus, axis] = -0.5 * k_r[axis], 0.5 * k_r[axis]
-        matrix[9:12] = np.diag(-k_w)
-        matrix[14:17] = np.diag([jz - jy, jx - jz, jy - jx])
-        return matrix
 
     def set_yaw(self, yaw_rad: np.ndarray) -> None:
         """Hold yaw setpoints (N,), rad, measured in ENU from east (x) towards north (y)."""
@@ -333,12 +247,8 @@ class GeometricAttitudeController:
         if values == self._yaw_values:
             return  # held already (most calls: setpoints arrive every tick, headings rarely change)
         self.yaw, self._yaw_values = yaw, values
-        # -hat(b1c) for b1c = [c, s, 0]: rows [0, 0, -s], [0, 0, c], [s, -c, 0]
-        c, s = np.cos(self.yaw), np.sin(self.yaw)
-        cross = self._heading_cross.reshape(-1, 9)
-        cross[:, 5], cross[:, 6] = c, s
-        np.negative(s, cross[:, 2])
-        np.negative(c, cross[:, 7])
+        np.cos(yaw, self._heading[:, 0])
+        np.sin(yaw, self._heading[:, 1])
 
     def desired_rotation(self, acc_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Desired specific thrust vector (N, 3), m/s^2 world ENU, and desired rotations (N, 3, 3) body-to-world.
@@ -355,24 +265,14 @@ class GeometricAttitudeController:
         desired : ndarray, shape (N, 3, 3)
             ``Rd``, a transposed view of a buffer overwritten by the next call.
         """
-        force = np.add(acc_cmd, self._gravity, self._force)
-        np.maximum(self._force_z, self.min_vertical, out=self._force_z)
-        # Rows of Rd^T before normalization: (f x b1c) x f, f x b1c, f (all non-zero, as f_z > 0).
-        desired_t = self._desired_t
-        first, second, third = self._rows_column
-        third[...] = self._force_column
-        np.matmul(self._heading_cross, self._force_column, second)
-        np.matmul(self._second_row.dot(HAT_MAP).reshape(-1, 3, 3), self._force_column, first)
-        np.multiply(desired_t, desired_t, self._squares)
-        norms = self._squares_flat.dot(ROW_SUMS, self._norms)
-        np.sqrt(norms, norms)
-        desired_t /= self._norms_column
-        return force, desired_t.transpose(0, 2, 1)
+        count = len(self._thrust)
+        self.control(acc_cmd, np.tile(np.eye(3), (count, 1, 1)), np.zeros((count, 3)))
+        return self._force, self._desired_t.transpose(0, 2, 1)
 
     def control(self, acc_cmd: np.ndarray, rotation: np.ndarray, body_rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Collective thrust (N,), N, and body moments (N, 3), N m, for the held yaw setpoints.
 
-        The thrust is a buffer overwritten by the next call.
+        Both are buffers overwritten by the next call.
 
         Parameters
         ----------
@@ -383,15 +283,11 @@ class GeometricAttitudeController:
         body_rates : ndarray, shape (N, 3)
             Current body angular velocities, rad/s.
         """
-        self.desired_rotation(acc_cmd)
-        np.matmul(self._desired_t, rotation, self._product)  # Rd^T R
-        # f_des . R e3 = |f_des| (b3d . R e3) = |f_des| (Rd^T R)[2, 2]
-        thrust = np.multiply(self._thrust_cosine, self._force_norm, self._thrust)
-        thrust *= self.params.mass_kg
-        self._rates[...] = body_rates
-        self._rates_copy[...] = self._rates_source
-        np.multiply(self._rates_next, self._rates_after, self._rate_products)
-        return thrust, self._features.dot(self._moment_map)
+        p = self.params
+        flight_kernels.attitude(np.ascontiguousarray(acc_cmd, dtype=float), self._heading, rotation, body_rates,
+                                p.gravity_mps2, self.min_vertical, p.mass_kg, self._moment_gains,
+                                self._force, self._desired_t, self._thrust, self._moment)
+        return self._thrust, self._moment
 
 
 def velocity_for_position(p_sp: np.ndarray, p: np.ndarray, kp: float | np.ndarray, vmax: float | np.ndarray) -> np.ndarray:

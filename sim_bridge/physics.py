@@ -1,4 +1,4 @@
-"""Rigid-body quadrotor physics for N vehicles at once (numpy, fixed step).
+"""Rigid-body quadrotor physics for N vehicles at once (compiled, fixed step).
 
 Frames: world ENU (x east, y north, z up); body FLU (x forward, y left, z up, thrust along
 body +z). ``rotation[i]`` maps body to world vectors. SI units throughout.
@@ -13,11 +13,8 @@ towards the held command), not their end values, which would lead the forces by 
 with it a 5 ms step (the 200 Hz default) follows a velocity step within about 1 % of a 0.25 ms
 step's response, as closely as a 2 ms step did with the end values.
 
-The step is bound by numpy's per-call overhead (the arrays are tiny), so it works in place on
-preallocated buffers and their prebuilt views, and passes outputs positionally
-(``np.add(a, b, out)``: the ``out=`` keyword costs some 10 % more per call at these sizes;
-``np.minimum`` and ``np.maximum`` keep the keyword, their positional form is deprecated).
-Products of 2-D arrays use ``a.dot(b, out)``, about half the per-call cost of ``np.matmul``.
+The arithmetic is in :mod:`sim_bridge.flight_kernels` (numba); this class holds the state, in
+place in preallocated arrays, and folds the airframe and the step into the kernels' constants.
 """
 from __future__ import annotations
 
@@ -26,12 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-GRAVITY_MPS2 = 9.81
+from sim_bridge import flight_kernels
 
-# hat(w).reshape(9) == w @ HAT_MAP for w of shape (3,): the skew matrix as a linear map.
-HAT_MAP = np.zeros((3, 9))
-HAT_MAP[2, 1], HAT_MAP[1, 2], HAT_MAP[0, 5] = -1.0, 1.0, -1.0
-HAT_MAP[2, 3], HAT_MAP[1, 6], HAT_MAP[0, 7] = 1.0, -1.0, 1.0
+GRAVITY_MPS2 = 9.81
 
 
 @dataclass(frozen=True)
@@ -112,16 +106,16 @@ class QuadrotorBodies:
     Attributes
     ----------
     position : ndarray, shape (N, 3)
-        Centre of mass (the feet, for contact purposes), world ENU, m (a view: assign into it,
-        do not rebind it).
+        Centre of mass (the feet, for contact purposes), world ENU, m (updated in place: assign
+        into it, do not rebind it; the same for the other state arrays).
     velocity : ndarray, shape (N, 3)
-        World ENU, m/s (a view: assign into it).
+        World ENU, m/s.
     rotation : ndarray, shape (N, 3, 3)
         Body-to-world rotation matrices.
     body_rates : ndarray, shape (N, 3)
-        Angular velocity in the body frame, rad/s (a view: assign into it).
+        Angular velocity in the body frame, rad/s.
     rotor_speed : ndarray, shape (N, 4)
-        Rotor speeds, rad/s, in the order of ``params.rotor_angles_deg`` (a view: assign into it).
+        Rotor speeds, rad/s, in the order of ``params.rotor_angles_deg``.
     """
 
     def __init__(self, count: int, params: PelicanParams | None = None, orthonormalize_every: int = 100):
@@ -129,22 +123,13 @@ class QuadrotorBodies:
         self.params = p = params or PelicanParams()
         self.position = np.zeros((count, 3))
         self.velocity = np.zeros((count, 3))
-        self._velocity_row = self.velocity[:, None, :]
-        self._position_change = np.zeros((count, 3))
         self.rotation = np.tile(np.eye(3), (count, 1, 1))
-        # body rates [W_x, W_y, W_z, W_x, W_y, 1]: columns 1..3 times columns 2..4 are
-        # (W_y W_z, W_z W_x, W_x W_y), and one product with _rotation_map gives (I + hat(W dt)) / sqrt(2)
-        self._rates = np.zeros((count, 6))
-        self._rates[:, 5] = 1.0
-        self.body_rates = self._rates[:, :3]
-        self._rates_copy, self._rates_source = self._rates[:, 3:5], self._rates[:, 0:2]
-        self._rates_next, self._rates_after = self._rates[:, 1:4], self._rates[:, 2:5]
-        # rotor features [mean speed^2, mean speed, W_y W_z, W_z W_x, W_x W_y] over a step: one
-        # product gives thrust, drag and the body-rate change (moments and gyroscopic terms)
-        self._rotor = np.zeros((count, 11))
+        self.body_rates = np.zeros((count, 3))
         self.rotor_speed = np.zeros((count, 4))
-        self._mean_speed_sq, self._mean_speed = self._rotor[:, :4], self._rotor[:, 4:8]
-        self._rate_products = self._rotor[:, 8:]
+        self._speed_cmd = np.zeros((count, 4))
+        self._velocity_change = np.zeros((count, 3))
+        self._steps = np.zeros(1, dtype=np.int64)  # steps taken, counted by the kernels
+        self._scratch = np.zeros((3, 3, 3))
         allocation = p.allocation()
         self._mixer_t = (np.linalg.inv(allocation) / p.k_thrust).T.copy()
         self._allocation_t = (p.k_thrust * allocation).T.copy()
@@ -152,62 +137,38 @@ class QuadrotorBodies:
         jx, jy, jz = self._inertia
         self._gyro = np.array([jy - jz, jz - jx, jx - jy]) / self._inertia
         self._max_speed_sq = p.max_rotor_speed_radps**2
-        # tau_up <= tau_down: the faster lag has the larger factors (both the step's and the mean's
-        # fraction of the gap), so max(c lag_up, c lag_down) picks by the sign of c
-        self._pick_lag = np.maximum if p.motor_tau_up_s <= p.motor_tau_down_s else np.minimum
+        self._faster_up = p.motor_tau_up_s <= p.motor_tau_down_s
         self._orthonormalize_every = int(orthonormalize_every)
-        self._steps = 0
         self._dt = math.nan
-        self._wrench = np.zeros((count, 4))
-        self._speed_cmd = np.zeros((count, 4))
-        self._change = np.zeros((count, 4))
-        # [speed change over the step, mean speed over it less the start speed]: for speeding up, slowing down, the pick
-        self._lag_steps = np.zeros((3, 2, count, 4))
-        # per-step response [drag, drag, 0, 0, dv_z body, dw_x, dw_y, dw_z] (see _set_dt): as rows
-        # (N, 1, 3), [drag, drag, 0] scales the body velocity and [0, 0, dv_z] adds the thrust
-        self._output = np.zeros((count, 8))
-        self._drag_scale = self._output[:, None, 0:3]
-        self._thrust_add = self._output[:, None, 2:5]
-        self._thrust_dv = self._output[:, 4]
-        self._rates_dw = self._output[:, 5:8]
-        self._body_v = np.zeros((count, 1, 3))  # velocity in body FLU, a row per vehicle
-        self._body_v_column = self._body_v.reshape(count, 3, 1)
-        self._velocity_change = np.zeros((count, 3))
-        self._velocity_change_column = self._velocity_change.reshape(count, 3, 1)
-        self._half_identity = 0.5 * np.eye(3)
-        self._half_step_flat = np.zeros((count, 9))
-        self._half_step = self._half_step_flat.reshape(count, 3, 3)
-        self._increment = np.zeros((count, 3, 3))
 
     def _set_dt(self, dt: float) -> None:
-        """Fold the step into the constant matrices.
-
-        ``_rotor @ _response`` is, over one step, the drag factor (-, per unit body velocity),
-        the velocity change along body z (m/s) and the body-rate change (rad/s) from the
-        moments and the gyroscopic terms.
-        """
+        """Fold the step ``dt`` (s) into the kernels' constants (see :func:`flight_kernels._advance_vehicle`)."""
         p = self.params
         self._dt = dt
-        # fractions of the gap to the command: closed at the end of the step, and on average over it
-        self._lag_up = self._lag_factors(dt, p.motor_tau_up_s)
-        self._lag_down = self._lag_factors(dt, p.motor_tau_down_s)
+        closed_up, mean_up = self._lag_factors(dt, p.motor_tau_up_s)
+        closed_down, mean_down = self._lag_factors(dt, p.motor_tau_down_s)
+        self._coefficients = np.array([closed_up, mean_up, closed_down, mean_down, -p.rotor_drag * dt / p.mass_kg,
+                                       -p.gravity_mps2 * dt, dt / math.sqrt(2.0), 1.0 / math.sqrt(2.0), dt])
         scale = np.concatenate([[dt / p.mass_kg], dt / self._inertia])
-        response = self._allocation_t * scale  # [speed^2] -> [dv_z, dw_x, dw_y, dw_z]
-        self._response = np.zeros((11, 8))
-        self._response[:4, 4:] = response
-        self._response[4:8, 0:2] = -p.rotor_drag * dt / p.mass_kg
-        self._response[8:, 5:] = np.diag(self._gyro * dt)
-        self._gravity_dt = np.array([0.0, 0.0, -p.gravity_mps2 * dt])
-        rotation_map = np.zeros((6, 9))
-        rotation_map[:3], rotation_map[5] = HAT_MAP * dt, np.eye(3).reshape(9)
-        self._rotation_map = rotation_map / math.sqrt(2.0)
+        self._rotor_response = self._allocation_t * scale  # [speed^2] -> [dv_z, dw_x, dw_y, dw_z]
+        self._gyro_dt = self._gyro * dt
+        self._kernel_arguments = (
+            self._mixer_t, self._max_speed_sq, self._coefficients, self._rotor_response, self._gyro_dt,
+            self._faster_up, self._orthonormalize_every, self._steps, self.position, self.velocity, self.rotation,
+            self.body_rates, self.rotor_speed, self._speed_cmd, self._velocity_change, self._scratch)
 
     @staticmethod
-    def _lag_factors(dt: float, tau: float) -> np.ndarray:
-        """(2, 1, 1): ``1 - exp(-dt/tau)`` and ``1 - (tau/dt)(1 - exp(-dt/tau))``, the fractions of a rotor's
+    def _lag_factors(dt: float, tau: float) -> tuple[float, float]:
+        """``1 - exp(-dt/tau)`` and ``1 - (tau/dt)(1 - exp(-dt/tau))``, the fractions of a rotor's
         gap to its command closed at the end of a step ``dt`` (s) and on average over it, lag ``tau`` (s)."""
         closed = -math.expm1(-dt / tau)
-        return np.array([closed, 1.0 - tau * closed / dt]).reshape(2, 1, 1)
+        return closed, 1.0 - tau * closed / dt
+
+    def kernel_arguments(self, dt: float) -> tuple:
+        """The mixer's and the bodies' arguments of :func:`flight_kernels.fly` for a step ``dt`` (s), from ``mixer_t`` on."""
+        if dt != self._dt:
+            self._set_dt(dt)
+        return self._kernel_arguments
 
     @property
     def acceleration(self) -> np.ndarray:
@@ -227,13 +188,10 @@ class QuadrotorBodies:
         Squared speeds are clipped to ``[0, max_rotor_speed^2]``, so saturated demands are not met.
         The result is also the command :meth:`advance` holds (a buffer overwritten by the next call).
         """
-        wrench = self._wrench
-        wrench[:, 0] = thrust_N
-        wrench[:, 1:] = moment_Nm
-        speed_sq = wrench.dot(self._mixer_t, self._speed_cmd)
-        np.maximum(speed_sq, 0.0, out=speed_sq)
-        np.minimum(speed_sq, self._max_speed_sq, out=speed_sq)
-        return np.sqrt(speed_sq, speed_sq)
+        thrust = np.ascontiguousarray(thrust_N, dtype=float).reshape(self.count)
+        moment = np.ascontiguousarray(moment_Nm, dtype=float).reshape(self.count, 3)
+        flight_kernels.mix(thrust, moment, self._mixer_t, self._max_speed_sq, self._speed_cmd)
+        return self._speed_cmd
 
     def step(self, dt: float, thrust_N: np.ndarray, moment_Nm: np.ndarray) -> None:
         """Command thrust and body moments (:meth:`rotor_speed_command`), then :meth:`advance` by ``dt``.
@@ -251,47 +209,7 @@ class QuadrotorBodies:
         self.advance(dt)
 
     def advance(self, dt: float) -> None:
-        """Advance every vehicle by ``dt`` seconds towards the rotor speeds last commanded.
-
-        About 20 numpy calls whatever N: rotor lag (end and mean speeds); one product for
-        thrust, drag and the body-rate change; the velocity change ``R [drag R^T v, thrust]``
-        plus gravity; the rotation increment.
-        """
-        if dt != self._dt:
-            self._set_dt(dt)
-        speed, change, (up, down, picked) = self.rotor_speed, self._change, self._lag_steps
-        np.subtract(self._speed_cmd, speed, change)
-        np.multiply(change, self._lag_up, up)
-        np.multiply(change, self._lag_down, down)
-        self._pick_lag(up, down, out=picked)
-        np.add(speed, picked[1], self._mean_speed)
-        speed += picked[0]
-        np.multiply(self._mean_speed, self._mean_speed, self._mean_speed_sq)
-        self._rates_copy[...] = self._rates_source
-        np.multiply(self._rates_next, self._rates_after, self._rate_products)  # (W_y W_z, W_z W_x, W_x W_y)
-        self._rotor.dot(self._response, self._output)
-
-        # velocity change: thrust along body z, rotor drag on the body-x/y velocity, gravity
-        rotation, v, dv = self.rotation, self.velocity, self._velocity_change
-        body = np.matmul(self._velocity_row, rotation, self._body_v)
-        body *= self._drag_scale
-        body += self._thrust_add
-        np.matmul(rotation, self._body_v_column, self._velocity_change_column)
-        dv += self._gravity_dt
-        v += dv
-        self.position += np.multiply(v, dt, self._position_change)
-
-        # Euler's equations, then exp(S) ~ I + S + S^2/2 = ((I + S)/sqrt 2)^2 + I/2 with S = hat(W dt)
-        self.body_rates += self._rates_dw
-        self._rates.dot(self._rotation_map, self._half_step_flat)
-        increment = np.matmul(self._half_step, self._half_step, self._increment)
-        increment += self._half_identity
-        self.rotation = rotation @ increment
-        self._steps += 1
-        if self._steps % self._orthonormalize_every == 0:
-            self.orthonormalize()
-
-    def orthonormalize(self) -> None:
-        """One polar (Newton) step R <- R (3 I - R^T R) / 2 on every rotation matrix."""
-        r = self.rotation
-        self.rotation = r @ (3.0 * self._half_identity - 0.5 * (r.transpose(0, 2, 1) @ r))
+        """Advance every vehicle by ``dt`` seconds towards the rotor speeds last commanded: rotor lag (end
+        and mean speeds), thrust, drag and moments from the mean speeds, velocity and position, body rates
+        (Euler's equations) and the rotation increment."""
+        flight_kernels.advance(self.count, *self.kernel_arguments(dt)[2:])

@@ -37,6 +37,7 @@ import math
 import numpy as np
 
 from gcs.config import Config
+from sim_bridge import flight_kernels
 from sim_bridge.flight_stack import (
     AttitudeGains,
     GeometricAttitudeController,
@@ -181,7 +182,6 @@ class World:
         self._thrust_cmd = np.zeros(n)
         self._moment_cmd = np.zeros((n, 3))
         self._armed_gain = np.zeros(n)
-        self._all_armed = False
         self._velocity_sp = np.zeros((n, 3))
         self._yaw_sp = np.zeros(n)
         self._contact = np.full(n, AIRBORNE, dtype=int)
@@ -248,7 +248,6 @@ class World:
 
     def _armed_changed(self) -> None:
         self._armed_gain = self._armed.astype(float)
-        self._all_armed = bool(self._armed.all())
         self._resting_changed()
 
     @property
@@ -302,27 +301,33 @@ class World:
         self._requested_s += duration_s
         target = math.floor(self._requested_s / self.dt + 1e-6)
         count = target - self._steps
-        substep = self._substep_quadrotor if self.dynamics == "quadrotor" else self._substep_kinematic
-        for _ in range(count):
-            substep()
+        if self.dynamics == "quadrotor":
+            self._substeps_quadrotor(count)
+        else:
+            for _ in range(count):
+                self._substep_kinematic()
         return count
 
-    def _substep_quadrotor(self) -> None:
-        b = self.bodies
-        if self._steps % self._decimation == 0:
-            if self._steps % (self._decimation * self._velocity_every) == 0:
+    def _substeps_quadrotor(self, count: int) -> None:
+        """``count`` substeps of the flight stack and the bodies, compiled (:func:`flight_kernels.fly`): up to a
+        velocity-loop period in one call while every UAV flies, one substep at a time while one rests."""
+        b, period = self.bodies, self._decimation * self._velocity_every
+        while count > 0:
+            phase = self._steps % period
+            if phase == 0:
                 if self._rest_armed and self.velocity_loop == "px4":
                     self._velocity_loop.reset(self._resting)
                 self._acc_cmd = self._velocity_loop.track(b.velocity, self._velocity_dt)
-            thrust, moment = self._attitude.control(self._acc_cmd, b.rotation, b.body_rates)
-            if not self._all_armed:
-                thrust *= self._armed_gain
-                moment *= self._armed_gain[:, None]
-            self._thrust_cmd, self._moment_cmd = thrust, moment
-            b.rotor_speed_command(thrust, moment)
-        b.advance(self.dt)
-        self._steps += 1
-        self._resolve_contact()
+            resting = self._rest_index.size > 0
+            span = 1 if resting else min(count, period - phase)
+            floor = -math.inf if resting else self._highest_surface
+            taken = flight_kernels.fly(
+                span, self._steps, self._decimation, floor, self._max_climb, self._surfaces_step, self.dt,
+                self._acc_cmd, self._armed_gain, self._thrust_cmd, self._moment_cmd,
+                *self._attitude.kernel_arguments, *b.kernel_arguments(self.dt))
+            self._steps += taken
+            count -= taken
+            self._resolve_contact()
 
     def _substep_kinematic(self) -> None:
         b = self.bodies

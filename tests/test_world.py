@@ -132,22 +132,30 @@ def test_default_physics_step_follows_a_fine_step_within_half_a_percent():
     assert difference < 0.01
 
 
-def test_velocity_loop_runs_at_px4_position_control_rate_and_attitude_every_substep(monkeypatch):
-    """At the default 200 Hz physics: 100 velocity-loop and 200 attitude steps per simulated second."""
-    world = World(_config([_uav(start=[0.0, 0.0, 2.0])]), velocity_loop="px4")
-    calls = {"velocity": 0, "attitude": 0}
+@pytest.mark.parametrize("physics_hz, attitude_every", [(200.0, 1), (400.0, 2)])
+def test_velocity_loop_runs_at_px4_position_control_rate_and_attitude_at_250_hz_at_most(monkeypatch, physics_hz,
+                                                                                       attitude_every):
+    """100 velocity-loop steps per simulated second; the attitude controller's output is new on every
+    substep at the default 200 Hz physics, on every second one (held in between) at 400 Hz."""
+    world = World(_config([_uav(start=[0.0, 0.0, 2.0])], physics_hz=physics_hz), velocity_loop="px4")
+    calls = {"velocity": 0}
 
-    def counted(name, method):
+    def counted(method):
         def call(*args):
-            calls[name] += 1
+            calls["velocity"] += 1
             return method(*args)
         return call
 
-    monkeypatch.setattr(world._velocity_loop, "track", counted("velocity", world._velocity_loop.track))
-    monkeypatch.setattr(world._attitude, "control", counted("attitude", world._attitude.control))
+    monkeypatch.setattr(world._velocity_loop, "track", counted(world._velocity_loop.track))
     world.arm(0)
-    world.step(1.0)
-    assert calls == {"velocity": 100, "attitude": 200}
+    _hold(world, [2.0, 0.0, 0.0])
+    commands = []
+    for _ in range(round(physics_hz)):
+        world.step(1.0 / physics_hz)
+        commands.append((float(world._thrust_cmd[0]), *world._moment_cmd[0].tolist()))
+    assert calls == {"velocity": 100}
+    new = [later != earlier for earlier, later in zip(commands, commands[1:])]
+    assert new == [(k + 1) % attitude_every == 0 for k in range(len(new))]
 
 
 def test_steps_stay_on_the_fixed_grid_with_a_remainder():
