@@ -117,34 +117,44 @@ class Px4VelocityLoop:
     def __init__(self, count: int, gains: Px4VelocityGains | None = None, gravity_mps2: float = GRAVITY_MPS2):
         self.gains = g = gains or Px4VelocityGains()
         self.gravity = gravity_mps2
+        self.p = np.array([g.xy_p, g.xy_p, g.z_p])
+        self.i = np.array([g.xy_i, g.xy_i, g.z_i])
+        self.d = np.array([g.xy_d, g.xy_d, g.z_d])
         self.acc_z_min = gravity_mps2 * (g.thr_min / g.thr_hover - 1.0)
         self.acc_z_max = gravity_mps2 * (g.thr_max / g.thr_hover - 1.0)
         self.tan_tilt = math.tan(math.radians(g.tilt_max_deg))
         inf = math.inf
-        # per axis (rows of flight_kernels.px4_velocity's axis constants): P, I dt and D / dt (set with
-        # dt); the bounds of the setpoint, the command and the integrator (x, y unbounded here: their
-        # limits act on the horizontal norm); the tracking anti-windup gain (none on z, whose
-        # integrator stops instead) and the threshold on excess * error below which an axis keeps
-        # integrating (always for x, y)
-        self._axis = np.array([
-            [g.xy_p, g.xy_p, g.z_p], [g.xy_i, g.xy_i, g.z_i], [g.xy_d, g.xy_d, g.z_d],
-            [-inf, -inf, -g.z_vel_max_down_mps], [inf, inf, g.z_vel_max_up_mps],
-            [-inf, -inf, self.acc_z_min], [inf, inf, self.acc_z_max],
-            [-inf, -inf, -gravity_mps2], [inf, inf, gravity_mps2],
-            [2.0 / g.xy_p, 2.0 / g.xy_p, 0.0], [inf, inf, 0.0]])
-        self.p, self.i, self.d = self._axis[0].copy(), self._axis[1].copy(), self._axis[2].copy()
-        self._limits = np.array([g.xy_vel_max_mps, gravity_mps2, self.tan_tilt, g.acc_xy_max_mps2])
+        # per-axis bounds (x, y unbounded here: their limits act on the horizontal norm)
+        self._sp_low, self._sp_high = np.array([-inf, -inf, -g.z_vel_max_down_mps]), np.array([inf, inf, g.z_vel_max_up_mps])
+        self._acc_low, self._acc_high = np.array([-inf, -inf, self.acc_z_min]), np.array([inf, inf, self.acc_z_max])
+        self._integral_low, self._integral_high = np.array([-inf, -inf, -gravity_mps2]), np.array([inf, inf, gravity_mps2])
+        # tracking anti-windup gain per axis (none on z, whose integrator stops instead) and the
+        # threshold on excess * error below which an axis keeps integrating (always for x, y)
+        self._windup_gain = np.array([2.0 / g.xy_p, 2.0 / g.xy_p, 0.0])
+        self._windup_threshold = np.array([inf, inf, 0.0])
         self.integral = np.zeros((count, 3))
         self._previous_velocity = np.zeros((count, 3))
         self._fresh = np.ones(count, dtype=bool)
+        self._any_fresh = True
         self._dt = math.nan
         self._setpoint = np.zeros((count, 3))
+        self._error = np.zeros((count, 3))
+        self._windup = np.zeros((count, 3))
+        self._integrating = np.zeros((count, 3), dtype=bool)
         self._acc = np.zeros((count, 3))
+        self._acc_x, self._acc_y, self._acc_z = self._acc[:, 0], self._acc[:, 1], self._acc[:, 2]
+        self._acc_xy = self._acc[:, :2]
+        self._limit_xy = np.zeros(count)
+        self._norm_xy = np.zeros(count)
+        self._limit_column = self._limit_xy[:, None]
+        self._demanded = np.zeros((count, 3))
+        self._change = np.zeros((count, 3))
 
     def reset(self, mask: np.ndarray) -> None:
         """Clear the integrators and the derivative history of the vehicles in ``mask`` (N,) bool."""
         self.integral[mask] = 0.0
         self._fresh |= mask
+        self._any_fresh = bool(self._fresh.any())
 
     def acceleration(self, velocity_sp: np.ndarray, velocity: np.ndarray, dt: float) -> np.ndarray:
         """Acceleration command (N, 3), m/s^2, world ENU, from setpoint and measured velocity (m/s); updates the integrators.
@@ -155,8 +165,13 @@ class Px4VelocityLoop:
         return self.track(velocity, dt)
 
     def set_setpoint(self, velocity_sp: np.ndarray) -> None:
-        """Hold velocity setpoints (N, 3), m/s, world ENU, for :meth:`track` (which clips them to the velocity limits)."""
-        self._setpoint[...] = velocity_sp
+        """Hold velocity setpoints (N, 3), m/s, world ENU, clipped to the velocity limits, for :meth:`track`."""
+        g = self.gains
+        sp = np.minimum(velocity_sp, self._sp_high, out=self._setpoint)
+        np.maximum(sp, self._sp_low, out=sp)
+        speed_xy = np.hypot(sp[:, 0], sp[:, 1])
+        if max(speed_xy.tolist()) > g.xy_vel_max_mps:  # builtin max: cheaper than numpy's at these sizes
+            sp[:, :2] *= np.minimum(1.0, g.xy_vel_max_mps / speed_xy)[:, None]
 
     def track(self, velocity: np.ndarray, dt: float) -> np.ndarray:
         """Acceleration command (N, 3), m/s^2, world ENU, towards the held setpoints from the measured
@@ -165,11 +180,51 @@ class Px4VelocityLoop:
         The result is a buffer overwritten by the next call.
         """
         if dt != self._dt:
-            self._dt = dt
-            self._axis[1], self._axis[2] = self.i * dt, self.d / dt
-        flight_kernels.px4_velocity(self._setpoint, velocity, self.integral, self._previous_velocity, self._fresh,
-                                    self._axis, self._limits, self._acc)
-        return self._acc
+            self._dt, self._d_per_dt, self._i_dt = dt, self.d / dt, self.i * dt
+        error = np.subtract(self._setpoint, velocity, self._error)
+        acc, demanded = self._acc, self._demanded
+        self._pid(error, velocity, out=demanded)
+        self._saturate(demanded, out=acc)
+
+        # anti-windup: x, y integrate the error less the clipped excess (zero when unclipped),
+        # z stops integrating while saturated in the direction of its error
+        excess = np.subtract(demanded, acc, demanded)
+        error -= np.multiply(self._windup_gain, excess, self._windup)
+        excess *= error
+        error *= np.less_equal(excess, self._windup_threshold, self._integrating)
+        error *= self._i_dt
+        integral = self.integral
+        integral += error
+        np.minimum(integral, self._integral_high, out=integral)
+        np.maximum(integral, self._integral_low, out=integral)
+        return acc
+
+    def _pid(self, error: np.ndarray, velocity: np.ndarray, out: np.ndarray) -> None:
+        """``P e + I - D dv/dt`` into ``out`` (N, 3), m/s^2; remembers the velocity for the next derivative."""
+        previous = self._previous_velocity
+        if self._any_fresh:
+            previous[self._fresh] = velocity[self._fresh]
+            self._fresh[:] = False
+            self._any_fresh = False
+        change = np.subtract(velocity, previous, self._change)
+        previous[...] = velocity
+        np.multiply(self.p, error, out)
+        out += self.integral
+        change *= self._d_per_dt
+        out -= change
+
+    def _saturate(self, demanded: np.ndarray, out: np.ndarray) -> None:
+        """Clip the vertical command to the thrust range, then the horizontal one to the tilt and acceleration limits."""
+        np.minimum(demanded, self._acc_high, out=out)
+        np.maximum(out, self._acc_low, out=out)
+        limit_xy = np.add(self._acc_z, self.gravity, self._limit_xy)
+        limit_xy *= self.tan_tilt
+        np.minimum(limit_xy, self.gains.acc_xy_max_mps2, out=limit_xy)
+        norm_xy = np.hypot(self._acc_x, self._acc_y, self._norm_xy)
+        np.maximum(norm_xy, 1e-12, out=norm_xy)
+        np.divide(limit_xy, norm_xy, limit_xy)
+        np.minimum(limit_xy, 1.0, out=limit_xy)
+        self._acc_xy *= self._limit_column
 
 
 @dataclass(frozen=True)
@@ -225,20 +280,39 @@ class GeometricAttitudeController:
         self.params = p = params or PelicanParams()
         self.gains = gains or AttitudeGains()
         self.min_vertical = min_vertical_acc_mps2
-        jx, jy, jz = p.inertia_kgm2
-        # rows K1 / 2, -K2 and the inertia differences of W x J W: (W x J W)_i = (J_k - J_j) W_j W_k, (i, j, k) cyclic
-        self._moment_gains = np.array([0.5 * np.array(self.gains.k_r, dtype=float), -np.array(self.gains.k_w, dtype=float),
-                                       [jz - jy, jx - jz, jy - jx]])
-        self._heading = np.zeros((count, 2))  # cos and sin of the yaw setpoints
-        self._force = np.zeros((count, 3))
-        self._desired_t = np.zeros((count, 3, 3))  # Rd^T
-        self._thrust = np.zeros(count)
-        self._moment = np.zeros((count, 3))
-        # the controller's arguments of flight_kernels.fly (heading to desired_t)
-        self.kernel_arguments = (self._heading, p.gravity_mps2, self.min_vertical, p.mass_kg, self._moment_gains,
-                                 self._force, self._desired_t)
+        fk = flight_kernels
+        self._moment_map = self._moment_matrix(p, self.gains)
+        self._scalars = np.array([p.gravity_mps2, self.min_vertical, p.mass_kg])
+        # one row per vehicle in the kernels' layout: -hat(b1c), f_des / m, Rd^T
+        self.state = np.zeros((count, fk.ATTITUDE_COLUMNS))
+        self._force = self.state[:, fk.FORCE:fk.FORCE + 3]
+        self._desired_t = self.state[:, fk.DESIRED_T:fk.DESIRED_T + 9].reshape(count, 3, 3)
+        self._features = np.zeros(15)
+        # control()'s inputs and outputs in the kernels' layouts (the world passes its own to fly)
+        self._commands = np.zeros((count, fk.COMMAND_COLUMNS))
+        self._bodies = np.zeros((count, fk.BODY_COLUMNS))
+        self._thrust, self._moment = self._commands[:, fk.WRENCH], self._commands[:, fk.WRENCH + 1:fk.WRENCH + 4]
+        #: the controller's arguments of flight_kernels.fly (controllers to features)
+        self.kernel_arguments = (self.state, self._moment_map, self._scalars, self._features)
         self._yaw_values: list[float] | None = None
         self.set_yaw(np.zeros(count))
+
+    @staticmethod
+    def _moment_matrix(p: PelicanParams, gains: AttitudeGains) -> np.ndarray:
+        """(15, 3) map from the features [Rd^T R (9, row-major), W (3), W_y W_z, W_z W_x, W_x W_y] to
+        ``M = -K1 e_R - K2 W + W x J W``, N m.
+
+        ``e_R = (P - P^T)^vee / 2`` with ``P = Rd^T R``: ``e_R = (P21 - P12, P02 - P20, P10 - P01) / 2``;
+        ``(W x J W)_i = (J_k - J_j) W_j W_k`` for the cyclic (i, j, k).
+        """
+        k_r, k_w = np.array(gains.k_r, dtype=float), np.array(gains.k_w, dtype=float)
+        jx, jy, jz = p.inertia_kgm2
+        matrix = np.zeros((15, 3))
+        for axis, (plus, minus) in enumerate(((7, 5), (2, 6), (3, 1))):
+            matrix[plus, axis], matrix[minus, axis] = -0.5 * k_r[axis], 0.5 * k_r[axis]
+        matrix[9:12] = np.diag(-k_w)
+        matrix[12:15] = np.diag([jz - jy, jx - jz, jy - jx])
+        return matrix
 
     def set_yaw(self, yaw_rad: np.ndarray) -> None:
         """Hold yaw setpoints (N,), rad, measured in ENU from east (x) towards north (y)."""
@@ -247,8 +321,12 @@ class GeometricAttitudeController:
         if values == self._yaw_values:
             return  # held already (most calls: setpoints arrive every tick, headings rarely change)
         self.yaw, self._yaw_values = yaw, values
-        np.cos(yaw, self._heading[:, 0])
-        np.sin(yaw, self._heading[:, 1])
+        # -hat(b1c) for b1c = [c, s, 0]: rows [0, 0, -s], [0, 0, c], [s, -c, 0]
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        cross = self.state[:, flight_kernels.HEADING_CROSS:flight_kernels.HEADING_CROSS + 9]
+        cross[:, 5], cross[:, 6] = c, s
+        np.negative(s, cross[:, 2])
+        np.negative(c, cross[:, 7])
 
     def desired_rotation(self, acc_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Desired specific thrust vector (N, 3), m/s^2 world ENU, and desired rotations (N, 3, 3) body-to-world.
@@ -265,7 +343,7 @@ class GeometricAttitudeController:
         desired : ndarray, shape (N, 3, 3)
             ``Rd``, a transposed view of a buffer overwritten by the next call.
         """
-        count = len(self._thrust)
+        count = len(self.state)
         self.control(acc_cmd, np.tile(np.eye(3), (count, 1, 1)), np.zeros((count, 3)))
         return self._force, self._desired_t.transpose(0, 2, 1)
 
@@ -283,10 +361,11 @@ class GeometricAttitudeController:
         body_rates : ndarray, shape (N, 3)
             Current body angular velocities, rad/s.
         """
-        p = self.params
-        flight_kernels.attitude(np.ascontiguousarray(acc_cmd, dtype=float), self._heading, rotation, body_rates,
-                                p.gravity_mps2, self.min_vertical, p.mass_kg, self._moment_gains,
-                                self._force, self._desired_t, self._thrust, self._moment)
+        fk, bodies = flight_kernels, self._bodies
+        self._commands[:, fk.ACC_CMD:fk.ACC_CMD + 3] = acc_cmd
+        bodies[:, fk.ROTATION:fk.ROTATION + 9] = np.reshape(rotation, (-1, 9))
+        bodies[:, fk.RATES:fk.RATES + 3] = body_rates
+        flight_kernels.attitude(self._commands, self.state, self._moment_map, self._scalars, bodies, self._features)
         return self._thrust, self._moment
 
 

@@ -121,41 +121,67 @@ class QuadrotorBodies:
     def __init__(self, count: int, params: PelicanParams | None = None, orthonormalize_every: int = 100):
         self.count = int(count)
         self.params = p = params or PelicanParams()
-        self.position = np.zeros((count, 3))
-        self.velocity = np.zeros((count, 3))
-        self.rotation = np.tile(np.eye(3), (count, 1, 1))
-        self.body_rates = np.zeros((count, 3))
-        self.rotor_speed = np.zeros((count, 4))
-        self._speed_cmd = np.zeros((count, 4))
-        self._velocity_change = np.zeros((count, 3))
-        self._steps = np.zeros(1, dtype=np.int64)  # steps taken, counted by the kernels
-        self._scratch = np.zeros((3, 3, 3))
+        fk = flight_kernels
+        # one row per vehicle in the kernels' layout; the attributes are views of it
+        self.state = np.zeros((count, fk.BODY_COLUMNS))
+        self.position = self.state[:, fk.POSITION:fk.POSITION + 3]
+        self.velocity = self.state[:, fk.VELOCITY:fk.VELOCITY + 3]
+        self.rotation = self.state[:, fk.ROTATION:fk.ROTATION + 9].reshape(count, 3, 3)
+        self.rotation[:] = np.eye(3)
+        self.body_rates = self.state[:, fk.RATES:fk.RATES + 3]
+        self.state[:, fk.RATES + 3] = 1.0
+        self.rotor_speed = self.state[:, fk.ROTOR_SPEED:fk.ROTOR_SPEED + 4]
+        self._velocity_change = self.state[:, fk.VELOCITY_CHANGE:fk.VELOCITY_CHANGE + 3]
+        self._commands = np.zeros((count, fk.COMMAND_COLUMNS))  # the mixer's input
+        self._steps = np.zeros(1, dtype=np.int64)  # steps taken, counted by the kernel
+        self._work = np.zeros((5, 11))
         allocation = p.allocation()
         self._mixer_t = (np.linalg.inv(allocation) / p.k_thrust).T.copy()
         self._allocation_t = (p.k_thrust * allocation).T.copy()
         self._inertia = np.array(p.inertia_kgm2, dtype=float)
         jx, jy, jz = self._inertia
         self._gyro = np.array([jy - jz, jz - jx, jx - jy]) / self._inertia
-        self._max_speed_sq = p.max_rotor_speed_radps**2
-        self._faster_up = p.motor_tau_up_s <= p.motor_tau_down_s
-        self._orthonormalize_every = int(orthonormalize_every)
+        # the step's constants (_set_dt fills in those that depend on it); tau_up <= tau_down: the
+        # faster lag has the larger fractions of the gap, so the larger change applies
+        self._scalars = np.zeros(fk.ORTHONORMALIZE_EVERY + 1)
+        self._scalars[fk.MAX_SPEED_SQ] = p.max_rotor_speed_radps**2
+        self._scalars[fk.PICK_MAX] = float(p.motor_tau_up_s <= p.motor_tau_down_s)
+        self._scalars[fk.ORTHONORMALIZE_EVERY] = int(orthonormalize_every)
+        self._response = np.zeros((11, 8))
+        self._rotation_map = np.zeros((4, 9))
         self._dt = math.nan
+        self._kernel_arguments = (self.state, self._response, self._rotation_map, self._mixer_t, self._scalars,
+                                  self._steps, self._work)
 
     def _set_dt(self, dt: float) -> None:
-        """Fold the step ``dt`` (s) into the kernels' constants (see :func:`flight_kernels._advance_vehicle`)."""
-        p = self.params
+        """Fold the step into the kernels' constants (:func:`flight_kernels._advance_vehicle`).
+
+        ``rotor @ _response`` is, over one step, the drag factor (-, per unit body velocity),
+        the velocity change along body z (m/s) and the body-rate change (rad/s) from the
+        moments and the gyroscopic terms.
+        """
+        p, fk = self.params, flight_kernels
         self._dt = dt
-        closed_up, mean_up = self._lag_factors(dt, p.motor_tau_up_s)
-        closed_down, mean_down = self._lag_factors(dt, p.motor_tau_down_s)
-        self._coefficients = np.array([closed_up, mean_up, closed_down, mean_down, -p.rotor_drag * dt / p.mass_kg,
-                                       -p.gravity_mps2 * dt, dt / math.sqrt(2.0), 1.0 / math.sqrt(2.0), dt])
+        # fractions of the gap to the command: closed at the end of the step, and on average over it
+        self._scalars[fk.LAGS:fk.LAGS + 4] = self._lag_factors(dt, p.motor_tau_up_s) + self._lag_factors(dt, p.motor_tau_down_s)
+        self._scalars[fk.GRAVITY_DT], self._scalars[fk.DT] = -p.gravity_mps2 * dt, dt
         scale = np.concatenate([[dt / p.mass_kg], dt / self._inertia])
-        self._rotor_response = self._allocation_t * scale  # [speed^2] -> [dv_z, dw_x, dw_y, dw_z]
-        self._gyro_dt = self._gyro * dt
-        self._kernel_arguments = (
-            self._mixer_t, self._max_speed_sq, self._coefficients, self._rotor_response, self._gyro_dt,
-            self._faster_up, self._orthonormalize_every, self._steps, self.position, self.velocity, self.rotation,
-            self.body_rates, self.rotor_speed, self._speed_cmd, self._velocity_change, self._scratch)
+        response = self._allocation_t * scale  # [speed^2] -> [dv_z, dw_x, dw_y, dw_z]
+        self._response[:4, 4:] = response
+        self._response[4:8, 0:2] = -p.rotor_drag * dt / p.mass_kg
+        self._response[8:, 5:] = np.diag(self._gyro * dt)
+        # [W, 1] -> (I + hat(W dt)) / sqrt 2, row-major: hat(w).reshape(9) == w @ hat_map
+        hat_map = np.zeros((3, 9))
+        hat_map[2, 1], hat_map[1, 2], hat_map[0, 5] = -1.0, 1.0, -1.0
+        hat_map[2, 3], hat_map[1, 6], hat_map[0, 7] = 1.0, -1.0, 1.0
+        self._rotation_map[:3], self._rotation_map[3] = hat_map * dt, np.eye(3).reshape(9)
+        self._rotation_map /= math.sqrt(2.0)
+
+    def kernel_arguments(self, dt: float) -> tuple:
+        """The bodies' arguments of :func:`flight_kernels.fly` (``bodies`` to ``work``) for a step ``dt`` (s)."""
+        if dt != self._dt:
+            self._set_dt(dt)
+        return self._kernel_arguments
 
     @staticmethod
     def _lag_factors(dt: float, tau: float) -> tuple[float, float]:
@@ -163,12 +189,6 @@ class QuadrotorBodies:
         gap to its command closed at the end of a step ``dt`` (s) and on average over it, lag ``tau`` (s)."""
         closed = -math.expm1(-dt / tau)
         return closed, 1.0 - tau * closed / dt
-
-    def kernel_arguments(self, dt: float) -> tuple:
-        """The mixer's and the bodies' arguments of :func:`flight_kernels.fly` for a step ``dt`` (s), from ``mixer_t`` on."""
-        if dt != self._dt:
-            self._set_dt(dt)
-        return self._kernel_arguments
 
     @property
     def acceleration(self) -> np.ndarray:
@@ -188,10 +208,11 @@ class QuadrotorBodies:
         Squared speeds are clipped to ``[0, max_rotor_speed^2]``, so saturated demands are not met.
         The result is also the command :meth:`advance` holds (a buffer overwritten by the next call).
         """
-        thrust = np.ascontiguousarray(thrust_N, dtype=float).reshape(self.count)
-        moment = np.ascontiguousarray(moment_Nm, dtype=float).reshape(self.count, 3)
-        flight_kernels.mix(thrust, moment, self._mixer_t, self._max_speed_sq, self._speed_cmd)
-        return self._speed_cmd
+        fk, commands = flight_kernels, self._commands
+        commands[:, fk.WRENCH] = thrust_N
+        commands[:, fk.WRENCH + 1:fk.WRENCH + 4] = moment_Nm
+        flight_kernels.mix(commands, self._mixer_t, self._scalars, self.state)
+        return self.state[:, fk.SPEED_CMD:fk.SPEED_CMD + 4]
 
     def step(self, dt: float, thrust_N: np.ndarray, moment_Nm: np.ndarray) -> None:
         """Command thrust and body moments (:meth:`rotor_speed_command`), then :meth:`advance` by ``dt``.
@@ -212,4 +233,5 @@ class QuadrotorBodies:
         """Advance every vehicle by ``dt`` seconds towards the rotor speeds last commanded: rotor lag (end
         and mean speeds), thrust, drag and moments from the mean speeds, velocity and position, body rates
         (Euler's equations) and the rotation increment."""
-        flight_kernels.advance(self.count, *self.kernel_arguments(dt)[2:])
+        state, response, rotation_map, _, scalars, steps, work = self.kernel_arguments(dt)
+        flight_kernels.advance(state, response, rotation_map, scalars, steps, work)

@@ -178,10 +178,12 @@ class World:
         self._attitude = GeometricAttitudeController(n, self.params, gains)
 
         self._armed = np.zeros(n, dtype=bool)
-        self._acc_cmd = np.zeros((n, 3))
-        self._thrust_cmd = np.zeros(n)
-        self._moment_cmd = np.zeros((n, 3))
-        self._armed_gain = np.zeros(n)
+        # per UAV in the kernels' layout: acceleration command, armed gain, the attitude controller's last wrench
+        self._commands = np.zeros((n, flight_kernels.COMMAND_COLUMNS))
+        self._acc_cmd = self._commands[:, flight_kernels.ACC_CMD:flight_kernels.ACC_CMD + 3]
+        self._armed_gain = self._commands[:, flight_kernels.ARMED]
+        self._thrust_cmd = self._commands[:, flight_kernels.WRENCH]
+        self._moment_cmd = self._commands[:, flight_kernels.WRENCH + 1:flight_kernels.WRENCH + 4]
         self._velocity_sp = np.zeros((n, 3))
         self._yaw_sp = np.zeros(n)
         self._contact = np.full(n, AIRBORNE, dtype=int)
@@ -247,7 +249,7 @@ class World:
         self.bodies.rotor_speed_command(self._thrust_cmd, self._moment_cmd)
 
     def _armed_changed(self) -> None:
-        self._armed_gain = self._armed.astype(float)
+        self._armed_gain[:] = self._armed
         self._resting_changed()
 
     @property
@@ -317,14 +319,12 @@ class World:
             if phase == 0:
                 if self._rest_armed and self.velocity_loop == "px4":
                     self._velocity_loop.reset(self._resting)
-                self._acc_cmd = self._velocity_loop.track(b.velocity, self._velocity_dt)
+                self._acc_cmd[:] = self._velocity_loop.track(b.velocity, self._velocity_dt)
             resting = self._rest_index.size > 0
             span = 1 if resting else min(count, period - phase)
             floor = -math.inf if resting else self._highest_surface
-            taken = flight_kernels.fly(
-                span, self._steps, self._decimation, floor, self._max_climb, self._surfaces_step, self.dt,
-                self._acc_cmd, self._armed_gain, self._thrust_cmd, self._moment_cmd,
-                *self._attitude.kernel_arguments, *b.kernel_arguments(self.dt))
+            taken = flight_kernels.fly(span, self._steps, self._decimation, floor, self._max_climb, self._surfaces_step,
+                                       self._commands, *self._attitude.kernel_arguments, *b.kernel_arguments(self.dt))
             self._steps += taken
             count -= taken
             self._resolve_contact()
