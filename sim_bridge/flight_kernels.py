@@ -24,10 +24,13 @@ from numba import njit
 #: columns of a body's state row: position (m), velocity (m/s), rotation (row-major), [body rates
 #: (rad/s), 1], rotor speeds and their command (rad/s), velocity change over the last step (m/s)
 POSITION, VELOCITY, ROTATION, RATES, ROTOR_SPEED, SPEED_CMD, VELOCITY_CHANGE, BODY_COLUMNS = 0, 3, 6, 15, 19, 23, 27, 30
-#: entries of the bodies' scalars: rotor-gap fractions (closed at the end of the step, and on
-#: average over it; speeding up, then slowing down), gravity's velocity change (m/s, along z), dt (s),
-#: the squared rotor speed limit, 1.0 when the faster lag is the larger change (tau_up <= tau_down)
-#: else 0.0, and the steps between the rotations' orthonormalizations
+#: rows of the bodies' constants (20, 11): the rotor response (11 x 8), the rotation map (4 x 9),
+#: the mixer (4 x 4, transposed), then the scalars
+RESPONSE, ROTATION_MAP, MIXER, SCALARS, BODY_CONSTANT_SHAPE = 0, 11, 15, 19, (20, 11)
+#: columns of the scalars row: rotor-gap fractions (closed at the end of the step, and on average
+#: over it; speeding up, then slowing down), gravity's velocity change (m/s, along z), dt (s), the
+#: squared rotor speed limit, 1.0 when the faster lag is the larger change (tau_up <= tau_down) else
+#: 0.0, and the steps between the rotations' orthonormalizations
 LAGS, GRAVITY_DT, DT, MAX_SPEED_SQ, PICK_MAX, ORTHONORMALIZE_EVERY = 0, 4, 5, 6, 7, 8
 #: columns of a vehicle's command row: acceleration command (m/s^2, world ENU), armed gain (1 or 0),
 #: wrench [collective thrust (N), body moments (N m)]
@@ -35,6 +38,11 @@ ACC_CMD, ARMED, WRENCH, COMMAND_COLUMNS = 0, 3, 4, 8
 #: columns of the attitude controller's row: -hat(b1c) for the heading b1c = [cos psi_d, sin psi_d, 0]
 #: (row-major), f_des / m (m/s^2), Rd^T (row-major)
 HEADING_CROSS, FORCE, DESIRED_T, ATTITUDE_COLUMNS = 0, 9, 12, 21
+#: rows of the attitude controller's constants (16, 3): the moment map (15 x 3), then gravity
+#: (m/s^2), the least vertical f_des / m (m/s^2) and the mass (kg)
+MOMENT_MAP, ATTITUDE_SCALARS, ATTITUDE_CONSTANT_SHAPE = 0, 15, (16, 3)
+#: shape of the kernels' room for intermediate results
+WORK_SHAPE = (5, 15)
 
 
 @njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
@@ -56,24 +64,24 @@ def _product(a, b, out):
 
 
 @njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
-def _mix_vehicle(command, mixer_t, scalars, body):
+def _mix_vehicle(command, constants, body):
     """The rotor speed command (rad/s) of one vehicle: the squares ``wrench @ mixer_t`` clipped to ``[0, max]``."""
     for j in range(4):
         square = 0.0
         for k in range(4):
-            square += command[WRENCH + k] * mixer_t[k, j]
-        body[SPEED_CMD + j] = math.sqrt(_clip(square, 0.0, scalars[MAX_SPEED_SQ]))
+            square += command[WRENCH + k] * constants[MIXER + k, j]
+        body[SPEED_CMD + j] = math.sqrt(_clip(square, 0.0, constants[SCALARS, MAX_SPEED_SQ]))
 
 
 @njit(cache=True)
-def mix(commands, mixer_t, scalars, bodies):
+def mix(commands, constants, bodies):
     """Rotor speed commands of every vehicle from the wrenches of ``commands`` (see :func:`_mix_vehicle`)."""
     for i in range(bodies.shape[0]):
-        _mix_vehicle(commands[i], mixer_t, scalars, bodies[i])
+        _mix_vehicle(commands[i], constants, bodies[i])
 
 
 @njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
-def _advance_vehicle(body, response, rotation_map, scalars, orthonormalize, work):
+def _advance_vehicle(body, constants, orthonormalize, work):
     """One step of one vehicle's state row (see :meth:`QuadrotorBodies.advance`), in place.
 
     ``work[0]`` (11,) takes [mean speed^2 (4), mean speed (4), W_y W_z, W_z W_x, W_x W_y] over the
@@ -82,6 +90,7 @@ def _advance_vehicle(body, response, rotation_map, scalars, orthonormalize, work
     row-major. ``work[1:]`` is room.
     """
     features, output, half, increment, turned = work[0], work[1], work[2], work[3], work[4]
+    scalars = constants[SCALARS]
     # rotor lag, exact over the step; the larger (or smaller) change picks the lag by the sign of the gap
     for j in range(4):
         change = body[SPEED_CMD + j] - body[ROTOR_SPEED + j]
@@ -96,7 +105,7 @@ def _advance_vehicle(body, response, rotation_map, scalars, orthonormalize, work
     for k in range(8):
         output[k] = 0.0
         for j in range(11):
-            output[k] += features[j] * response[j, k]
+            output[k] += features[j] * constants[RESPONSE + j, k]
     # velocity change R [drag (R^T v)_x, drag (R^T v)_y, thrust] plus gravity, position; rates by Euler's equations
     for k in range(3):
         half[k] = (body[VELOCITY] * body[ROTATION + k] + body[VELOCITY + 1] * body[ROTATION + 3 + k]
@@ -113,7 +122,7 @@ def _advance_vehicle(body, response, rotation_map, scalars, orthonormalize, work
     for e in range(9):
         half[e] = 0.0
         for k in range(4):
-            half[e] += body[RATES + k] * rotation_map[k, e]
+            half[e] += body[RATES + k] * constants[ROTATION_MAP + k, e]
     _product(half, half, increment)
     for e in range(0, 9, 4):
         increment[e] += 0.5
@@ -132,30 +141,29 @@ def _advance_vehicle(body, response, rotation_map, scalars, orthonormalize, work
 
 
 @njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
-def _advance_all(bodies, response, rotation_map, scalars, steps, work):
+def _advance_all(bodies, constants, steps, work):
     """One step of every vehicle towards its held rotor speed command (see :func:`_advance_vehicle`).
 
-    ``steps[0]`` counts the steps; the rotations are orthonormalized every ``scalars[ORTHONORMALIZE_EVERY]``.
+    ``steps[0]`` counts the steps; the rotations are orthonormalized every ``ORTHONORMALIZE_EVERY`` steps.
     """
     steps[0] += 1
-    orthonormalize = steps[0] % int(scalars[ORTHONORMALIZE_EVERY]) == 0
+    orthonormalize = steps[0] % int(constants[SCALARS, ORTHONORMALIZE_EVERY]) == 0
     for i in range(bodies.shape[0]):
-        _advance_vehicle(bodies[i], response, rotation_map, scalars, orthonormalize, work)
+        _advance_vehicle(bodies[i], constants, orthonormalize, work)
 
 
 @njit(cache=True)
-def advance(bodies, response, rotation_map, scalars, steps, work):
+def advance(bodies, constants, steps, work):
     """:func:`_advance_all`, from Python."""
-    _advance_all(bodies, response, rotation_map, scalars, steps, work)
+    _advance_all(bodies, constants, steps, work)
 
 
 @njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
-def _attitude_vehicle(command, controller, moment_map, scalars, body, features):
+def _attitude_vehicle(command, controller, constants, body, features):
     """Geometric attitude control of one vehicle: its wrench into ``command``, ``f_des / m`` and ``Rd^T``
-    into its ``controller`` row. ``scalars``: gravity (m/s^2), the least vertical ``f_des / m`` (m/s^2),
-    the mass (kg); ``features`` (15,) takes [Rd^T R (row-major), W, W_y W_z, W_z W_x, W_x W_y], whose
-    product with ``moment_map`` is the moments."""
-    force, desired = controller[FORCE:FORCE + 3], controller[DESIRED_T:DESIRED_T + 9]
+    into its ``controller`` row. ``features`` (15,) takes [Rd^T R (row-major), W, W_y W_z, W_z W_x,
+    W_x W_y], whose product with the moment map is the moments."""
+    force, desired, scalars = controller[FORCE:FORCE + 3], controller[DESIRED_T:DESIRED_T + 9], constants[ATTITUDE_SCALARS]
     for k in range(3):
         force[k] = command[ACC_CMD + k] + (scalars[0] if k == 2 else 0.0)
     force[2] = _clip(force[2], scalars[1], math.inf)
@@ -181,20 +189,19 @@ def _attitude_vehicle(command, controller, moment_map, scalars, body, features):
     for k in range(3):
         command[WRENCH + 1 + k] = 0.0
         for j in range(15):
-            command[WRENCH + 1 + k] += features[j] * moment_map[j, k]
+            command[WRENCH + 1 + k] += features[j] * constants[MOMENT_MAP + j, k]
 
 
 @njit(cache=True)
-def attitude(commands, controllers, moment_map, scalars, bodies, features):
+def attitude(commands, controllers, constants, bodies, work):
     """The wrench of every vehicle into ``commands`` (see :func:`_attitude_vehicle`)."""
     for i in range(bodies.shape[0]):
-        _attitude_vehicle(commands[i], controllers[i], moment_map, scalars, bodies[i], features)
+        _attitude_vehicle(commands[i], controllers[i], constants, bodies[i], work[0])
 
 
 @njit(cache=True)
 def fly(count, first_step, decimation, highest_surface, max_climb, surfaces_step,
-        commands, controllers, moment_map, attitude_scalars, features,
-        bodies, response, rotation_map, mixer_t, body_scalars, steps, work):
+        commands, controllers, attitude_constants, bodies, body_constants, steps, work):
     """Up to ``count`` world substeps from substep ``first_step``; returns the substeps taken.
 
     On every ``decimation``-th substep the attitude controller (:func:`_attitude_vehicle`), its
@@ -207,13 +214,63 @@ def fly(count, first_step, decimation, highest_surface, max_climb, surfaces_step
         if (first_step + k) % decimation == 0:
             for i in range(bodies.shape[0]):
                 command = commands[i]
-                _attitude_vehicle(command, controllers[i], moment_map, attitude_scalars, bodies[i], features)
+                _attitude_vehicle(command, controllers[i], attitude_constants, bodies[i], work[0])
                 for j in range(4):
                     command[WRENCH + j] *= command[ARMED]
-                _mix_vehicle(command, mixer_t, body_scalars, bodies[i])
-        _advance_all(bodies, response, rotation_map, body_scalars, steps, work)
-        bound = highest_surface + max_climb * (first_step + k + 1 - surfaces_step) * body_scalars[DT] + 1e-9
+                _mix_vehicle(command, body_constants, bodies[i])
+        _advance_all(bodies, body_constants, steps, work)
+        bound = highest_surface + max_climb * (first_step + k + 1 - surfaces_step) * body_constants[SCALARS, DT] + 1e-9
         for i in range(bodies.shape[0]):
             if not bodies[i, POSITION + 2] >= bound:
                 return k + 1
     return count
+
+
+#: columns of a vehicle's PX4 velocity-loop row: velocity integrator (m/s^2), previous velocity (m/s),
+#: held setpoint (m/s), 1.0 until the derivative has a previous velocity, room for the clipped error
+#: and the demanded command
+INTEGRAL, PREVIOUS, SETPOINT, FRESH, ERROR, DEMANDED, LOOP_COLUMNS = 0, 3, 6, 9, 10, 13, 16
+#: rows of the PX4 loop's constants (13, 3), per axis x, y, z: P (1/s), I dt (1/s), D / dt (1/s), the
+#: setpoint bounds (m/s), the command bounds (m/s^2), the integrator bounds (m/s^2), the tracking
+#: anti-windup gain (s), the threshold on excess * error below which the axis integrates; then
+#: [MPC_XY_VEL_MAX (m/s), gravity (m/s^2), tan(MPC_TILTMAX_AIR)], [MPC_ACC_HOR_MAX (m/s^2), 0, 0]
+(P, I_DT, D_DT, SP_LOW, SP_HIGH, ACC_LOW, ACC_HIGH, INTEGRAL_LOW, INTEGRAL_HIGH, WINDUP_GAIN, WINDUP_THRESHOLD,
+ LIMITS, LOOP_CONSTANT_SHAPE) = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, (13, 3)
+
+
+@njit(cache=True)
+def px4_velocity(velocity, loops, constants, acc):
+    """PX4's velocity PID (see :class:`Px4VelocityLoop`) for every vehicle: the acceleration command
+    (m/s^2, world ENU) into ``acc`` (N, 3) from the measured ``velocity`` (N, 3), m/s."""
+    c = constants
+    xy_vel_max, gravity, tan_tilt, acc_xy_max = c[LIMITS, 0], c[LIMITS, 1], c[LIMITS, 2], c[LIMITS + 1, 0]
+    for i in range(acc.shape[0]):
+        row, a = loops[i], acc[i]
+        for k in range(3):
+            row[ERROR + k] = _clip(row[SETPOINT + k], c[SP_LOW, k], c[SP_HIGH, k])
+        speed_xy = math.hypot(row[ERROR], row[ERROR + 1])
+        if speed_xy > xy_vel_max:
+            for k in range(2):
+                row[ERROR + k] *= xy_vel_max / speed_xy
+        if row[FRESH] > 0.0:
+            for k in range(3):
+                row[PREVIOUS + k] = velocity[i, k]
+            row[FRESH] = 0.0
+        # P e + I - D dv/dt, clipped; the horizontal part within the tilt and acceleration limits
+        for k in range(3):
+            v = velocity[i, k]
+            row[ERROR + k] -= v
+            row[DEMANDED + k] = c[P, k] * row[ERROR + k] + row[INTEGRAL + k] - (v - row[PREVIOUS + k]) * c[D_DT, k]
+            row[PREVIOUS + k] = v
+            a[k] = _clip(row[DEMANDED + k], c[ACC_LOW, k], c[ACC_HIGH, k])
+        limit_xy = _clip((a[2] + gravity) * tan_tilt, -math.inf, acc_xy_max)
+        scale = _clip(limit_xy / _clip(math.hypot(a[0], a[1]), 1e-12, math.inf), -math.inf, 1.0)
+        a[0] *= scale
+        a[1] *= scale
+        # anti-windup: x, y integrate the error less the clipped excess, z stops while saturated along its error
+        for k in range(3):
+            excess = row[DEMANDED + k] - a[k]
+            error = row[ERROR + k] - c[WINDUP_GAIN, k] * excess
+            if not excess * error <= c[WINDUP_THRESHOLD, k]:
+                error *= 0.0
+            row[INTEGRAL + k] = _clip(row[INTEGRAL + k] + error * c[I_DT, k], c[INTEGRAL_LOW, k], c[INTEGRAL_HIGH, k])

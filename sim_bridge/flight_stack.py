@@ -117,44 +117,35 @@ class Px4VelocityLoop:
     def __init__(self, count: int, gains: Px4VelocityGains | None = None, gravity_mps2: float = GRAVITY_MPS2):
         self.gains = g = gains or Px4VelocityGains()
         self.gravity = gravity_mps2
-        self.p = np.array([g.xy_p, g.xy_p, g.z_p])
-        self.i = np.array([g.xy_i, g.xy_i, g.z_i])
-        self.d = np.array([g.xy_d, g.xy_d, g.z_d])
         self.acc_z_min = gravity_mps2 * (g.thr_min / g.thr_hover - 1.0)
         self.acc_z_max = gravity_mps2 * (g.thr_max / g.thr_hover - 1.0)
         self.tan_tilt = math.tan(math.radians(g.tilt_max_deg))
-        inf = math.inf
-        # per-axis bounds (x, y unbounded here: their limits act on the horizontal norm)
-        self._sp_low, self._sp_high = np.array([-inf, -inf, -g.z_vel_max_down_mps]), np.array([inf, inf, g.z_vel_max_up_mps])
-        self._acc_low, self._acc_high = np.array([-inf, -inf, self.acc_z_min]), np.array([inf, inf, self.acc_z_max])
-        self._integral_low, self._integral_high = np.array([-inf, -inf, -gravity_mps2]), np.array([inf, inf, gravity_mps2])
-        # tracking anti-windup gain per axis (none on z, whose integrator stops instead) and the
-        # threshold on excess * error below which an axis keeps integrating (always for x, y)
-        self._windup_gain = np.array([2.0 / g.xy_p, 2.0 / g.xy_p, 0.0])
-        self._windup_threshold = np.array([inf, inf, 0.0])
-        self.integral = np.zeros((count, 3))
-        self._previous_velocity = np.zeros((count, 3))
-        self._fresh = np.ones(count, dtype=bool)
-        self._any_fresh = True
+        fk, inf = flight_kernels, math.inf
+        self.p = np.array([g.xy_p, g.xy_p, g.z_p])
+        self.i = np.array([g.xy_i, g.xy_i, g.z_i])
+        self.d = np.array([g.xy_d, g.xy_d, g.z_d])
+        # the kernel's constants (flight_kernels.LOOP_CONSTANT_SHAPE; I dt and D / dt set with dt): x, y
+        # unbounded per axis (their limits act on the horizontal norm); tracking anti-windup on x, y
+        # (gain 2/P), while z's integrator stops instead: it integrates while excess * error <= 0
+        c = self._constants = np.zeros(fk.LOOP_CONSTANT_SHAPE)
+        c[fk.P] = self.p
+        c[fk.SP_LOW], c[fk.SP_HIGH] = [-inf, -inf, -g.z_vel_max_down_mps], [inf, inf, g.z_vel_max_up_mps]
+        c[fk.ACC_LOW], c[fk.ACC_HIGH] = [-inf, -inf, self.acc_z_min], [inf, inf, self.acc_z_max]
+        c[fk.INTEGRAL_LOW], c[fk.INTEGRAL_HIGH] = [-inf, -inf, -gravity_mps2], [inf, inf, gravity_mps2]
+        c[fk.WINDUP_GAIN], c[fk.WINDUP_THRESHOLD] = [2.0 / g.xy_p, 2.0 / g.xy_p, 0.0], [inf, inf, 0.0]
+        c[fk.LIMITS], c[fk.LIMITS + 1, 0] = [g.xy_vel_max_mps, gravity_mps2, self.tan_tilt], g.acc_xy_max_mps2
+        # one row per vehicle in the kernel's layout; integral and the held setpoints are views of it
+        self.state = np.zeros((count, fk.LOOP_COLUMNS))
+        self.state[:, fk.FRESH] = 1.0
+        self.integral = self.state[:, fk.INTEGRAL:fk.INTEGRAL + 3]
+        self._setpoint = self.state[:, fk.SETPOINT:fk.SETPOINT + 3]
         self._dt = math.nan
-        self._setpoint = np.zeros((count, 3))
-        self._error = np.zeros((count, 3))
-        self._windup = np.zeros((count, 3))
-        self._integrating = np.zeros((count, 3), dtype=bool)
         self._acc = np.zeros((count, 3))
-        self._acc_x, self._acc_y, self._acc_z = self._acc[:, 0], self._acc[:, 1], self._acc[:, 2]
-        self._acc_xy = self._acc[:, :2]
-        self._limit_xy = np.zeros(count)
-        self._norm_xy = np.zeros(count)
-        self._limit_column = self._limit_xy[:, None]
-        self._demanded = np.zeros((count, 3))
-        self._change = np.zeros((count, 3))
 
     def reset(self, mask: np.ndarray) -> None:
         """Clear the integrators and the derivative history of the vehicles in ``mask`` (N,) bool."""
         self.integral[mask] = 0.0
-        self._fresh |= mask
-        self._any_fresh = bool(self._fresh.any())
+        self.state[mask, flight_kernels.FRESH] = 1.0
 
     def acceleration(self, velocity_sp: np.ndarray, velocity: np.ndarray, dt: float) -> np.ndarray:
         """Acceleration command (N, 3), m/s^2, world ENU, from setpoint and measured velocity (m/s); updates the integrators.
@@ -165,13 +156,8 @@ class Px4VelocityLoop:
         return self.track(velocity, dt)
 
     def set_setpoint(self, velocity_sp: np.ndarray) -> None:
-        """Hold velocity setpoints (N, 3), m/s, world ENU, clipped to the velocity limits, for :meth:`track`."""
-        g = self.gains
-        sp = np.minimum(velocity_sp, self._sp_high, out=self._setpoint)
-        np.maximum(sp, self._sp_low, out=sp)
-        speed_xy = np.hypot(sp[:, 0], sp[:, 1])
-        if max(speed_xy.tolist()) > g.xy_vel_max_mps:  # builtin max: cheaper than numpy's at these sizes
-            sp[:, :2] *= np.minimum(1.0, g.xy_vel_max_mps / speed_xy)[:, None]
+        """Hold velocity setpoints (N, 3), m/s, world ENU, for :meth:`track` (which clips them to the velocity limits)."""
+        self._setpoint[...] = velocity_sp
 
     def track(self, velocity: np.ndarray, dt: float) -> np.ndarray:
         """Acceleration command (N, 3), m/s^2, world ENU, towards the held setpoints from the measured
@@ -179,52 +165,12 @@ class Px4VelocityLoop:
 
         The result is a buffer overwritten by the next call.
         """
+        fk = flight_kernels
         if dt != self._dt:
-            self._dt, self._d_per_dt, self._i_dt = dt, self.d / dt, self.i * dt
-        error = np.subtract(self._setpoint, velocity, self._error)
-        acc, demanded = self._acc, self._demanded
-        self._pid(error, velocity, out=demanded)
-        self._saturate(demanded, out=acc)
-
-        # anti-windup: x, y integrate the error less the clipped excess (zero when unclipped),
-        # z stops integrating while saturated in the direction of its error
-        excess = np.subtract(demanded, acc, demanded)
-        error -= np.multiply(self._windup_gain, excess, self._windup)
-        excess *= error
-        error *= np.less_equal(excess, self._windup_threshold, self._integrating)
-        error *= self._i_dt
-        integral = self.integral
-        integral += error
-        np.minimum(integral, self._integral_high, out=integral)
-        np.maximum(integral, self._integral_low, out=integral)
-        return acc
-
-    def _pid(self, error: np.ndarray, velocity: np.ndarray, out: np.ndarray) -> None:
-        """``P e + I - D dv/dt`` into ``out`` (N, 3), m/s^2; remembers the velocity for the next derivative."""
-        previous = self._previous_velocity
-        if self._any_fresh:
-            previous[self._fresh] = velocity[self._fresh]
-            self._fresh[:] = False
-            self._any_fresh = False
-        change = np.subtract(velocity, previous, self._change)
-        previous[...] = velocity
-        np.multiply(self.p, error, out)
-        out += self.integral
-        change *= self._d_per_dt
-        out -= change
-
-    def _saturate(self, demanded: np.ndarray, out: np.ndarray) -> None:
-        """Clip the vertical command to the thrust range, then the horizontal one to the tilt and acceleration limits."""
-        np.minimum(demanded, self._acc_high, out=out)
-        np.maximum(out, self._acc_low, out=out)
-        limit_xy = np.add(self._acc_z, self.gravity, self._limit_xy)
-        limit_xy *= self.tan_tilt
-        np.minimum(limit_xy, self.gains.acc_xy_max_mps2, out=limit_xy)
-        norm_xy = np.hypot(self._acc_x, self._acc_y, self._norm_xy)
-        np.maximum(norm_xy, 1e-12, out=norm_xy)
-        np.divide(limit_xy, norm_xy, limit_xy)
-        np.minimum(limit_xy, 1.0, out=limit_xy)
-        self._acc_xy *= self._limit_column
+            self._dt = dt
+            self._constants[fk.I_DT], self._constants[fk.D_DT] = self.i * dt, self.d / dt
+        fk.px4_velocity(velocity, self.state, self._constants, self._acc)
+        return self._acc
 
 
 @dataclass(frozen=True)
@@ -281,19 +227,20 @@ class GeometricAttitudeController:
         self.gains = gains or AttitudeGains()
         self.min_vertical = min_vertical_acc_mps2
         fk = flight_kernels
-        self._moment_map = self._moment_matrix(p, self.gains)
-        self._scalars = np.array([p.gravity_mps2, self.min_vertical, p.mass_kg])
+        self._constants = np.zeros(fk.ATTITUDE_CONSTANT_SHAPE)  # the moment map, gravity, least f_z / m, mass
+        self._constants[fk.MOMENT_MAP:fk.MOMENT_MAP + 15] = self._moment_matrix(p, self.gains)
+        self._constants[fk.ATTITUDE_SCALARS] = p.gravity_mps2, self.min_vertical, p.mass_kg
         # one row per vehicle in the kernels' layout: -hat(b1c), f_des / m, Rd^T
         self.state = np.zeros((count, fk.ATTITUDE_COLUMNS))
         self._force = self.state[:, fk.FORCE:fk.FORCE + 3]
         self._desired_t = self.state[:, fk.DESIRED_T:fk.DESIRED_T + 9].reshape(count, 3, 3)
-        self._features = np.zeros(15)
+        self._work = np.zeros(fk.WORK_SHAPE)
         # control()'s inputs and outputs in the kernels' layouts (the world passes its own to fly)
         self._commands = np.zeros((count, fk.COMMAND_COLUMNS))
         self._bodies = np.zeros((count, fk.BODY_COLUMNS))
         self._thrust, self._moment = self._commands[:, fk.WRENCH], self._commands[:, fk.WRENCH + 1:fk.WRENCH + 4]
-        #: the controller's arguments of flight_kernels.fly (controllers to features)
-        self.kernel_arguments = (self.state, self._moment_map, self._scalars, self._features)
+        #: the controller's arguments of flight_kernels.fly (controllers, attitude_constants)
+        self.kernel_arguments = (self.state, self._constants)
         self._yaw_values: list[float] | None = None
         self.set_yaw(np.zeros(count))
 
@@ -365,7 +312,7 @@ class GeometricAttitudeController:
         self._commands[:, fk.ACC_CMD:fk.ACC_CMD + 3] = acc_cmd
         bodies[:, fk.ROTATION:fk.ROTATION + 9] = np.reshape(rotation, (-1, 9))
         bodies[:, fk.RATES:fk.RATES + 3] = body_rates
-        flight_kernels.attitude(self._commands, self.state, self._moment_map, self._scalars, bodies, self._features)
+        flight_kernels.attitude(self._commands, self.state, self._constants, bodies, self._work)
         return self._thrust, self._moment
 
 

@@ -134,24 +134,26 @@ class QuadrotorBodies:
         self._velocity_change = self.state[:, fk.VELOCITY_CHANGE:fk.VELOCITY_CHANGE + 3]
         self._commands = np.zeros((count, fk.COMMAND_COLUMNS))  # the mixer's input
         self._steps = np.zeros(1, dtype=np.int64)  # steps taken, counted by the kernel
-        self._work = np.zeros((5, 11))
+        self._work = np.zeros(fk.WORK_SHAPE)
         allocation = p.allocation()
-        self._mixer_t = (np.linalg.inv(allocation) / p.k_thrust).T.copy()
+        # the kernels' constants: rotor response, rotation map (both set with the step), mixer, scalars
+        self._constants = np.zeros(fk.BODY_CONSTANT_SHAPE)
+        self._response = self._constants[fk.RESPONSE:fk.RESPONSE + 11, :8]
+        self._rotation_map = self._constants[fk.ROTATION_MAP:fk.ROTATION_MAP + 4, :9]
+        self._mixer_t = self._constants[fk.MIXER:fk.MIXER + 4, :4]
+        self._mixer_t[:] = (np.linalg.inv(allocation) / p.k_thrust).T
         self._allocation_t = (p.k_thrust * allocation).T.copy()
         self._inertia = np.array(p.inertia_kgm2, dtype=float)
         jx, jy, jz = self._inertia
         self._gyro = np.array([jy - jz, jz - jx, jx - jy]) / self._inertia
-        # the step's constants (_set_dt fills in those that depend on it); tau_up <= tau_down: the
-        # faster lag has the larger fractions of the gap, so the larger change applies
-        self._scalars = np.zeros(fk.ORTHONORMALIZE_EVERY + 1)
+        # the scalars (_set_dt fills in those of the step); tau_up <= tau_down: the faster lag has the
+        # larger fractions of the gap, so the larger change applies
+        self._scalars = self._constants[fk.SCALARS]
         self._scalars[fk.MAX_SPEED_SQ] = p.max_rotor_speed_radps**2
         self._scalars[fk.PICK_MAX] = float(p.motor_tau_up_s <= p.motor_tau_down_s)
         self._scalars[fk.ORTHONORMALIZE_EVERY] = int(orthonormalize_every)
-        self._response = np.zeros((11, 8))
-        self._rotation_map = np.zeros((4, 9))
         self._dt = math.nan
-        self._kernel_arguments = (self.state, self._response, self._rotation_map, self._mixer_t, self._scalars,
-                                  self._steps, self._work)
+        self._kernel_arguments = (self.state, self._constants, self._steps, self._work)
 
     def _set_dt(self, dt: float) -> None:
         """Fold the step into the kernels' constants (:func:`flight_kernels._advance_vehicle`).
@@ -211,7 +213,7 @@ class QuadrotorBodies:
         fk, commands = flight_kernels, self._commands
         commands[:, fk.WRENCH] = thrust_N
         commands[:, fk.WRENCH + 1:fk.WRENCH + 4] = moment_Nm
-        flight_kernels.mix(commands, self._mixer_t, self._scalars, self.state)
+        flight_kernels.mix(commands, self._constants, self.state)
         return self.state[:, fk.SPEED_CMD:fk.SPEED_CMD + 4]
 
     def step(self, dt: float, thrust_N: np.ndarray, moment_Nm: np.ndarray) -> None:
@@ -233,5 +235,4 @@ class QuadrotorBodies:
         """Advance every vehicle by ``dt`` seconds towards the rotor speeds last commanded: rotor lag (end
         and mean speeds), thrust, drag and moments from the mean speeds, velocity and position, body rates
         (Euler's equations) and the rotation increment."""
-        state, response, rotation_map, _, scalars, steps, work = self.kernel_arguments(dt)
-        flight_kernels.advance(state, response, rotation_map, scalars, steps, work)
+        flight_kernels.advance(*self.kernel_arguments(dt))
