@@ -11,9 +11,10 @@ thrust and body moments for the mixer. Two velocity loops are offered:
   gains, setpoint limits, tilt and horizontal acceleration limits and anti-windup.
 
 Frames: world ENU (z up) for velocities and accelerations, body FLU for moments and rates.
-SI units; arrays shaped (N, 3). As in :mod:`sim_bridge.physics`, the per-step arithmetic of the
-PX4 loop and the attitude controller is compiled (:mod:`sim_bridge.flight_kernels`) and works in
-place on preallocated buffers; the classes hold the state and fold the gains into constants.
+SI units; arrays shaped (N, 3). As in :mod:`sim_bridge.physics`, the attitude controller's
+arithmetic is compiled (:mod:`sim_bridge.flight_kernels`); the PX4 loop, which runs once per
+MAVLink tick, is numpy, in place on preallocated buffers with outputs passed positionally (cheaper
+per call than ``out=``).
 """
 from __future__ import annotations
 
@@ -117,35 +118,44 @@ class Px4VelocityLoop:
     def __init__(self, count: int, gains: Px4VelocityGains | None = None, gravity_mps2: float = GRAVITY_MPS2):
         self.gains = g = gains or Px4VelocityGains()
         self.gravity = gravity_mps2
-        self.acc_z_min = gravity_mps2 * (g.thr_min / g.thr_hover - 1.0)
-        self.acc_z_max = gravity_mps2 * (g.thr_max / g.thr_hover - 1.0)
-        self.tan_tilt = math.tan(math.radians(g.tilt_max_deg))
-        fk, inf = flight_kernels, math.inf
         self.p = np.array([g.xy_p, g.xy_p, g.z_p])
         self.i = np.array([g.xy_i, g.xy_i, g.z_i])
         self.d = np.array([g.xy_d, g.xy_d, g.z_d])
-        # the kernel's constants (flight_kernels.LOOP_CONSTANT_SHAPE; I dt and D / dt set with dt): x, y
-        # unbounded per axis (their limits act on the horizontal norm); tracking anti-windup on x, y
-        # (gain 2/P), while z's integrator stops instead: it integrates while excess * error <= 0
-        c = self._constants = np.zeros(fk.LOOP_CONSTANT_SHAPE)
-        c[fk.P] = self.p
-        c[fk.SP_LOW], c[fk.SP_HIGH] = [-inf, -inf, -g.z_vel_max_down_mps], [inf, inf, g.z_vel_max_up_mps]
-        c[fk.ACC_LOW], c[fk.ACC_HIGH] = [-inf, -inf, self.acc_z_min], [inf, inf, self.acc_z_max]
-        c[fk.INTEGRAL_LOW], c[fk.INTEGRAL_HIGH] = [-inf, -inf, -gravity_mps2], [inf, inf, gravity_mps2]
-        c[fk.WINDUP_GAIN], c[fk.WINDUP_THRESHOLD] = [2.0 / g.xy_p, 2.0 / g.xy_p, 0.0], [inf, inf, 0.0]
-        c[fk.LIMITS], c[fk.LIMITS + 1, 0] = [g.xy_vel_max_mps, gravity_mps2, self.tan_tilt], g.acc_xy_max_mps2
-        # one row per vehicle in the kernel's layout; integral and the held setpoints are views of it
-        self.state = np.zeros((count, fk.LOOP_COLUMNS))
-        self.state[:, fk.FRESH] = 1.0
-        self.integral = self.state[:, fk.INTEGRAL:fk.INTEGRAL + 3]
-        self._setpoint = self.state[:, fk.SETPOINT:fk.SETPOINT + 3]
+        self.acc_z_min = gravity_mps2 * (g.thr_min / g.thr_hover - 1.0)
+        self.acc_z_max = gravity_mps2 * (g.thr_max / g.thr_hover - 1.0)
+        self.tan_tilt = math.tan(math.radians(g.tilt_max_deg))
+        inf = math.inf
+        # per-axis bounds (x, y unbounded here: their limits act on the horizontal norm)
+        self._sp_low, self._sp_high = np.array([-inf, -inf, -g.z_vel_max_down_mps]), np.array([inf, inf, g.z_vel_max_up_mps])
+        self._acc_low, self._acc_high = np.array([-inf, -inf, self.acc_z_min]), np.array([inf, inf, self.acc_z_max])
+        self._integral_low, self._integral_high = np.array([-inf, -inf, -gravity_mps2]), np.array([inf, inf, gravity_mps2])
+        # tracking anti-windup gain per axis (none on z, whose integrator stops instead) and the
+        # threshold on excess * error below which an axis keeps integrating (always for x, y)
+        self._windup_gain = np.array([2.0 / g.xy_p, 2.0 / g.xy_p, 0.0])
+        self._windup_threshold = np.array([inf, inf, 0.0])
+        self.integral = np.zeros((count, 3))
+        self._previous_velocity = np.zeros((count, 3))
+        self._fresh = np.ones(count, dtype=bool)
+        self._any_fresh = True
         self._dt = math.nan
+        self._setpoint = np.zeros((count, 3))
+        self._error = np.zeros((count, 3))
+        self._windup = np.zeros((count, 3))
+        self._integrating = np.zeros((count, 3), dtype=bool)
         self._acc = np.zeros((count, 3))
+        self._acc_x, self._acc_y, self._acc_z = self._acc[:, 0], self._acc[:, 1], self._acc[:, 2]
+        self._acc_xy = self._acc[:, :2]
+        self._limit_xy = np.zeros(count)
+        self._norm_xy = np.zeros(count)
+        self._limit_column = self._limit_xy[:, None]
+        self._demanded = np.zeros((count, 3))
+        self._change = np.zeros((count, 3))
 
     def reset(self, mask: np.ndarray) -> None:
         """Clear the integrators and the derivative history of the vehicles in ``mask`` (N,) bool."""
         self.integral[mask] = 0.0
-        self.state[mask, flight_kernels.FRESH] = 1.0
+        self._fresh |= mask
+        self._any_fresh = bool(self._fresh.any())
 
     def acceleration(self, velocity_sp: np.ndarray, velocity: np.ndarray, dt: float) -> np.ndarray:
         """Acceleration command (N, 3), m/s^2, world ENU, from setpoint and measured velocity (m/s); updates the integrators.
@@ -156,8 +166,13 @@ class Px4VelocityLoop:
         return self.track(velocity, dt)
 
     def set_setpoint(self, velocity_sp: np.ndarray) -> None:
-        """Hold velocity setpoints (N, 3), m/s, world ENU, for :meth:`track` (which clips them to the velocity limits)."""
-        self._setpoint[...] = velocity_sp
+        """Hold velocity setpoints (N, 3), m/s, world ENU, clipped to the velocity limits, for :meth:`track`."""
+        g = self.gains
+        sp = np.minimum(velocity_sp, self._sp_high, out=self._setpoint)
+        np.maximum(sp, self._sp_low, out=sp)
+        speed_xy = np.hypot(sp[:, 0], sp[:, 1])
+        if max(speed_xy.tolist()) > g.xy_vel_max_mps:  # builtin max: cheaper than numpy's at these sizes
+            sp[:, :2] *= np.minimum(1.0, g.xy_vel_max_mps / speed_xy)[:, None]
 
     def track(self, velocity: np.ndarray, dt: float) -> np.ndarray:
         """Acceleration command (N, 3), m/s^2, world ENU, towards the held setpoints from the measured
@@ -165,12 +180,52 @@ class Px4VelocityLoop:
 
         The result is a buffer overwritten by the next call.
         """
-        fk = flight_kernels
         if dt != self._dt:
-            self._dt = dt
-            self._constants[fk.I_DT], self._constants[fk.D_DT] = self.i * dt, self.d / dt
-        fk.px4_velocity(velocity, self.state, self._constants, self._acc)
-        return self._acc
+            self._dt, self._d_per_dt, self._i_dt = dt, self.d / dt, self.i * dt
+        error = np.subtract(self._setpoint, velocity, self._error)
+        acc, demanded = self._acc, self._demanded
+        self._pid(error, velocity, out=demanded)
+        self._saturate(demanded, out=acc)
+
+        # anti-windup: x, y integrate the error less the clipped excess (zero when unclipped),
+        # z stops integrating while saturated in the direction of its error
+        excess = np.subtract(demanded, acc, demanded)
+        error -= np.multiply(self._windup_gain, excess, self._windup)
+        excess *= error
+        error *= np.less_equal(excess, self._windup_threshold, self._integrating)
+        error *= self._i_dt
+        integral = self.integral
+        integral += error
+        np.minimum(integral, self._integral_high, out=integral)
+        np.maximum(integral, self._integral_low, out=integral)
+        return acc
+
+    def _pid(self, error: np.ndarray, velocity: np.ndarray, out: np.ndarray) -> None:
+        """``P e + I - D dv/dt`` into ``out`` (N, 3), m/s^2; remembers the velocity for the next derivative."""
+        previous = self._previous_velocity
+        if self._any_fresh:
+            previous[self._fresh] = velocity[self._fresh]
+            self._fresh[:] = False
+            self._any_fresh = False
+        change = np.subtract(velocity, previous, self._change)
+        previous[...] = velocity
+        np.multiply(self.p, error, out)
+        out += self.integral
+        change *= self._d_per_dt
+        out -= change
+
+    def _saturate(self, demanded: np.ndarray, out: np.ndarray) -> None:
+        """Clip the vertical command to the thrust range, then the horizontal one to the tilt and acceleration limits."""
+        np.minimum(demanded, self._acc_high, out=out)
+        np.maximum(out, self._acc_low, out=out)
+        limit_xy = np.add(self._acc_z, self.gravity, self._limit_xy)
+        limit_xy *= self.tan_tilt
+        np.minimum(limit_xy, self.gains.acc_xy_max_mps2, out=limit_xy)
+        norm_xy = np.hypot(self._acc_x, self._acc_y, self._norm_xy)
+        np.maximum(norm_xy, 1e-12, out=norm_xy)
+        np.divide(limit_xy, norm_xy, limit_xy)
+        np.minimum(limit_xy, 1.0, out=limit_xy)
+        self._acc_xy *= self._limit_column
 
 
 @dataclass(frozen=True)

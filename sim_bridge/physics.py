@@ -163,7 +163,6 @@ class QuadrotorBodies:
         moments and the gyroscopic terms.
         """
         p, fk = self.params, flight_kernels
-        self._dt = dt
         # fractions of the gap to the command: closed at the end of the step, and on average over it
         self._scalars[fk.LAGS:fk.LAGS + 4] = self._lag_factors(dt, p.motor_tau_up_s) + self._lag_factors(dt, p.motor_tau_down_s)
         self._scalars[fk.GRAVITY_DT], self._scalars[fk.DT] = -p.gravity_mps2 * dt, dt
@@ -178,6 +177,7 @@ class QuadrotorBodies:
         hat_map[2, 3], hat_map[1, 6], hat_map[0, 7] = 1.0, -1.0, 1.0
         self._rotation_map[:3], self._rotation_map[3] = hat_map * dt, np.eye(3).reshape(9)
         self._rotation_map /= math.sqrt(2.0)
+        self._dt = dt
 
     def kernel_arguments(self, dt: float) -> tuple:
         """The bodies' arguments of :func:`flight_kernels.fly` (``bodies`` to ``work``) for a step ``dt`` (s)."""
@@ -230,6 +230,20 @@ class QuadrotorBodies:
         """
         self.rotor_speed_command(thrust_N, moment_Nm)
         self.advance(dt)
+
+    def spinning(self) -> bool:
+        """Whether any rotor turns or is commanded to."""
+        fk = flight_kernels
+        return bool(self.state[:, fk.ROTOR_SPEED:fk.SPEED_CMD + 4].any())
+
+    def rest(self, count: int, dt: float) -> None:
+        """Count ``count`` steps of ``dt`` (s) in which every vehicle rests with its rotors stopped: what
+        :meth:`advance` would change there is only its fall under gravity, which the surfaces that carry
+        the vehicles undo (the velocity change stays what the step's gravity gives)."""
+        self._steps[0] += count
+        self._velocity_change[:] = (0.0, 0.0, -self.params.gravity_mps2 * dt)
+        if dt != self._dt:
+            self._set_dt(dt)
 
     def advance(self, dt: float) -> None:
         """Advance every vehicle by ``dt`` seconds towards the rotor speeds last commanded: rotor lag (end

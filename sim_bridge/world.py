@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 
 import numpy as np
 
@@ -197,6 +198,12 @@ class World:
         self._steps = 0
         self._requested_s = 0.0
         self._place_initial(config)
+        if self.dynamics == "quadrotor":
+            self.bodies.kernel_arguments(self.dt)
+            # numba compiles the kernel on first use (seconds on a cold cache): from now on, while the
+            # UAVs rest disarmed and need no integrating, so that a simulator serves at once; the first
+            # substep that needs it waits for it (numba's compiler lock)
+            threading.Thread(target=self._fly, args=(0,), name="flight kernel compilation", daemon=True).start()
 
     def _place_initial(self, config: Config) -> None:
         """UAVs on their ``start_on_ugv`` pads, else at ``start``: resting there if on a pad's top or the ground."""
@@ -322,12 +329,22 @@ class World:
                 self._acc_cmd[:] = self._velocity_loop.track(b.velocity, self._velocity_dt)
             resting = self._rest_index.size > 0
             span = 1 if resting else min(count, period - phase)
-            floor = -math.inf if resting else self._highest_surface
-            taken = flight_kernels.fly(span, self._steps, self._decimation, floor, self._max_climb, self._surfaces_step,
-                                       self._commands, *self._attitude.kernel_arguments, *b.kernel_arguments(self.dt))
+            if resting and self._rest_index.size == self.n_uav and not self._rest_armed and not b.spinning():
+                b.rest(span, self.dt)  # every UAV disarmed, carried, its rotors stopped: nothing to integrate
+                taken = span
+            else:
+                taken = self._fly(span)
             self._steps += taken
             count -= taken
             self._resolve_contact()
+
+    def _fly(self, count: int) -> int:
+        """Up to ``count`` substeps of the compiled flight stack and bodies (:func:`flight_kernels.fly`); the
+        substeps taken (it stops early where a UAV may touch a surface). ``count = 0`` compiles it."""
+        floor = -math.inf if self._rest_index.size else self._highest_surface
+        return flight_kernels.fly(count, self._steps, self._decimation, floor, self._max_climb, self._surfaces_step,
+                                  self._commands, *self._attitude.kernel_arguments,
+                                  *self.bodies.kernel_arguments(self.dt))
 
     def _substep_kinematic(self) -> None:
         b = self.bodies
