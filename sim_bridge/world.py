@@ -28,6 +28,12 @@ rotor thrust (along body z, vertical while resting) exceeds its weight plus the 
 vertical acceleration by more than 0.5 % (a margin over the rotor-lag ripple of a hover), in
 ``kinematic`` mode when armed and its vertical setpoint is upward relative to the surface. Pads are only their top
 surface: a UAV that enters a pad's disc sideways below its top is not stopped by it.
+
+The quadrotor substeps run compiled (:mod:`sim_bridge.flight_kernels`), a velocity-loop period
+per call while every UAV flies. While every UAV rests disarmed with its rotors stopped there is
+nothing to integrate (the surfaces carry them), which lets the kernel compile in the background
+when numba's cache is cold: a simulator serves at once, and the first substep that needs the
+kernel waits for it.
 """
 from __future__ import annotations
 
@@ -199,10 +205,9 @@ class World:
         self._requested_s = 0.0
         self._place_initial(config)
         if self.dynamics == "quadrotor":
-            self.bodies.kernel_arguments(self.dt)
-            # numba compiles the kernel on first use (seconds on a cold cache): from now on, while the
-            # UAVs rest disarmed and need no integrating, so that a simulator serves at once; the first
-            # substep that needs it waits for it (numba's compiler lock)
+            self.bodies.kernel_arguments(self.dt)  # its constants, before the thread reads them
+            # numba compiles the kernel on first use (seconds on a cold cache): from now on, in the
+            # background; a substep that needs it first waits for it (numba's compiler lock)
             threading.Thread(target=self._fly, args=(0,), name="flight kernel compilation", daemon=True).start()
 
     def _place_initial(self, config: Config) -> None:
@@ -319,7 +324,8 @@ class World:
 
     def _substeps_quadrotor(self, count: int) -> None:
         """``count`` substeps of the flight stack and the bodies, compiled (:func:`flight_kernels.fly`): up to a
-        velocity-loop period in one call while every UAV flies, one substep at a time while one rests."""
+        velocity-loop period in one call while every UAV flies, one substep at a time while one rests, none
+        while every UAV rests disarmed with its rotors stopped."""
         b, period = self.bodies, self._decimation * self._velocity_every
         while count > 0:
             phase = self._steps % period
