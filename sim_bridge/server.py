@@ -302,7 +302,8 @@ def bench_sim(n_uavs_list: tuple[int, ...] = (3, 10, 50), sim_seconds: float = 1
 
     For each fleet size: a :func:`bench_config` scenario (physics at ``physics_hz``, None: the
     config default) whose UAVs arm and take off at once, run as fast as possible for ``sim_seconds`` simulated seconds with all PX4 streams going
-    to UDP ``port_base + i - 1`` (nobody needs to listen). Returns ``{"physics_hz": ...,
+    to UDP ``port_base + i - 1`` (nobody needs to listen), timed from when the compiled physics kernel
+    is ready (:meth:`World.wait_for_kernel`: its load from numba's cache is a one-off). Returns ``{"physics_hz": ...,
     "runs": {"3": {"rtf": ..., "wall_s": ..., "sim_s": ..., "physics_share": ...,
     "messages_per_wall_s": ..., "cpu_s": ..., "rtf_cpu": ...}, ...}}``; ``rtf`` is simulated
     seconds per wall second, ``rtf_cpu`` per second of this process's CPU time (what the
@@ -317,6 +318,7 @@ def bench_sim(n_uavs_list: tuple[int, ...] = (3, 10, 50), sim_seconds: float = 1
             for v in server.vehicles:
                 v.commander.takeoff(server.t)
                 v.commander.arm(server.t)
+            server.world.wait_for_kernel()  # a one-off load or compilation, not the simulator's speed
             started, started_cpu = time.perf_counter(), time.process_time()
             server.run(sim_seconds)
             wall, cpu = time.perf_counter() - started, time.process_time() - started_cpu

@@ -208,7 +208,15 @@ class World:
             self.bodies.kernel_arguments(self.dt)  # its constants, before the thread reads them
             # numba compiles the kernel on first use (seconds on a cold cache): from now on, in the
             # background; a substep that needs it first waits for it (numba's compiler lock)
-            threading.Thread(target=self._fly, args=(0,), name="flight kernel compilation", daemon=True).start()
+            self._compilation = threading.Thread(target=self._fly, args=(0,), name="flight kernel compilation", daemon=True)
+            self._compilation.start()
+
+    def wait_for_kernel(self) -> None:
+        """Return once the compiled substep kernel is ready: loaded from numba's cache (a fraction of a
+        second) or compiled (seconds, on a cold cache). Stepping waits for it anyway where it needs it;
+        this is for timing the steps alone."""
+        if self.dynamics == "quadrotor":
+            self._compilation.join()
 
     def _place_initial(self, config: Config) -> None:
         """UAVs on their ``start_on_ugv`` pads, else at ``start``: resting there if on a pad's top or the ground."""
