@@ -11,9 +11,10 @@ thrust and body moments for the mixer. Two velocity loops are offered:
   gains, setpoint limits, tilt and horizontal acceleration limits and anti-windup.
 
 Frames: world ENU (z up) for velocities and accelerations, body FLU for moments and rates.
-SI units; arrays shaped (N, 3). As in :mod:`sim_bridge.physics`, the per-step work is in place
-on preallocated buffers with numpy outputs passed positionally (cheaper per call than ``out=``)
-and 2-D products as ``a.dot(b, out)``.
+SI units; arrays shaped (N, 3). As in :mod:`sim_bridge.physics`, the attitude controller's
+arithmetic is compiled (:mod:`sim_bridge.flight_kernels`); the PX4 loop, which runs once per
+MAVLink tick, is numpy, in place on preallocated buffers with outputs passed positionally (cheaper
+per call than ``out=``).
 """
 from __future__ import annotations
 
@@ -22,10 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_bridge.physics import GRAVITY_MPS2, HAT_MAP, PelicanParams
-
-# sums of the rows of (N, 3, 3) blocks flattened to (N, 9): blocks.reshape(N, 9) @ ROW_SUMS
-ROW_SUMS = np.kron(np.eye(3), np.ones((3, 1)))
+from sim_bridge import flight_kernels
+from sim_bridge.physics import GRAVITY_MPS2, PelicanParams
 
 
 class PaperVelocityLoop:
@@ -282,48 +281,39 @@ class GeometricAttitudeController:
         self.params = p = params or PelicanParams()
         self.gains = gains or AttitudeGains()
         self.min_vertical = min_vertical_acc_mps2
-        self._gravity = np.array([0.0, 0.0, p.gravity_mps2])
-        self._force = np.zeros((count, 3))
-        self._force_z = self._force[:, 2]
-        self._force_column = self._force[:, :, None]
-        # rows of Rd^T (unnormalized, then normalized in place) and their column views for matmul
-        self._desired_t = np.zeros((count, 3, 3))
-        self._rows_column = [self._desired_t[:, k, :, None] for k in range(3)]
-        self._second_row = self._desired_t[:, 1, :]
-        self._squares = np.zeros((count, 3, 3))
-        self._squares_flat = self._squares.reshape(count, 9)
-        self._norms = np.zeros((count, 3))
-        self._norms_column = self._norms[:, :, None]
-        self._force_norm = self._norms[:, 2]
-        self._heading_cross = np.zeros((count, 3, 3))
-        # features [Rd^T R (9, row-major), W (3), W_x, W_y (again), W_y W_z, W_z W_x, W_x W_y] and their
-        # views: columns 10..12 times columns 11..13 are the three rate products
-        self._features = np.zeros((count, 17))
-        self._product = self._features[:, :9].reshape(count, 3, 3)
-        self._thrust_cosine = self._features[:, 8]
-        self._rates = self._features[:, 9:12]
-        self._rates_copy, self._rates_source = self._features[:, 12:14], self._features[:, 9:11]
-        self._rates_next, self._rates_after = self._features[:, 10:13], self._features[:, 11:14]
-        self._rate_products = self._features[:, 14:17]
-        self._thrust = np.zeros(count)
-        self._moment_map = self._moment_matrix(p, self.gains)
+        fk = flight_kernels
+        self._constants = np.zeros(fk.ATTITUDE_CONSTANT_SHAPE)  # the moment map, gravity, least f_z / m, mass
+        self._constants[fk.MOMENT_MAP:fk.MOMENT_MAP + 15] = self._moment_matrix(p, self.gains)
+        self._constants[fk.ATTITUDE_SCALARS] = p.gravity_mps2, self.min_vertical, p.mass_kg
+        # one row per vehicle in the kernels' layout: -hat(b1c), f_des / m, Rd^T
+        self.state = np.zeros((count, fk.ATTITUDE_COLUMNS))
+        self._force = self.state[:, fk.FORCE:fk.FORCE + 3]
+        self._desired_t = self.state[:, fk.DESIRED_T:fk.DESIRED_T + 9].reshape(count, 3, 3)
+        self._work = np.zeros(fk.WORK_SHAPE)
+        # control()'s inputs and outputs in the kernels' layouts (the world passes its own to fly)
+        self._commands = np.zeros((count, fk.COMMAND_COLUMNS))
+        self._bodies = np.zeros((count, fk.BODY_COLUMNS))
+        self._thrust, self._moment = self._commands[:, fk.WRENCH], self._commands[:, fk.WRENCH + 1:fk.WRENCH + 4]
+        #: the controller's arguments of flight_kernels.fly (controllers, attitude_constants)
+        self.kernel_arguments = (self.state, self._constants)
         self._yaw_values: list[float] | None = None
         self.set_yaw(np.zeros(count))
 
     @staticmethod
     def _moment_matrix(p: PelicanParams, gains: AttitudeGains) -> np.ndarray:
-        """(17, 3) map from the features to ``M = -K1 e_R - K2 W + W x J W``, N m.
+        """(15, 3) map from the features [Rd^T R (9, row-major), W (3), W_y W_z, W_z W_x, W_x W_y] to
+        ``M = -K1 e_R - K2 W + W x J W``, N m.
 
         ``e_R = (P - P^T)^vee / 2`` with ``P = Rd^T R``: ``e_R = (P21 - P12, P02 - P20, P10 - P01) / 2``;
         ``(W x J W)_i = (J_k - J_j) W_j W_k`` for the cyclic (i, j, k).
         """
         k_r, k_w = np.array(gains.k_r, dtype=float), np.array(gains.k_w, dtype=float)
         jx, jy, jz = p.inertia_kgm2
-        matrix = np.zeros((17, 3))
+        matrix = np.zeros((15, 3))
         for axis, (plus, minus) in enumerate(((7, 5), (2, 6), (3, 1))):
             matrix[plus, axis], matrix[minus, axis] = -0.5 * k_r[axis], 0.5 * k_r[axis]
         matrix[9:12] = np.diag(-k_w)
-        matrix[14:17] = np.diag([jz - jy, jx - jz, jy - jx])
+        matrix[12:15] = np.diag([jz - jy, jx - jz, jy - jx])
         return matrix
 
     def set_yaw(self, yaw_rad: np.ndarray) -> None:
@@ -335,7 +325,7 @@ class GeometricAttitudeController:
         self.yaw, self._yaw_values = yaw, values
         # -hat(b1c) for b1c = [c, s, 0]: rows [0, 0, -s], [0, 0, c], [s, -c, 0]
         c, s = np.cos(self.yaw), np.sin(self.yaw)
-        cross = self._heading_cross.reshape(-1, 9)
+        cross = self.state[:, flight_kernels.HEADING_CROSS:flight_kernels.HEADING_CROSS + 9]
         cross[:, 5], cross[:, 6] = c, s
         np.negative(s, cross[:, 2])
         np.negative(c, cross[:, 7])
@@ -355,24 +345,14 @@ class GeometricAttitudeController:
         desired : ndarray, shape (N, 3, 3)
             ``Rd``, a transposed view of a buffer overwritten by the next call.
         """
-        force = np.add(acc_cmd, self._gravity, self._force)
-        np.maximum(self._force_z, self.min_vertical, out=self._force_z)
-        # Rows of Rd^T before normalization: (f x b1c) x f, f x b1c, f (all non-zero, as f_z > 0).
-        desired_t = self._desired_t
-        first, second, third = self._rows_column
-        third[...] = self._force_column
-        np.matmul(self._heading_cross, self._force_column, second)
-        np.matmul(self._second_row.dot(HAT_MAP).reshape(-1, 3, 3), self._force_column, first)
-        np.multiply(desired_t, desired_t, self._squares)
-        norms = self._squares_flat.dot(ROW_SUMS, self._norms)
-        np.sqrt(norms, norms)
-        desired_t /= self._norms_column
-        return force, desired_t.transpose(0, 2, 1)
+        count = len(self.state)
+        self.control(acc_cmd, np.tile(np.eye(3), (count, 1, 1)), np.zeros((count, 3)))
+        return self._force, self._desired_t.transpose(0, 2, 1)
 
     def control(self, acc_cmd: np.ndarray, rotation: np.ndarray, body_rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Collective thrust (N,), N, and body moments (N, 3), N m, for the held yaw setpoints.
 
-        The thrust is a buffer overwritten by the next call.
+        Both are buffers overwritten by the next call.
 
         Parameters
         ----------
@@ -383,15 +363,12 @@ class GeometricAttitudeController:
         body_rates : ndarray, shape (N, 3)
             Current body angular velocities, rad/s.
         """
-        self.desired_rotation(acc_cmd)
-        np.matmul(self._desired_t, rotation, self._product)  # Rd^T R
-        # f_des . R e3 = |f_des| (b3d . R e3) = |f_des| (Rd^T R)[2, 2]
-        thrust = np.multiply(self._thrust_cosine, self._force_norm, self._thrust)
-        thrust *= self.params.mass_kg
-        self._rates[...] = body_rates
-        self._rates_copy[...] = self._rates_source
-        np.multiply(self._rates_next, self._rates_after, self._rate_products)
-        return thrust, self._features.dot(self._moment_map)
+        fk, bodies = flight_kernels, self._bodies
+        self._commands[:, fk.ACC_CMD:fk.ACC_CMD + 3] = acc_cmd
+        bodies[:, fk.ROTATION:fk.ROTATION + 9] = np.reshape(rotation, (-1, 9))
+        bodies[:, fk.RATES:fk.RATES + 3] = body_rates
+        flight_kernels.attitude(self._commands, self.state, self._constants, bodies, self._work)
+        return self._thrust, self._moment
 
 
 def velocity_for_position(p_sp: np.ndarray, p: np.ndarray, kp: float | np.ndarray, vmax: float | np.ndarray) -> np.ndarray:

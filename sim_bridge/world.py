@@ -28,15 +28,23 @@ rotor thrust (along body z, vertical while resting) exceeds its weight plus the 
 vertical acceleration by more than 0.5 % (a margin over the rotor-lag ripple of a hover), in
 ``kinematic`` mode when armed and its vertical setpoint is upward relative to the surface. Pads are only their top
 surface: a UAV that enters a pad's disc sideways below its top is not stopped by it.
+
+The quadrotor substeps run compiled (:mod:`sim_bridge.flight_kernels`), a velocity-loop period
+per call while every UAV flies. While every UAV rests disarmed with its rotors stopped there is
+nothing to integrate (the surfaces carry them), which lets the kernel compile in the background
+when numba's cache is cold: a simulator serves at once, and the first substep that needs the
+kernel waits for it.
 """
 from __future__ import annotations
 
 import logging
 import math
+import threading
 
 import numpy as np
 
 from gcs.config import Config
+from sim_bridge import flight_kernels
 from sim_bridge.flight_stack import (
     AttitudeGains,
     GeometricAttitudeController,
@@ -177,11 +185,12 @@ class World:
         self._attitude = GeometricAttitudeController(n, self.params, gains)
 
         self._armed = np.zeros(n, dtype=bool)
-        self._acc_cmd = np.zeros((n, 3))
-        self._thrust_cmd = np.zeros(n)
-        self._moment_cmd = np.zeros((n, 3))
-        self._armed_gain = np.zeros(n)
-        self._all_armed = False
+        # per UAV in the kernels' layout: acceleration command, armed gain, the attitude controller's last wrench
+        self._commands = np.zeros((n, flight_kernels.COMMAND_COLUMNS))
+        self._acc_cmd = self._commands[:, flight_kernels.ACC_CMD:flight_kernels.ACC_CMD + 3]
+        self._armed_gain = self._commands[:, flight_kernels.ARMED]
+        self._thrust_cmd = self._commands[:, flight_kernels.WRENCH]
+        self._moment_cmd = self._commands[:, flight_kernels.WRENCH + 1:flight_kernels.WRENCH + 4]
         self._velocity_sp = np.zeros((n, 3))
         self._yaw_sp = np.zeros(n)
         self._contact = np.full(n, AIRBORNE, dtype=int)
@@ -195,6 +204,19 @@ class World:
         self._steps = 0
         self._requested_s = 0.0
         self._place_initial(config)
+        if self.dynamics == "quadrotor":
+            self.bodies.kernel_arguments(self.dt)  # its constants, before the thread reads them
+            # numba compiles the kernel on first use (seconds on a cold cache): from now on, in the
+            # background; a substep that needs it first waits for it (numba's compiler lock)
+            self._compilation = threading.Thread(target=self._fly, args=(0,), name="flight kernel compilation", daemon=True)
+            self._compilation.start()
+
+    def wait_for_kernel(self) -> None:
+        """Return once the compiled substep kernel is ready: loaded from numba's cache (a fraction of a
+        second) or compiled (seconds, on a cold cache). Stepping waits for it anyway where it needs it;
+        this is for timing the steps alone."""
+        if self.dynamics == "quadrotor":
+            self._compilation.join()
 
     def _place_initial(self, config: Config) -> None:
         """UAVs on their ``start_on_ugv`` pads, else at ``start``: resting there if on a pad's top or the ground."""
@@ -247,8 +269,7 @@ class World:
         self.bodies.rotor_speed_command(self._thrust_cmd, self._moment_cmd)
 
     def _armed_changed(self) -> None:
-        self._armed_gain = self._armed.astype(float)
-        self._all_armed = bool(self._armed.all())
+        self._armed_gain[:] = self._armed
         self._resting_changed()
 
     @property
@@ -302,27 +323,42 @@ class World:
         self._requested_s += duration_s
         target = math.floor(self._requested_s / self.dt + 1e-6)
         count = target - self._steps
-        substep = self._substep_quadrotor if self.dynamics == "quadrotor" else self._substep_kinematic
-        for _ in range(count):
-            substep()
+        if self.dynamics == "quadrotor":
+            self._substeps_quadrotor(count)
+        else:
+            for _ in range(count):
+                self._substep_kinematic()
         return count
 
-    def _substep_quadrotor(self) -> None:
-        b = self.bodies
-        if self._steps % self._decimation == 0:
-            if self._steps % (self._decimation * self._velocity_every) == 0:
+    def _substeps_quadrotor(self, count: int) -> None:
+        """``count`` substeps of the flight stack and the bodies, compiled (:func:`flight_kernels.fly`): up to a
+        velocity-loop period in one call while every UAV flies, one substep at a time while one rests, none
+        while every UAV rests disarmed with its rotors stopped."""
+        b, period = self.bodies, self._decimation * self._velocity_every
+        while count > 0:
+            phase = self._steps % period
+            if phase == 0:
                 if self._rest_armed and self.velocity_loop == "px4":
                     self._velocity_loop.reset(self._resting)
-                self._acc_cmd = self._velocity_loop.track(b.velocity, self._velocity_dt)
-            thrust, moment = self._attitude.control(self._acc_cmd, b.rotation, b.body_rates)
-            if not self._all_armed:
-                thrust *= self._armed_gain
-                moment *= self._armed_gain[:, None]
-            self._thrust_cmd, self._moment_cmd = thrust, moment
-            b.rotor_speed_command(thrust, moment)
-        b.advance(self.dt)
-        self._steps += 1
-        self._resolve_contact()
+                self._acc_cmd[:] = self._velocity_loop.track(b.velocity, self._velocity_dt)
+            resting = self._rest_index.size > 0
+            span = 1 if resting else min(count, period - phase)
+            if resting and self._rest_index.size == self.n_uav and not self._rest_armed and not b.spinning():
+                b.rest(span, self.dt)  # every UAV disarmed, carried, its rotors stopped: nothing to integrate
+                taken = span
+            else:
+                taken = self._fly(span)
+            self._steps += taken
+            count -= taken
+            self._resolve_contact()
+
+    def _fly(self, count: int) -> int:
+        """Up to ``count`` substeps of the compiled flight stack and bodies (:func:`flight_kernels.fly`); the
+        substeps taken (it stops early where a UAV may touch a surface). ``count = 0`` compiles it."""
+        floor = -math.inf if self._rest_index.size else self._highest_surface
+        return flight_kernels.fly(count, self._steps, self._decimation, floor, self._max_climb, self._surfaces_step,
+                                  self._commands, *self._attitude.kernel_arguments,
+                                  *self.bodies.kernel_arguments(self.dt))
 
     def _substep_kinematic(self) -> None:
         b = self.bodies
