@@ -14,7 +14,7 @@ from gcs.control.rows import (LawGains, candidate_points, candidate_radius, land
                               pair_rows, rows_that_can_bind)
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_LANDING_RELAXED, STATUS_OK,
                                   Snapshot)
-from gcs.control.solvers import project_one_halfspace_box
+from gcs.control.split import project_one_halfspace_box
 from gcs.control.split import connected_labels
 
 SIGMA = 2.0

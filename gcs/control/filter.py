@@ -15,7 +15,7 @@ How a tick is solved (``pruning: true``, the default):
 2. UAVs that share no kept row are independent: the QP splits into the connected components
    of the kept pair rows, each solved alone. A component whose rows all hold at its nominal
    commands clipped to the box has that point as its exact optimum and needs no solve; a UAV
-   with one row gets the exact closed form (:func:`~gcs.control.solvers.project_one_halfspace_box`);
+   with one row gets the exact closed form (:func:`~gcs.control.split.project_one_halfspace_box`);
    larger components go to the backend (compiled bookkeeping: :mod:`gcs.control.split`).
 3. The split is solved first without the kept rows that hold comfortably at the clipped nominal
    commands, then again, component by component, with the rows that answer violates, until none

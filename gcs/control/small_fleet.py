@@ -27,10 +27,11 @@ from gcs.control.barriers import AXIS_DISTANCE_FLOOR
 from gcs.control.rows import LawGains
 from gcs.control.snapshot import Snapshot
 
-# where each law constant sits in the vector the kernel takes (numba is cheapest with one array)
+# where each law constant sits in the vector the kernel takes (numba is cheapest with one array; and a
+# constant a kernel read from another module would be frozen into numba's cache, which only watches this file)
 (_ORDER, _ALPHA, _ALPHA_BETA, _RHO_L, _RHO_S, _K_SUM, _K_PRODUCT, _TAU_FAST_RATIO, _KP, _AXIS_EPSILON,
  _RADIUS_MARGIN, _ZONE_RADIUS, _ZONE_HEIGHT, _ZONE_SPEED_SQ, _EXIT_RADIUS, _EXIT_HEIGHT, _DESCENT, _SIGMA,
- _NO_BOUND, _MARGIN, _BOX_TOLERANCE, _ROW_TOLERANCE, _ACTIVE_TOLERANCE, _LAW_SIZE) = range(24)
+ _AXIS_FLOOR, _NO_BOUND, _MARGIN, _BOX_TOLERANCE, _ROW_TOLERANCE, _ACTIVE_TOLERANCE, _LAW_SIZE) = range(25)
 
 
 class SmallFleetTick(NamedTuple):
@@ -87,7 +88,7 @@ class SmallFleetLaw:
         law[_ZONE_RADIUS], law[_ZONE_HEIGHT] = touchdown.radius_m, touchdown.height_m
         law[_ZONE_SPEED_SQ] = touchdown.max_relative_speed_mps ** 2
         law[_EXIT_RADIUS], law[_EXIT_HEIGHT] = touchdown.exit_radius_m, touchdown.exit_height_m
-        law[_DESCENT] = touchdown.descent_speed_mps
+        law[_DESCENT], law[_AXIS_FLOOR] = touchdown.descent_speed_mps, AXIS_DISTANCE_FLOOR
         law[_NO_BOUND], law[_MARGIN], law[_BOX_TOLERANCE] = tolerances.no_bound, tolerances.margin, tolerances.box
         law[_ROW_TOLERANCE], law[_ACTIVE_TOLERANCE] = tolerances.row, tolerances.active
         self._law = law
@@ -147,6 +148,7 @@ def _one_qp_tick(law, inv_tau, pair_i, pair_j, p, v, pad_p, pad_v, pad_a, target
     n, n_pairs = p.shape[0], pair_i.shape[0]
     order, alpha, ab, rho_l = law[_ORDER], law[_ALPHA], law[_ALPHA_BETA], law[_RHO_L]
     k_sum, k_product, fast, sigma, no_bound = law[_K_SUM], law[_K_PRODUCT], law[_TAU_FAST_RATIO], law[_SIGMA], law[_NO_BOUND]
+    axis_floor = law[_AXIS_FLOOR]
     finite = True
     for k in range(n):
         for axis in range(3):
@@ -159,7 +161,7 @@ def _one_qp_tick(law, inv_tau, pair_i, pair_j, p, v, pad_p, pad_v, pad_a, target
         # the landing row (rows.landing_rows_relative)
         d = math.hypot(ex, ey)
         scaled_decay = ab * math.exp(-alpha * d)
-        c = (alpha * d - 1.0) * scaled_decay / max(d, AXIS_DISTANCE_FLOOR)
+        c = (alpha * d - 1.0) * scaled_decay / max(d, axis_floor)
         h = ez - d * scaled_decay
         gx, gy = c * ex, c * ey
         if order == 1:
@@ -167,7 +169,7 @@ def _one_qp_tick(law, inv_tau, pair_i, pair_j, p, v, pad_p, pad_v, pad_a, target
             row_lb = gx * pad_v[k, 0] + gy * pad_v[k, 1] + pad_v[k, 2] - rho_l * h
         else:
             ax, ay, az = gx * inv_tau[k, 0], gy * inv_tau[k, 1], inv_tau[k, 2]
-            along = (ex * wx + ey * wy) / d if d > AXIS_DISTANCE_FLOOR else wx
+            along = (ex * wx + ey * wy) / d if d > axis_floor else wx
             radial = alpha * (2.0 - alpha * d) * scaled_decay
             curvature = (radial - c) * along * along + c * (wx * wx + wy * wy)
             rest = (curvature + k_product * h + gx * (k_sum * wx - pad_a[k, 0]) + gy * (k_sum * wy - pad_a[k, 1])

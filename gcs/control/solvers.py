@@ -1,4 +1,4 @@
-"""QP backends for the safety filter, behind one interface, and the exact one-row projection.
+"""QP backends for the safety filter, behind one interface.
 
 Every sub-problem the filter solves has the form::
 
@@ -15,8 +15,8 @@ with ``A`` dense (the filter's sub-problems are small). Backends:
   The filter additionally tightens every row by a small margin before the solve and checks
   every returned command, so a command that fails the check is never used.
 
-:func:`project_one_halfspace_box` solves the one-row case exactly in closed form (compiled, called
-from the filter's kernels for each UAV with one row): ``min ||u - t||^2 s.t. a . u >= b, |u_k| <= sigma``.
+The one-row case is solved exactly in closed form by
+:func:`gcs.control.split.project_one_halfspace_box`, beside the kernels that call it.
 """
 from __future__ import annotations
 
@@ -279,58 +279,3 @@ def _daqp_groups(entries, entry_at, lb, half_width, x_at, row_at, size):
                 for v in range(block_width):
                     group_entries[to + v] = entries[start + v]
     return first, group_x_at, group_row_at, group_entry_at, group_entries, upper, lower
-
-
-@njit(cache=True, error_model="numpy")
-def project_one_halfspace_box(target: tuple[float, float, float], a: tuple[float, float, float], b: float,
-                              sigma: float) -> tuple[bool, float, float, float]:
-    """``argmin ||u - t||^2  s.t.  a . u >= b,  |u_k| <= sigma`` for one UAV (``t``, ``a`` tuples of 3, m/s).
-
-    Returns ``(feasible, u_x, u_y, u_z)``; where no box point satisfies the row, ``feasible`` is False and
-    ``u`` the box projection of ``t``.
-
-    KKT: ``u(lam) = clip(t + lam a, -sigma, sigma)`` with ``lam >= 0``; ``g(lam) = a . u(lam)`` is
-    continuous, nondecreasing and piecewise linear. Where the box projection of ``t`` already satisfies
-    the row (``lam = 0``), it is the answer. Otherwise coordinate ``k`` of ``u(lam)`` moves, at rate
-    ``a_k``, from where it enters the box (``lam = e_k``) to where it leaves it (``lam = l_k``), both
-    clipped at 0 (both 0 when ``a_k = 0``), so ``g(lam) = g(0) + sum_k a_k^2 (clip(lam, e_k, l_k) - e_k)``.
-    Its breakpoints are the ``e_k`` and ``l_k``; since ``g`` is nondecreasing, those where ``g < b`` all
-    lie below those where ``g >= b``, and ``g`` is linear between the largest of the former (or 0) and
-    the smallest of the latter: the smallest ``lam`` with ``g(lam) >= b`` is found exactly by
-    interpolating there.
-    """
-    base = (min(max(target[0], -sigma), sigma), min(max(target[1], -sigma), sigma),
-            min(max(target[2], -sigma), sigma))
-    base_value = a[0] * base[0] + a[1] * base[1] + a[2] * base[2]
-    if base_value >= b:
-        return True, base[0], base[1], base[2]
-    e_x, l_x = _box_interval(target[0], a[0], sigma)
-    e_y, l_y = _box_interval(target[1], a[1], sigma)
-    e_z, l_z = _box_interval(target[2], a[2], sigma)
-    enter, leave = (e_x, e_y, e_z), (l_x, l_y, l_z)
-    at_zero = a[0] * a[0] * enter[0] + a[1] * a[1] * enter[1] + a[2] * a[2] * enter[2]
-    needed = b - base_value + at_zero  # the row holds where G = sum_k a_k^2 clip(lam, e_k, l_k) reaches this
-    lam_lo, level_lo, lam_hi, level_hi = 0.0, at_zero, np.inf, np.inf
-    for m in range(6):
-        lam = enter[m] if m < 3 else leave[m - 3]
-        level = 0.0
-        for k in range(3):
-            level += min(max(lam, enter[k]), leave[k]) * (a[k] * a[k])
-        if level < needed:
-            lam_lo, level_lo = max(lam_lo, lam), max(level_lo, level)
-        else:
-            lam_hi, level_hi = min(lam_hi, lam), min(level_hi, level)
-    if lam_hi == np.inf:
-        return False, base[0], base[1], base[2]
-    lam = lam_lo + (needed - level_lo) * ((lam_hi - lam_lo) / (level_hi - level_lo))
-    return (True, min(max(target[0] + lam * a[0], -sigma), sigma), min(max(target[1] + lam * a[1], -sigma), sigma),
-            min(max(target[2] + lam * a[2], -sigma), sigma))
-
-
-@njit(cache=True, inline="always")
-def _box_interval(target, a, sigma):
-    """``(e, l)``: where ``t + lam a`` enters and leaves ``[-sigma, sigma]`` as ``lam`` grows, clipped at 0
-    (both 0 when ``a = 0``)."""
-    inverse = 1.0 / a if abs(a) > 1e-12 else 0.0
-    to_lower, to_upper = (-sigma - target) * inverse, (sigma - target) * inverse
-    return max(min(to_lower, to_upper), 0.0), max(max(to_lower, to_upper), 0.0)

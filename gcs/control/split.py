@@ -13,9 +13,13 @@ the QP of a set of rows splits exactly into the connected components of the rows
 - its rows all hold at the box-clipped nominal commands: that point is the component's exact
   optimum, no solve;
 - one UAV with one row: the exact closed form
-  (:func:`~gcs.control.solvers.project_one_halfspace_box`), when a box point satisfies the row;
+  (:func:`project_one_halfspace_box`), when a box point satisfies the row;
 - otherwise a dense block for the backend: its members' commands as variables (members and rows
   in ascending order, so landing rows come first), see :class:`Blocks`.
+
+Every compiled function these kernels call is defined in this module: numba's cache watches only
+the file a cached kernel is defined in (numba issue 1833), so a kernel that called a function of
+another module would keep that function's old code from its cache after it changed.
 """
 from __future__ import annotations
 
@@ -25,7 +29,6 @@ import numpy as np
 from numba import njit
 
 from gcs.control.rows import LandingRows, PairRows
-from gcs.control.solvers import project_one_halfspace_box
 
 
 class RowTable(NamedTuple):
@@ -370,3 +373,58 @@ def check_rows(end0: np.ndarray, end1: np.ndarray, gaps: np.ndarray, velocity: n
             status[node] = braking
             braked = True
     return (0.0 if braked else worst), active
+
+
+@njit(cache=True, error_model="numpy")
+def project_one_halfspace_box(target: tuple[float, float, float], a: tuple[float, float, float], b: float,
+                              sigma: float) -> tuple[bool, float, float, float]:
+    """``argmin ||u - t||^2  s.t.  a . u >= b,  |u_k| <= sigma`` for one UAV (``t``, ``a`` tuples of 3, m/s).
+
+    Returns ``(feasible, u_x, u_y, u_z)``; where no box point satisfies the row, ``feasible`` is False and
+    ``u`` the box projection of ``t``.
+
+    KKT: ``u(lam) = clip(t + lam a, -sigma, sigma)`` with ``lam >= 0``; ``g(lam) = a . u(lam)`` is
+    continuous, nondecreasing and piecewise linear. Where the box projection of ``t`` already satisfies
+    the row (``lam = 0``), it is the answer. Otherwise coordinate ``k`` of ``u(lam)`` moves, at rate
+    ``a_k``, from where it enters the box (``lam = e_k``) to where it leaves it (``lam = l_k``), both
+    clipped at 0 (both 0 when ``a_k = 0``), so ``g(lam) = g(0) + sum_k a_k^2 (clip(lam, e_k, l_k) - e_k)``.
+    Its breakpoints are the ``e_k`` and ``l_k``; since ``g`` is nondecreasing, those where ``g < b`` all
+    lie below those where ``g >= b``, and ``g`` is linear between the largest of the former (or 0) and
+    the smallest of the latter: the smallest ``lam`` with ``g(lam) >= b`` is found exactly by
+    interpolating there.
+    """
+    base = (min(max(target[0], -sigma), sigma), min(max(target[1], -sigma), sigma),
+            min(max(target[2], -sigma), sigma))
+    base_value = a[0] * base[0] + a[1] * base[1] + a[2] * base[2]
+    if base_value >= b:
+        return True, base[0], base[1], base[2]
+    e_x, l_x = _box_interval(target[0], a[0], sigma)
+    e_y, l_y = _box_interval(target[1], a[1], sigma)
+    e_z, l_z = _box_interval(target[2], a[2], sigma)
+    enter, leave = (e_x, e_y, e_z), (l_x, l_y, l_z)
+    at_zero = a[0] * a[0] * enter[0] + a[1] * a[1] * enter[1] + a[2] * a[2] * enter[2]
+    needed = b - base_value + at_zero  # the row holds where G = sum_k a_k^2 clip(lam, e_k, l_k) reaches this
+    lam_lo, level_lo, lam_hi, level_hi = 0.0, at_zero, np.inf, np.inf
+    for m in range(6):
+        lam = enter[m] if m < 3 else leave[m - 3]
+        level = 0.0
+        for k in range(3):
+            level += min(max(lam, enter[k]), leave[k]) * (a[k] * a[k])
+        if level < needed:
+            lam_lo, level_lo = max(lam_lo, lam), max(level_lo, level)
+        else:
+            lam_hi, level_hi = min(lam_hi, lam), min(level_hi, level)
+    if lam_hi == np.inf:
+        return False, base[0], base[1], base[2]
+    lam = lam_lo + (needed - level_lo) * ((lam_hi - lam_lo) / (level_hi - level_lo))
+    return (True, min(max(target[0] + lam * a[0], -sigma), sigma), min(max(target[1] + lam * a[1], -sigma), sigma),
+            min(max(target[2] + lam * a[2], -sigma), sigma))
+
+
+@njit(cache=True, inline="always")
+def _box_interval(target, a, sigma):
+    """``(e, l)``: where ``t + lam a`` enters and leaves ``[-sigma, sigma]`` as ``lam`` grows, clipped at 0
+    (both 0 when ``a = 0``)."""
+    inverse = 1.0 / a if abs(a) > 1e-12 else 0.0
+    to_lower, to_upper = (-sigma - target) * inverse, (sigma - target) * inverse
+    return max(min(to_lower, to_upper), 0.0), max(max(to_lower, to_upper), 0.0)
