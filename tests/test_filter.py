@@ -361,6 +361,7 @@ def _project(target, a, b):
 @given(st.lists(st.floats(-5, 5), min_size=3, max_size=3), st.lists(st.floats(-3, 3), min_size=3, max_size=3),
        st.floats(-15, 15))
 @example(target=[0.0, 0.0, -4.3468], a=[0.0, 0.5, 1.5], b=4.0)  # b is the row's largest value over the box
+@example(target=[0.0, 2.0, -3.0], a=[0.0, 2.0, 2.0], b=1.1754943508222875e-38)  # b lost in rounding: was 0 / 0
 def test_closed_form_projection_matches_dense_solve(target, a, b):
     """Where ``b`` is the row's largest value over the box (to rounding) only the corner reaches it,
     and rounding may call the row infeasible: either answer is right there, a claimed solution

@@ -391,7 +391,7 @@ def project_one_halfspace_box(target: tuple[float, float, float], a: tuple[float
     Its breakpoints are the ``e_k`` and ``l_k``; since ``g`` is nondecreasing, those where ``g < b`` all
     lie below those where ``g >= b``, and ``g`` is linear between the largest of the former (or 0) and
     the smallest of the latter: the smallest ``lam`` with ``g(lam) >= b`` is found exactly by
-    interpolating there.
+    interpolating there (or is the latter, when rounding makes the two levels equal).
     """
     base = (min(max(target[0], -sigma), sigma), min(max(target[1], -sigma), sigma),
             min(max(target[2], -sigma), sigma))
@@ -416,7 +416,10 @@ def project_one_halfspace_box(target: tuple[float, float, float], a: tuple[float
             lam_hi, level_hi = min(lam_hi, lam), min(level_hi, level)
     if lam_hi == np.inf:
         return False, base[0], base[1], base[2]
-    lam = lam_lo + (needed - level_lo) * ((lam_hi - lam_lo) / (level_hi - level_lo))
+    if level_hi > level_lo:
+        lam = lam_lo + (needed - level_lo) * ((lam_hi - lam_lo) / (level_hi - level_lo))
+    else:  # ``needed`` rounded onto a level already reached (b within rounding of the box point's value)
+        lam = lam_hi
     return (True, min(max(target[0] + lam * a[0], -sigma), sigma), min(max(target[1] + lam * a[1], -sigma), sigma),
             min(max(target[2] + lam * a[2], -sigma), sigma))
 
