@@ -25,7 +25,6 @@ _NO_PAIR_VALUES = np.zeros(0)
 _NO_PAIRS.flags.writeable = _NO_PAIR_VALUES.flags.writeable = False
 
 
-
 @dataclass(frozen=True)
 class Snapshot:
     """The fleet at controller time ``t`` (s since switch-on).
