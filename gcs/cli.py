@@ -23,7 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("gcs.demo", "simulator + supervisor on loopback as separate processes, live view"),
     "replay": ("gcs.logs.replay", "re-run the filter on a logged run and compare setpoints"),
     "identify": ("gcs.identify", "fit each UAV's velocity-loop time constant tau from a step response"),
-    "study": ("gcs.study", "measure the README's law and robustness tables (many simulate runs)"),
+    "study": ("gcs.study", "measure the law and robustness tables of docs/law.md (many simulate runs)"),
     "scenario": ("gcs.scenarios", "generate scenario configs (random fleets)"),
     "bench": ("gcs.bench", "benchmarks: filter, sim, supervisor"),
     "campaign": ("gcs.campaign", "Monte Carlo fault campaign over the full MAVLink and Zenoh loop"),

@@ -197,7 +197,7 @@ class AttitudeGainsConfig(Strict):
     damped 20 rad/s on the Pelican's inertia (0.01 kg m^2), the attitude bandwidth of a PX4
     multicopter. The paper's ``K1 = K2 = 0.5 I`` puts an attitude pole near 1 rad/s, and
     RotorS's Pelican gains (1, 1, 0.035 / 0.22, 0.22, 0.01) one near 6 rad/s: with either, the
-    attitude lag makes the UAVs orbit their pads on the landing boundary (see the README).
+    attitude lag makes the UAVs orbit their pads on the landing boundary (see docs/law.md).
     """
 
     k_r: PositiveVec3 = (4.0, 4.0, 0.2)

@@ -1,4 +1,4 @@
-"""``safeland study``: the README's comparison tables, measured by running the closed loop.
+"""``safeland study``: the comparison tables of docs/law.md, measured by running the closed loop.
 
 - ``study law``: order 1 (the paper) against order 2 (lag-aware), kinematic and quadrotor
   dynamics, both scenarios.
