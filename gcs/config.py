@@ -170,6 +170,9 @@ class UavConfig(Strict):
     ``start_on_ugv`` puts it on that UGV's pad at ``sim.start_time_s``; otherwise ``start``
     (world ENU, m) is used. ``tau_s`` is the velocity-loop time constant of the lag-aware law
     (s): one number, or ``[horizontal, vertical]`` (identify it with ``safeland identify``).
+    ``positioning`` is how the vehicle knows where it is: ``gps`` (PX4's EKF2 on GPS and the
+    barometer, errors of tens of centimetres) or ``external_vision`` (motion capture relayed to
+    PX4 as ODOMETRY, centimetres).
     """
 
     id: Annotated[int, Field(ge=1)]
@@ -178,6 +181,7 @@ class UavConfig(Strict):
     start: FiniteVec3 | None = None
     radius_m: PositiveFloat = 0.25
     tau_s: PositiveFloat | tuple[PositiveFloat, PositiveFloat] = 0.5
+    positioning: Literal["gps", "external_vision"] = "gps"
     mavlink: MavlinkEndpoint = MavlinkEndpoint()
 
     @model_validator(mode="after")
