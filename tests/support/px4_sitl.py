@@ -42,8 +42,6 @@ import pymap3d
 from pymavlink.dialects.v20 import common as mavlink
 
 REPO = Path(__file__).resolve().parents[2]
-#: where the genuine PX4 build lives unless SAFELAND_PX4_SITL says otherwise
-DEFAULT_PX4_SITL = REPO.parent / "shared" / "px4-sitl"
 
 OFFBOARD_REMOTE_PORT_BASE = 14540  # PX4 sends its offboard ("Onboard" mode) link here + K
 OFFBOARD_LOCAL_PORT_BASE = 14580   # and listens here + K
@@ -57,9 +55,14 @@ READY_LINE = "Ready for takeoff"
 
 
 def px4_sitl_dir() -> Path | None:
-    """The genuine PX4 SITL folder (``SAFELAND_PX4_SITL`` or ``../shared/px4-sitl``), or None."""
-    path = Path(os.environ.get("SAFELAND_PX4_SITL", DEFAULT_PX4_SITL))
-    return path if (path / "bin" / "px4").is_file() else None
+    """The genuine PX4 SITL folder, or None: ``SAFELAND_PX4_SITL`` if set, else the first
+    ``shared/px4-sitl`` beside the repository or beside one of its parent folders (a clone in
+    ``work/main`` and a worktree in ``work/wt/x`` both find ``work/shared/px4-sitl``)."""
+    if "SAFELAND_PX4_SITL" in os.environ:
+        candidates = [Path(os.environ["SAFELAND_PX4_SITL"])]
+    else:
+        candidates = [folder / "shared" / "px4-sitl" for folder in REPO.parents]
+    return next((path for path in candidates if (path / "bin" / "px4").is_file()), None)
 
 
 def east_of(lat_deg: float, lon_deg: float, metres: float) -> float:
@@ -249,7 +252,7 @@ class Px4Fleet:
                  speed_factor: float = 1.0, sitl: Path | None = None, boot_timeout_s: float = 60.0):
         self.sitl = sitl or px4_sitl_dir()
         if self.sitl is None:
-            raise FileNotFoundError("genuine PX4 SITL not found (../shared/px4-sitl or SAFELAND_PX4_SITL)")
+            raise FileNotFoundError("genuine PX4 SITL not found (shared/px4-sitl beside the repository, or SAFELAND_PX4_SITL)")
         self.homes = homes
         self.work = Path(work)
         self.origin = origin
