@@ -22,7 +22,8 @@ ugvs:
 # tau_s [horizontal, vertical] (s): identified against PX4-like vehicles over MAVLink
 # (safeland identify CONFIG --mavlink against safeland sim: unit-gain first-order fits 1.48 s and 0.33 s),
 # the lag the supervisor's order-2 law assumes. Same scenario as scenario1.yaml otherwise.
+# positioning external_vision: the paper flew under motion capture (pads 2 m apart need centimetre positions)
 uavs:
-  - {id: 1, target_ugv: 1, start_on_ugv: 3, radius_m: 0.25, tau_s: [1.5, 0.35]}
-  - {id: 2, target_ugv: 2, start_on_ugv: 1, radius_m: 0.25, tau_s: [1.5, 0.35]}
-  - {id: 3, target_ugv: 3, start_on_ugv: 2, radius_m: 0.25, tau_s: [1.5, 0.35]}
+  - {id: 1, target_ugv: 1, start_on_ugv: 3, radius_m: 0.25, tau_s: [1.5, 0.35], positioning: external_vision}
+  - {id: 2, target_ugv: 2, start_on_ugv: 1, radius_m: 0.25, tau_s: [1.5, 0.35], positioning: external_vision}
+  - {id: 3, target_ugv: 3, start_on_ugv: 2, radius_m: 0.25, tau_s: [1.5, 0.35], positioning: external_vision}

@@ -26,7 +26,8 @@ ugvs:
     motion: {kind: sinusoid, c: [0.2, 0.0, 0.0], a: [0.0, -0.2, 0.0], w: [0.0, 0.5, 0.0]}
 # tau_s [horizontal, vertical] (s): the lag the order-2 law assumes; see the README (identify, and
 # what a wrong tau costs) for why horizontal is 0.8 s and not the fitted 0.38 s + 0.1 s dead time.
+# positioning external_vision: the paper flew under motion capture (pads 2 m apart need centimetre positions)
 uavs:
-  - {id: 1, target_ugv: 1, start_on_ugv: 3, radius_m: 0.25, tau_s: [0.8, 0.5]}
-  - {id: 2, target_ugv: 2, start_on_ugv: 1, radius_m: 0.25, tau_s: [0.8, 0.5]}
-  - {id: 3, target_ugv: 3, start_on_ugv: 2, radius_m: 0.25, tau_s: [0.8, 0.5]}
+  - {id: 1, target_ugv: 1, start_on_ugv: 3, radius_m: 0.25, tau_s: [0.8, 0.5], positioning: external_vision}
+  - {id: 2, target_ugv: 2, start_on_ugv: 1, radius_m: 0.25, tau_s: [0.8, 0.5], positioning: external_vision}
+  - {id: 3, target_ugv: 3, start_on_ugv: 2, radius_m: 0.25, tau_s: [0.8, 0.5], positioning: external_vision}

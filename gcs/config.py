@@ -74,16 +74,21 @@ class TouchdownConfig(Strict):
     A UAV is in the zone when it is closer than ``radius_m`` to its pad's vertical axis, lower
     than ``height_m`` above the pad and slower than ``max_relative_speed_mps`` relative to it.
     In the zone the nominal vertical command relative to the pad is at most
-    ``-descent_speed_mps``. A UAV in the zone stays in it while closer than ``exit_radius_m`` to
+    ``-descent_speed_mps``; the default is PX4's MPC_LAND_SPEED, since PX4's land detector sees a
+    landing only under a commanded descent of at least 0.9 MPC_LAND_SPEED. ``height_m`` is at
+    least ``descent_speed_mps / kp`` by default, so that over the pad the command descends at
+    ``descent_speed_mps`` or faster at every estimated height: a vehicle resting on its pad while
+    its estimate reads it 0.2-0.3 m higher still pushes down hard enough for PX4 to see it land;
+    ``radius_m`` likewise covers a vehicle that set down off-centre on a 0.3 m pad. A UAV in the zone stays in it while closer than ``exit_radius_m`` to
     the axis and lower than ``exit_height_m`` (hysteresis).
     """
 
-    radius_m: PositiveFloat = 0.1
-    height_m: PositiveFloat = 0.15
+    radius_m: PositiveFloat = 0.2
+    height_m: PositiveFloat = 0.35
     max_relative_speed_mps: PositiveFloat = 0.25
-    descent_speed_mps: PositiveFloat = 0.15
-    exit_radius_m: PositiveFloat = 0.25
-    exit_height_m: PositiveFloat = 0.3
+    descent_speed_mps: PositiveFloat = 0.7
+    exit_radius_m: PositiveFloat = 0.3
+    exit_height_m: PositiveFloat = 0.5
 
     @model_validator(mode="after")
     def _exit_outside_entry(self) -> "TouchdownConfig":
@@ -328,9 +333,30 @@ class SigningConfig(Strict):
 
 
 class MavlinkConfig(Strict):
-    """Settings shared by every MAVLink link of SafeLand."""
+    """Settings shared by every MAVLink link of SafeLand: ``system_id`` is the supervisor's own
+    MAVLink system id (component 190, MAV_COMP_ID_MISSIONPLANNER); QGroundControl is 255, so the
+    default 245 lets both talk to the same vehicles."""
 
+    system_id: Annotated[int, Field(ge=1, le=255)] = 245
     signing: SigningConfig = SigningConfig()
+
+
+class PositionUncertaintyConfig(Strict):
+    """How far a UAV may truly be from where its estimate puts it (m); its collision radius grows
+    by this, so that the true separation keeps ``2r`` (``gcs.supervisor.uncertainty``).
+
+    Horizontally ``max(scale * pos_horiz_accuracy, floor[0])``, vertically
+    ``max(scale * pos_vert_accuracy, floor[1])`` from PX4's ESTIMATOR_STATUS, combined as the
+    length of the two. The floors are per positioning mode: PX4 reports its accuracy as about
+    the median error and under-reports the vertical one, so the floors are the 95th percentile
+    of the errors measured on genuine PX4 (docs/px4.md). A UAV whose uncertainty is above
+    ``max_m`` at pre-flight is refused.
+    """
+
+    scale: PositiveFloat = 2.5
+    gps_floor_m: tuple[NonNegFloat, NonNegFloat] = (0.65, 0.8)
+    external_vision_floor_m: tuple[NonNegFloat, NonNegFloat] = (0.06, 0.08)
+    max_m: PositiveFloat = 1.5
 
 
 class SupervisorConfig(Strict):
@@ -342,8 +368,24 @@ class SupervisorConfig(Strict):
     known position at which its UAV waits. Commands wait ``command_timeout_s`` for their
     COMMAND_ACK and are sent at most ``command_attempts`` times. ``speed`` runs the supervisor's
     clock that many times faster than the wall clock (to pair with ``safeland sim --speed``).
-    A UAV not down ``landing_timeout_s`` after the law took it over is held (AUTO.LOITER) and
-    reported failed. ``latency_margin``: grow each UAV's collision radius by the distance it covers at its
+
+    Pre-flight: each vehicle's parameters that decide what PX4 does without the supervisor are
+    read (and ``px4_params`` set first: PX4 keeps them; by default the offboard-loss action Hold,
+    COM_OBL_RC_ACT = 5, which keeps a vehicle whose link is lost where it was; ``{}`` leaves the
+    vehicle's parameters alone), and the supervisor waits at most ``preflight_timeout_s``
+    for PX4's pre-arm checks to pass and its position estimate to be good enough
+    (``uncertainty.max_m``); a vehicle that fails is refused with PX4's reason. An offboard-loss
+    timeout (COM_OF_LOSS_T) above ``max_offboard_loss_s`` is refused: the vehicle would fly on
+    with its last command that long.
+
+    Take-off: a climb at ``takeoff_speed_mps`` (PX4 leaves the ground reliably from about
+    1 m/s) until PX4's land detector says IN_AIR and the UAV has climbed ``takeoff_height_m``;
+    a UAV not airborne ``takeoff_timeout_s`` after arming is reported and kept out of the law.
+    Touchdown is PX4's land detector's ON_GROUND over the pad (within its radius plus the
+    UAV's horizontal uncertainty), then PX4's own disarm (or the supervisor's). A UAV not down
+    ``landing_timeout_s`` after the law took it over is held (AUTO.LOITER) and reported failed.
+
+    ``latency_margin``: grow each UAV's collision radius by the distance it covers at its
     measured speed during one measured link round trip (the dead time the law does not model;
     see :mod:`gcs.supervisor.loop`), at most ``latency_margin_max_m``.
     """
@@ -353,20 +395,22 @@ class SupervisorConfig(Strict):
     telemetry_timeout_s: PositiveFloat = 0.5
     ugv_timeout_s: PositiveFloat = 0.5
     hold_height_m: PositiveFloat = 1.5
+    preflight_timeout_s: PositiveFloat = 30.0
+    px4_params: dict[Annotated[str, Field(pattern=r"^[A-Z0-9_]{1,16}$")], Finite] = {"COM_OBL_RC_ACT": 5.0}
+    max_offboard_loss_s: PositiveFloat = 2.0
     stream_before_offboard_s: NonNegFloat = 1.0
     command_timeout_s: PositiveFloat = 1.0
     command_attempts: Annotated[int, Field(ge=1, le=10)] = 3
     resume_hold_s: NonNegFloat = 1.0
-    takeoff_height_m: PositiveFloat = 0.4
-    takeoff_speed_mps: Annotated[float, Field(gt=0.3, allow_inf_nan=False)] = 0.6
-    start_timeout_s: PositiveFloat = 30.0
+    takeoff_height_m: PositiveFloat = 1.0
+    takeoff_speed_mps: Annotated[float, Field(gt=0.3, allow_inf_nan=False)] = 1.0
+    takeoff_timeout_s: PositiveFloat = 15.0
+    start_timeout_s: PositiveFloat = 60.0
     landing_timeout_s: PositiveFloat = 45.0
-    landed_height_m: PositiveFloat = 0.05
-    landed_speed_mps: PositiveFloat = 0.25
-    landed_hold_s: NonNegFloat = 0.5
     speed: PositiveFloat = 1.0
     latency_margin: bool = True
     latency_margin_max_m: NonNegFloat = 0.2
+    uncertainty: PositionUncertaintyConfig = PositionUncertaintyConfig()
 
 
 ZenohRole = Literal["ugv", "supervisor", "router"]

@@ -15,8 +15,9 @@ What it reproduces, from a genuine PX4 v1.17 SITL (``shared/reference/px4-sih-pr
   last setpoint is younger than COM_OF_LOSS_T (PX4's OffboardChecks), else
   TEMPORARILY_REJECTED with "Switching to Offboard is currently not available".
 - Offboard loss: COM_OF_LOSS_T (+ PX4's ~0.085 s latency) after the last setpoint,
-  "Failsafe activated" and AUTO.RTL
-  (in the air; AUTO.LAND on the ground), status 5 until the user picks a mode again.
+  "Failsafe activated" and, in the air, COM_OBL_RC_ACT's mode (AUTO.LOITER for Hold, AUTO.LAND
+  for Land, else AUTO.RTL, as PX4 without RC), AUTO.LAND on the ground; status 5 until the user
+  picks a mode again.
 - Take-off: COM_SPOOLUP_TIME of idle after arming, then PX4's ramp of the upward speed limit
   from -g/MPC_Z_VEL_P_ACC over MPC_TKO_RAMP_T; IN_AIR a third of the ramp in.
 - Land detector: resting (on the ground or a pad) with small velocity relative to the surface
@@ -79,6 +80,9 @@ MODE_LABEL = {Mode.MANUAL: "Manual", Mode.ALTCTL: "Altitude", Mode.POSCTL: "Posi
               Mode.AUTO_MISSION: "Mission", Mode.AUTO_RTL: "Return", Mode.AUTO_LAND: "Land",
               Mode.AUTO_PRECLAND: "Precision Land", Mode.ACRO: "Acro", Mode.OFFBOARD: "Offboard",
               Mode.STABILIZED: "Stabilized"}
+#: COM_OBL_RC_ACT -> the mode PX4's offboard-loss failsafe enters in the air (Land 4, Hold 5);
+#: the others (Position, Altitude, Manual need a pilot: with no RC PX4 returns) end in AUTO.RTL
+OFFBOARD_LOSS_MODE = {4: Mode.AUTO_LAND, 5: Mode.AUTO_LOITER}
 #: modes PX4 leaves again after landing and disarming (its "temporary" user intentions)
 TEMPORARY = {Mode.AUTO_TAKEOFF, Mode.AUTO_LAND, Mode.AUTO_RTL}
 
@@ -377,7 +381,8 @@ class Px4Commander:
     def _failsafe_checks(self, t: float, state: VehicleState) -> None:
         if self.armed and self.mode == Mode.OFFBOARD and self._signal_lost(t - FAILSAFE_LATENCY_S):
             self._say(SEV_CRITICAL, "Failsafe activated")
-            self._enter(t, Mode.AUTO_LAND if self.landed else Mode.AUTO_RTL)
+            self._enter(t, Mode.AUTO_LAND if self.landed else OFFBOARD_LOSS_MODE.get(int(self.p("COM_OBL_RC_ACT")),
+                                                                                     Mode.AUTO_RTL))
             self.failsafe = True
 
     def _guidance(self, t: float, state: VehicleState) -> Guidance:

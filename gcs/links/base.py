@@ -25,7 +25,14 @@ MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "U
 ARMED_FLAG = 128
 CMD_NAV_LAND, CMD_DO_SET_MODE, CMD_ARM_DISARM = 21, 176, 400
 FORCE_DISARM = 21196.0
-LANDED_STATE_ON_GROUND = 1
+# EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE): PX4's land detector
+LANDED_STATE_UNDEFINED, LANDED_STATE_ON_GROUND, LANDED_STATE_IN_AIR = 0, 1, 2
+LANDED_STATE_TAKEOFF, LANDED_STATE_LANDING = 3, 4
+LANDED_STATE_NAMES = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}
+#: SYS_STATUS onboard_control_sensors_health bit PX4 sets while its pre-arm checks pass
+SENSOR_PREARM_CHECK = 0x10000000
+# STATUSTEXT severities (MAV_SEVERITY, 0 EMERGENCY .. 7 DEBUG)
+SEVERITY_WARNING, SEVERITY_INFO = 4, 6
 ROUND_TRIPS_KEPT = 5
 
 
@@ -63,12 +70,38 @@ class VehicleState:
     landed_state: int = 0
     acks: deque = field(default_factory=lambda: deque(maxlen=32))
     statustexts: deque = field(default_factory=lambda: deque(maxlen=32))
+    """``(time, severity, text)`` of the newest STATUSTEXTs"""
     dropped: int = 0
     round_trips: deque = field(default_factory=lambda: deque(maxlen=ROUND_TRIPS_KEPT))
+    params: dict[str, float] = field(default_factory=dict)
+    """parameter values the vehicle reported (PARAM_VALUE), by name; integers as exact floats"""
+    prearm_ok: bool | None = None
+    """PX4's pre-arm checks pass (SYS_STATUS health bit); None before the first SYS_STATUS"""
+    horizontal_accuracy_m: float = float("nan")
+    """the estimator's own horizontal position accuracy (ESTIMATOR_STATUS pos_horiz_accuracy, m)"""
+    vertical_accuracy_m: float = float("nan")
+    """the estimator's own vertical position accuracy (ESTIMATOR_STATUS pos_vert_accuracy, m)"""
+    gps_fix_type: int | None = None
+    """GPS_RAW_INT fix_type (3 = 3D); None before the first GPS_RAW_INT"""
 
     @property
     def mode(self) -> str:
         return px4_mode_name(self.custom_mode)
+
+    @property
+    def landed_state_name(self) -> str:
+        return LANDED_STATE_NAMES.get(self.landed_state, str(self.landed_state))
+
+    def warning_since(self, since: float, worst_severity: int = SEVERITY_WARNING) -> str | None:
+        """The newest STATUSTEXT of severity ``worst_severity`` (WARNING) or worse that arrived at or
+        after ``since`` (PX4 says there why it refuses or acts: "Preflight Fail: ...", "Failsafe
+        activated", ...)."""
+        for when, severity, text in reversed(self.statustexts):
+            if when < since:
+                break
+            if severity <= worst_severity:
+                return text
+        return None
 
     def position_age(self, now: float) -> float:
         return now - self.position_time
@@ -113,6 +146,13 @@ class UavLink(Protocol):
 
     def send_command(self, uav_id: int, command: int, params: tuple[float, ...], now: float) -> None:
         """One COMMAND_LONG (7 params); its COMMAND_ACK lands in the state's ``acks``."""
+
+    def request_params(self, uav_id: int, names: list[str], now: float) -> None:
+        """Ask for these parameters (PARAM_REQUEST_READ); the answers land in the state's ``params``."""
+
+    def set_param(self, uav_id: int, name: str, value: float, now: float) -> None:
+        """Set one parameter (PARAM_SET, with PX4's type for it); the vehicle's answer lands in
+        ``params``. Integer parameters take integral values."""
 
     def close(self) -> None:
         """Flush and release everything (idempotent)."""

@@ -2,9 +2,9 @@
 
 Default connection strings follow PX4 SITL's multi-vehicle convention: UAV ``i`` (1-based, in
 config order) on ``udpin:0.0.0.0:14540+i-1``; ``uavs[k].mavlink.url`` overrides it. The
-supervisor speaks as system 255, component 190 (a ground station), sends a GCS HEARTBEAT at
-1 Hz on every link (the links' phases spread over the second), and writes every message it
-sends and receives to the tlog.
+supervisor speaks as system ``mavlink.system_id`` (245 by default; QGroundControl is 255),
+component 190 (a ground station), sends a GCS HEARTBEAT at 1 Hz on every link (the links'
+phases spread over the second), and writes every message it sends and receives to the tlog.
 
 Telemetry used: HEARTBEAT (armed, custom_mode, system_status), GLOBAL_POSITION_INT (position and
 velocity in the world ENU frame through the mission origin; ``alt`` AMSL, never
@@ -58,13 +58,14 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.config import Config, UavConfig
 from gcs.frames import global_position_int_to_enu, ned_to_enu, yaw_enu_to_ned
-from gcs.links.base import ARMED_FLAG, CommandAck, VehicleState
+from gcs.links.base import ARMED_FLAG, SENSOR_PREARM_CHECK, CommandAck, VehicleState
+from gcs.links.params import PARAM_TYPE_REAL32, decode_param_value, encode_param_value
 from gcs.links.mavlink_wire import FrameEncoder, Packet, packet_of, split_datagram, unpack
 from gcs.config import SigningKey
 
 log = logging.getLogger(__name__)
 
-GCS_SYSTEM_ID, GCS_COMPONENT_ID = 255, 190
+GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER; the system id is the config's mavlink.system_id
 MASK_VELOCITY_YAW = 2503
 FRAME_LOCAL_NED = 1
 MAX_MESSAGES_PER_POLL = 2000
@@ -74,14 +75,16 @@ MAX_ROUND_TRIP_S = 5.0  # a TIMESYNC answer later than this (or from the future)
 INBOX_LIMIT = 32  # queued ACKs, STATUSTEXTs and TIMESYNC answers per vehicle between two polls
 CMD_SET_MESSAGE_INTERVAL = 511
 #: PX4 onboard-link streams the supervisor does not read (message ids)
-UNUSED_STREAMS = (30, 31, 105, 331, 83, 36, 132, 74, 24, 141, 85, 29, 230, 12901, 12904, 4, 2, 42, 436, 147)
+UNUSED_STREAMS = (30, 31, 105, 331, 83, 36, 132, 74, 141, 85, 29, 12901, 12904, 4, 2, 42, 436, 147)
 HEARTBEAT_ID = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 GLOBAL_POSITION_INT_ID = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 LOCAL_POSITION_NED_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 TIMESYNC_ID = mavlink.MAVLINK_MSG_ID_TIMESYNC
 #: message ids read field by field through pymavlink (rare: 1-5 Hz); positions are unpacked directly
 DECODED = frozenset((HEARTBEAT_ID, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
-                     mavlink.MAVLINK_MSG_ID_STATUSTEXT))
+                     mavlink.MAVLINK_MSG_ID_STATUSTEXT, mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+                     mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+                     mavlink.MAVLINK_MSG_ID_PARAM_VALUE))
 GLOBAL_POSITION_INT = mavlink.MAVLink_global_position_int_message.unpacker  # time_boot_ms lat lon alt rel vx vy vz hdg
 LOCAL_POSITION_NED = mavlink.MAVLink_local_position_ned_message.unpacker  # time_boot_ms x y z vx vy vz
 TIMESYNC = mavlink.MAVLink_timesync_message.unpacker  # tc1 ts1 (ns)
@@ -115,6 +118,12 @@ class TelemetryInbox:
     heartbeat: tuple[bool, int, int] | None = None
     """armed, custom_mode, system_status"""
     landed_state: int | None = None
+    prearm_ok: bool | None = None
+    accuracy: tuple[float, float] | None = None
+    """ESTIMATOR_STATUS pos_horiz_accuracy, pos_vert_accuracy (m)"""
+    gps_fix_type: int | None = None
+    params: dict[str, tuple[float, int]] = field(default_factory=dict)
+    """name -> (value, MAV_PARAM_TYPE)"""
     acks: deque = field(default_factory=lambda: deque(maxlen=INBOX_LIMIT))
     statustexts: deque = field(default_factory=lambda: deque(maxlen=INBOX_LIMIT))
     timesync_requests_s: deque = field(default_factory=lambda: deque(maxlen=INBOX_LIMIT))
@@ -130,10 +139,11 @@ class MavlinkUavLink:
         self._inboxes: dict[int, TelemetryInbox] = {}
         self._connections: dict[int, object] = {}
         self._local_origin: dict[int, np.ndarray] = {}
+        self._param_types: dict[int, dict[str, int]] = {uav.id: {} for uav in config.uavs}
         self._heartbeat_due: dict[int, float] = {}  # per UAV, supervisor clock (s); phases set at the first poll
         for k, uav in enumerate(config.uavs):
             url = uav.mavlink.url or default_url(k)
-            connection = mavutil.mavlink_connection(url, source_system=GCS_SYSTEM_ID,
+            connection = mavutil.mavlink_connection(url, source_system=config.mavlink.system_id,
                                                     source_component=GCS_COMPONENT_ID, dialect="common")
             if signing is not None:  # unsigned or wrongly signed frames then parse as BAD_DATA: dropped
                 connection.setup_signing(signing.secret, sign_outgoing=True, allow_unsigned_callback=None,
@@ -255,6 +265,16 @@ class MavlinkUavLink:
             inbox.acks.append((int(msg.command), int(msg.result)))
         elif kind == "STATUSTEXT":
             inbox.statustexts.append((int(msg.severity), str(msg.text)))
+        elif kind == "SYS_STATUS":
+            inbox.prearm_ok = bool(msg.onboard_control_sensors_health & SENSOR_PREARM_CHECK)
+        elif kind == "ESTIMATOR_STATUS":
+            inbox.accuracy = (float(msg.pos_horiz_accuracy), float(msg.pos_vert_accuracy))
+        elif kind == "GPS_RAW_INT":
+            inbox.gps_fix_type = int(msg.fix_type)
+        elif kind == "PARAM_VALUE" and len(inbox.params) < INBOX_LIMIT * 8:
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
+            inbox.params[name.rstrip("\x00")] = (decode_param_value(float(msg.param_value), int(msg.param_type)),
+                                                int(msg.param_type))
 
     @staticmethod
     def _file_position(state: VehicleState, inbox: TelemetryInbox, position: np.ndarray,
@@ -277,6 +297,17 @@ class MavlinkUavLink:
             inbox.heartbeat = None
         if inbox.landed_state is not None:
             state.landed_state, inbox.landed_state = inbox.landed_state, None
+        if inbox.prearm_ok is not None:
+            state.prearm_ok, inbox.prearm_ok = inbox.prearm_ok, None
+        if inbox.accuracy is not None:
+            (state.horizontal_accuracy_m, state.vertical_accuracy_m), inbox.accuracy = inbox.accuracy, None
+        if inbox.gps_fix_type is not None:
+            state.gps_fix_type, inbox.gps_fix_type = inbox.gps_fix_type, None
+        if inbox.params:
+            for name, (value, param_type) in inbox.params.items():
+                state.params[name] = value
+                self._param_types[state.uav_id][name] = param_type
+            inbox.params.clear()
         while inbox.acks:
             command, result = inbox.acks.popleft()
             state.acks.append(CommandAck(command=command, result=result, time=now))
@@ -338,6 +369,18 @@ class MavlinkUavLink:
         state = self._states[uav_id]
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         self._send(uav_id, lambda mav: mav.command_long_encode(state.system_id, 1, command, 0, *p[:7]))
+
+    def request_params(self, uav_id: int, names: list[str], now: float) -> None:
+        state = self._states[uav_id]
+        for name in names:
+            self._send(uav_id, lambda mav: mav.param_request_read_encode(state.system_id, 1, name.encode("ascii"), -1))
+
+    def set_param(self, uav_id: int, name: str, value: float, now: float) -> None:
+        state = self._states[uav_id]
+        param_type = self._param_types[uav_id].get(name, PARAM_TYPE_REAL32)
+        wire_value = encode_param_value(value, param_type)
+        self._send(uav_id, lambda mav: mav.param_set_encode(state.system_id, 1, name.encode("ascii"), wire_value,
+                                                             param_type))
 
     def close(self) -> None:
         if self._tlog is None or not self._tlog.closed:

@@ -21,7 +21,7 @@ from pymavlink import mavutil
 from gcs.config import Config
 from gcs.frames import global_position_int_to_enu
 from gcs.links.base import UgvInputTally, UgvObservation, VehicleState
-from gcs.links.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, GLOBAL_POSITION_INT, GLOBAL_POSITION_INT_ID, receive
+from gcs.links.mavlink import GCS_COMPONENT_ID, GLOBAL_POSITION_INT, GLOBAL_POSITION_INT_ID, receive
 from gcs.links.mavlink_wire import unpack
 
 log = logging.getLogger(__name__)
@@ -42,7 +42,7 @@ class MavlinkUgvSource(UgvInputTally):
             sysid = ugv.mavlink.system_id or ROVER_SYSID_BASE + ugv.id
             url = ugv.mavlink.url or f"udpin:0.0.0.0:{14540 + sysid - 1}"
             self._connections[ugv.id] = (sysid, mavutil.mavlink_connection(
-                url, source_system=GCS_SYSTEM_ID, source_component=GCS_COMPONENT_ID, dialect="common"))
+                url, source_system=config.mavlink.system_id, source_component=GCS_COMPONENT_ID, dialect="common"))
 
     def poll(self, now: float) -> None:
         for ugv_id, (sysid, connection) in self._connections.items():

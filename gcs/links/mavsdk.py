@@ -1,7 +1,7 @@
 """The supervisor's link to PX4 vehicles through MAVSDK 4.x (in-process, the ``mavsdk`` package).
 
 Same interface and the same meaning as :class:`gcs.links.mavlink.MavlinkUavLink`; choose it with
-``supervisor.link: mavsdk``. One ``Mavsdk`` instance speaks as system 255, component 190 (a
+``supervisor.link: mavsdk``. One ``Mavsdk`` instance speaks as system ``mavlink.system_id``, component 190 (a
 ground station; MAVSDK sends the 1 Hz GCS HEARTBEAT itself) and holds one connection per
 distinct ``uavs[k].mavlink.url`` (pymavlink syntax, default PX4 SITL's ``udpin:0.0.0.0:14540+k``;
 ``udpin:H:P`` becomes MAVSDK's ``udpin://H:P``, likewise ``udpout``, ``tcp`` and ``tcpin``). A
@@ -74,7 +74,7 @@ from mavsdk.plugins.telemetry import FlightMode, Telemetry
 from gcs.config import Config
 from gcs.frames import enu_to_ned, geodetic_to_enu, ned_to_enu, yaw_enu_to_ned
 from gcs.links.base import CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_NAV_LAND, FORCE_DISARM, CommandAck, VehicleState
-from gcs.links.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, default_url, uav_system_id
+from gcs.links.mavlink import GCS_COMPONENT_ID, default_url, uav_system_id
 
 log = logging.getLogger(__name__)
 mavsdk_log = logging.getLogger(__name__ + ".cmavsdk")
@@ -183,7 +183,7 @@ class MavsdkUavLink:
                 self._local_origin[uav.id] = np.array(uav.mavlink.local_origin_enu, dtype=float)
         mavsdk_logging.log_subscribe(_forward_mavsdk_log)
         configuration = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        configuration.system_id, configuration.component_id = GCS_SYSTEM_ID, GCS_COMPONENT_ID
+        configuration.system_id, configuration.component_id = config.mavlink.system_id, GCS_COMPONENT_ID
         self._mavsdk = Mavsdk(configuration)
         self._stop = threading.Event()
         self._closed = False
@@ -382,7 +382,7 @@ class MavsdkUavLink:
         system_id = self._states[uav_id].system_id
         fields = {"target_system": system_id, "target_component": AUTOPILOT_COMPONENT_ID, "command": command,
                   "confirmation": 0, **{f"param{i + 1}": p[i] for i in range(7)}}
-        message = MavlinkMessage("COMMAND_LONG", GCS_SYSTEM_ID, GCS_COMPONENT_ID, system_id, AUTOPILOT_COMPONENT_ID,
+        message = MavlinkMessage("COMMAND_LONG", self.config.mavlink.system_id, GCS_COMPONENT_ID, system_id, AUTOPILOT_COMPONENT_ID,
                                  json.dumps(fields))
 
         def callback(result, ack: MavlinkMessage, _user_data) -> None:

@@ -8,11 +8,14 @@ the order of the array rows). Every further line is one control tick::
     {"t": ..., "position": [[x, y, z], ...], "velocity": ..., "pad_position": ...,
      "pad_velocity": ..., "pad_acceleration": ..., "radius": [...], "controlled": [...],
      "landing": [...], "target_position": ..., "target_velocity": ..., "touchdown": [...],
-     "command": {"velocity": [[ux, uy, uz], ...], "status": ["ok", ...]}}
+     "command": {"velocity": [[ux, uy, uz], ...], "status": ["ok", ...]},
+     "position_uncertainty_m": [...]}
 
 The top-level keys are the fields of :class:`~gcs.control.snapshot.Snapshot` (world ENU, m,
 m/s, m/s^2, s since controller switch-on; booleans as JSON booleans); ``command`` holds the
-velocity setpoints the supervisor sent (world ENU, m/s) and the filter's per-UAV status names.
+velocity setpoints the supervisor sent (world ENU, m/s) and the filter's per-UAV status names;
+``position_uncertainty_m`` (when the writer knows it) how far each UAV may truly be from its
+estimate (m, already inside ``radius``).
 Floats are written by ``json`` with ``repr``, which reads back to the identical double, so a
 replay feeds the law bit-identical inputs. A non-finite number (which the law answers by
 braking) is written as ``NaN``/``Infinity``, which Python's ``json`` reads back.
@@ -79,7 +82,8 @@ class SnapshotLog:
     def closed(self) -> bool:
         return self._out.closed
 
-    def write(self, snapshot: Snapshot, velocity: np.ndarray, statuses: Sequence[str]) -> None:
+    def write(self, snapshot: Snapshot, velocity: np.ndarray, statuses: Sequence[str],
+              uncertainty: np.ndarray | None = None) -> None:
         """Append one tick: the snapshot the law saw and the command that was sent.
 
         Parameters
@@ -87,6 +91,7 @@ class SnapshotLog:
         snapshot : the law's input at this tick (N UAVs, N = ``len(uav_ids)``).
         velocity : (N, 3) velocity setpoints sent, world ENU, m/s.
         statuses : (N,) the filter's status names for the tick.
+        uncertainty : (N,) position uncertainty of each UAV (m), or None.
 
         Raises
         ------
@@ -105,6 +110,8 @@ class SnapshotLog:
         if len(statuses) != n:
             raise ValueError(f"statuses: expected {n} entries, got {len(statuses)}")
         record["command"] = {"velocity": sent.tolist(), "status": [str(s) for s in statuses]}
+        if uncertainty is not None:
+            record["position_uncertainty_m"] = _checked("uncertainty", np.asarray(uncertainty, dtype=float), (n,)).tolist()
         self._out.append((json.dumps(record) + "\n").encode())
         self.ticks_written += 1
 

@@ -55,11 +55,12 @@ from gcs.control.filter import SafetyFilter
 from gcs.control.snapshot import Command, Snapshot
 from gcs.links.base import CMD_DO_SET_MODE, UavLink, UgvSource
 from gcs.supervisor.garbage import TickGarbage
-from gcs.supervisor.mission import AIRBORNE_PHASES, STREAMING_PHASES, Mission, Phase
+from gcs.supervisor.mission import AIRBORNE_PHASES, HOLD_MODE_PARAMS, STREAMING_PHASES, Mission, PadView, Phase
+from gcs.supervisor.stale import stale_reach
+from gcs.supervisor.uncertainty import floors, position_uncertainty
 
 log = logging.getLogger(__name__)
 
-HOLD_MODE_PARAMS = (129.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0)  # AUTO.LOITER, as MAVSDK's Offboard.stop()
 _ZERO3 = np.zeros(3)
 TAKE_IN_LEADS_S = (0.002, 0.0003)
 """Between ticks, telemetry is taken in this long (wall clock, s) before the next tick, at each lead.
@@ -119,7 +120,12 @@ class Supervisor:
         self.pad_radius = np.array([pads[u.target_ugv].pad_radius_m for u in config.uavs])
         self._pairs = np.triu_indices(len(self.uav_ids), 1)
         self._hold_offset = np.array([0.0, 0.0, self.cfg.hold_height_m])
-        self.missions = [Mission(u, self.cfg, self._sender(u), self._transition) for u in self.uav_ids]
+        self.missions = [Mission(u, config, self._sender(u.id), uavs, self._transition) for u in config.uavs]
+        self._uncertainty_floor = floors(config)
+        self.uncertainty = np.full(len(self.uav_ids), self.cfg.uncertainty.max_m)
+        self.horizontal_uncertainty = self.uncertainty.copy()
+        self._last_setpoint = np.zeros((len(self.uav_ids), 3))
+        self._statustexts_seen = [0.0] * len(self.uav_ids)
         self.switch_on_time: float | None = None
         self.in_touchdown = np.zeros(len(self.uav_ids), dtype=bool)
         self._was_fresh = np.zeros(len(self.uav_ids), dtype=bool)
@@ -136,11 +142,10 @@ class Supervisor:
 
     def _transition(self, uav_id: int, before: Phase, after: Phase, reason: str) -> None:
         self.events.append((self._now, uav_id, before.value, after.value, reason))
-        log.info("UAV %d: %s -> %s %s", uav_id, before.value, after.value, reason)
+        log.log(logging.WARNING if after is Phase.FAILED else logging.INFO, "UAV %d: %s -> %s %s", uav_id,
+                before.value, after.value, reason)
         if self.recorder is not None:
             self.recorder.event(self._now, uav_id, before.value, after.value, reason)
-        if after is Phase.FAILED and before in AIRBORNE_PHASES:
-            self.uavs.send_command(uav_id, CMD_DO_SET_MODE, HOLD_MODE_PARAMS, self._now)
 
     @property
     def done(self) -> bool:
@@ -163,6 +168,8 @@ class Supervisor:
         states = [self.uavs.state(u) for u in self.uav_ids]
         fresh = np.array([s.position is not None and s.position_age(now) < self.cfg.telemetry_timeout_s
                           for s in states])
+        self.horizontal_uncertainty, self.uncertainty = position_uncertainty(
+            states, self._uncertainty_floor, self.cfg.uncertainty.scale, self.cfg.uncertainty.max_m)
         command = snapshot = None
         velocity = np.zeros((len(states), 3))
         pads = self._pads(now)
@@ -179,8 +186,9 @@ class Supervisor:
         if command is not None:
             self._count(command, snapshot)
             if self.recorder is not None:
-                self.recorder.tick(snapshot, command, velocity)
+                self.recorder.tick(snapshot, command, velocity, self.uncertainty)
         self._advance_missions(now, states, fresh, pads)
+        self._take_statustexts(states)
         if self.recorder is not None:
             self.recorder.flush()
         if self.garbage is not None:
@@ -236,7 +244,9 @@ class Supervisor:
         age = np.array([s.position_age(now) for s in states])
         velocity = np.where(fresh[:, None], measured, 0.0)
         sigma = self.config.control.sigma_mps
-        radius = self.radius + np.where(fresh, self._latency_margin(states, measured), sigma * age)
+        reach = np.array([stale_reach(s, self._last_setpoint[k]) for k, s in enumerate(states)])
+        grown = np.where(fresh, self._latency_margin(states, measured), np.minimum(sigma * age, reach))
+        radius = self.radius + self.uncertainty + grown
         target_position = np.where(pad_fresh[:, None], pad_position, pad_position + self._hold_offset)
         target_velocity = np.where(pad_fresh[:, None], pad_velocity, 0.0)
         return Snapshot(
@@ -291,6 +301,7 @@ class Supervisor:
                 log.error("UAV %d: setpoint %s blocked (non-finite or outside the box)", self.uav_ids[k], setpoints[k])
                 setpoints[k] = 0.0
             self.uavs.send_velocity(self.uav_ids[k], setpoints[k], 0.0, now)
+            self._last_setpoint[k] = setpoints[k]
 
     def _carrier_velocity(self, k: int) -> np.ndarray:
         """Horizontal velocity of the UGV UAV ``k`` starts on (zero if unknown or stale)."""
@@ -302,34 +313,42 @@ class Supervisor:
 
     def _advance_missions(self, now: float, states, fresh: np.ndarray,
                           pads: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
-        pad_position, pad_velocity, pad_fresh = pads
-        distance, height, speed = self._pad_geometry(states, pad_position, pad_velocity)
+        pad_position, _, pad_fresh = pads
+        distance = self._pad_distance(states, pad_position)
+        on_pad = (distance <= self.pad_radius + self.horizontal_uncertainty).tolist()
+        distance, uncertainty = distance.tolist(), self.uncertainty.tolist()
         is_fresh, was_fresh, is_pad_fresh = fresh.tolist(), self._was_fresh.tolist(), pad_fresh.tolist()
         for k, (mission, state) in enumerate(zip(self.missions, states)):
             if is_fresh[k] and not was_fresh[k] and self.switch_on_time is not None:
                 mission.telemetry_returned(now)
             before = mission.phase
-            mission.update(state, now, is_fresh[k], distance[k] <= self.pad_radius[k], height[k], speed[k],
-                           is_pad_fresh[k])
-            if before is Phase.LANDING and mission.phase is Phase.DISARM and self.switch_on_time is not None:
+            mission.update(state, now, is_fresh[k], PadView(distance[k], on_pad[k]), uncertainty[k], is_pad_fresh[k])
+            touched = mission.phase is Phase.LANDED or (mission.phase is Phase.DISARM and on_pad[k])
+            if before is Phase.LANDING and touched and self.switch_on_time is not None:
                 self.touchdowns[self.uav_ids[k]] = (now - self.switch_on_time, distance[k])
         self._was_fresh = fresh
         self._maybe_switch_on(now)
 
+    def _take_statustexts(self, states) -> None:
+        """Log what each vehicle said since the last tick (PX4's reasons for what it does)."""
+        for k, state in enumerate(states):
+            for when, severity, text in state.statustexts:
+                if when > self._statustexts_seen[k]:
+                    log.info("UAV %d says: %s", self.uav_ids[k], text)
+                    if self.recorder is not None:
+                        self.recorder.statustext(when, self.uav_ids[k], severity, text)
+            if state.statustexts:
+                self._statustexts_seen[k] = max(self._statustexts_seen[k], state.statustexts[-1][0])
+
     @staticmethod
-    def _pad_geometry(states, pad_position: np.ndarray,
-                      pad_velocity: np.ndarray) -> tuple[list[float], list[float], list[float]]:
-        """Per UAV, relative to its pad (world ENU): horizontal distance (m), height above it (m) and
-        speed (m/s); infinite for a UAV with no position yet."""
-        n = len(states)
-        distance, height, speed = np.full(n, np.inf), np.full(n, np.inf), np.full(n, np.inf)
+    def _pad_distance(states, pad_position: np.ndarray) -> np.ndarray:
+        """Per UAV: horizontal distance to its pad's centre (m, world ENU); infinite with no position yet."""
+        distance = np.full(len(states), np.inf)
         known = [k for k, state in enumerate(states) if state.position is not None]
         if known:
             offset = np.array([states[k].position for k in known]) - pad_position[known]
             distance[known] = np.hypot(offset[:, 0], offset[:, 1])
-            height[known] = offset[:, 2]
-            speed[known] = np.linalg.norm(np.array([states[k].velocity for k in known]) - pad_velocity[known], axis=1)
-        return distance.tolist(), height.tolist(), speed.tolist()
+        return distance
 
     def _maybe_switch_on(self, now: float) -> None:
         """The law switches on once every UAV is READY; a UAV that is READY later (it started over

@@ -87,9 +87,11 @@ class RunRecorder:
         self._parts = (self._snapshots, self._ticks, self.tlog, self.ugv_states, self.events)
         self._closed = False
 
-    def tick(self, snapshot: Snapshot, command: Command, sent: np.ndarray) -> None:
+    def tick(self, snapshot: Snapshot, command: Command, sent: np.ndarray, uncertainty: np.ndarray | None = None) -> None:
+        """One control tick: the snapshot, the command, the setpoints ``sent`` (N, 3) and each UAV's
+        position uncertainty (m)."""
         statuses = command.status_names()
-        self._snapshots.write(snapshot, sent, statuses)
+        self._snapshots.write(snapshot, sent, statuses, uncertainty)
         self._ticks.write_tick(snapshot.t, self.uav_ids, snapshot.position, snapshot.velocity, snapshot.pad_position,
                                snapshot.pad_velocity, command.nominal, sent, command.h_landing, statuses)
 
@@ -103,6 +105,10 @@ class RunRecorder:
 
     def event(self, now: float, uav_id: int, before: str, after: str, reason: str) -> None:
         self.events.write({"time": now, "uav": uav_id, "from": before, "to": after, "reason": reason})
+
+    def statustext(self, now: float, uav_id: int, severity: int, text: str) -> None:
+        """What a vehicle said (STATUSTEXT), into ``events.jsonl``."""
+        self.events.write({"time": now, "uav": uav_id, "severity": severity, "text": text})
 
     def close(self, touchdowns: dict[int, tuple[float, float] | None], min_separation_m: float, qp_stats: dict,
               inputs: dict | None = None, plots: bool = True) -> dict | None:
