@@ -21,7 +21,7 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
         return s.getsockname()[1]
 
 
-def _distinct_free_ports(count: int, kind: int = socket.SOCK_DGRAM) -> list[int]:
+def distinct_free_ports(count: int, kind: int = socket.SOCK_DGRAM) -> list[int]:
     """``count`` different ports free on 127.0.0.1 right now: each stays bound until all are chosen
     (one :func:`free_port` after another may return the same port twice)."""
     with contextlib.ExitStack() as held:
@@ -34,7 +34,7 @@ def _distinct_free_ports(count: int, kind: int = socket.SOCK_DGRAM) -> list[int]
 def on_free_ports(config: Config) -> Config:
     """``config`` with UAV MAVLink URLs ``udpin:127.0.0.1:PORT``, UGV rover ports and a Zenoh listen
     endpoint on free loopback ports (peer mode), all different; validated again as a whole."""
-    ports = iter(_distinct_free_ports(len(config.uavs) + len(config.ugvs)))
+    ports = iter(distinct_free_ports(len(config.uavs) + len(config.ugvs)))
     uavs = [u.model_copy(update={"mavlink": u.mavlink.model_copy(update={"url": f"udpin:127.0.0.1:{next(ports)}"})})
             for u in config.uavs]
     ugvs = [g.model_copy(update={"mavlink": g.mavlink.model_copy(update={"sim_port": next(ports)})})

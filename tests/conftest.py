@@ -5,7 +5,7 @@ import pytest
 
 from gcs.config import parse_config
 from sim_bridge.server import SimServer
-from test_sim_support import RawGcs, free_port, scenario
+from support.sim import RawGcs, free_port, scenario
 
 
 @pytest.fixture

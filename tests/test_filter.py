@@ -1,6 +1,7 @@
 """The safety filter against independent checks: KKT certificates, a dense SLSQP solve, pruning."""
 import dataclasses
 
+import daqp
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, example, given, settings
@@ -385,7 +386,6 @@ def test_closed_form_projection_matches_dense_solve(target, a, b):
 def test_closed_form_projection_of_many_rows_matches_one_qp_each():
     """The closed form on many UAVs (zero coefficients, targets on a face and rows no box point
     satisfies among them) against DAQP solving each UAV's QP."""
-    daqp = pytest.importorskip("daqp")
     rng = np.random.default_rng(11)
     k = 400
     target = rng.normal(0.0, 3.0, (k, 3))

@@ -15,11 +15,14 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.config import ConfigError, load_config, parse_config
 from gcs.links.mavlink import MavlinkUavLink
 from gcs.links.zenoh_ugv import RejectedState, decode_ugv_state
+from gcs.loopback import distinct_free_ports
+from support.paths import config_file
+from support.waiting import wait_until
 
 VALID_STATE = {"schema": "safeland/ugv_state", "version": 1, "id": 2, "seq": 3, "t": 1.5,
                "position_enu_m": [1.0, 2.0, 0.1], "velocity_enu_mps": [0.2, 0.0, 0.0],
                "pad_radius_m": 0.3, "pad_height_m": 0.1}
-SCENARIO2_TEXT = open("configs/scenario2.yaml").read()
+SCENARIO2_TEXT = config_file("scenario2").read_text()
 json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
                            lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner,
                                                                                       max_size=4), max_leaves=10)
@@ -105,12 +108,6 @@ def test_config_loader_names_the_file_for_unreadable_yaml(tmp_path):
     raise AssertionError("broken YAML accepted")
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _valid_packets():
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     heartbeat = mav.heartbeat_encode(2, 12, 29, 0x03040000, 3).pack(mav)
@@ -124,10 +121,10 @@ def _valid_packets():
                           st.tuples(st.sampled_from(range(3)), st.integers(0, 200), st.integers(0, 255))),
                 min_size=1, max_size=20))
 def test_mavlink_link_survives_random_and_mutated_datagrams(datagrams):
-    port = _free_udp_port()
-    config = load_config("configs/scenario1.yaml", [f"uavs.0.mavlink.url=udpin:127.0.0.1:{port}",
-                                                     f"uavs.1.mavlink.url=udpin:127.0.0.1:{_free_udp_port()}",
-                                                     f"uavs.2.mavlink.url=udpin:127.0.0.1:{_free_udp_port()}"])
+    ports = distinct_free_ports(3)
+    port = ports[0]
+    config = load_config(config_file("scenario1"), [f"uavs.{k}.mavlink.url=udpin:127.0.0.1:{p}"
+                                                    for k, p in enumerate(ports)])
     link = MavlinkUavLink(config)
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -141,11 +138,8 @@ def test_mavlink_link_survives_random_and_mutated_datagrams(datagrams):
             sender.sendto(item, ("127.0.0.1", port))
         for packet in packets:
             sender.sendto(packet, ("127.0.0.1", port))
-        deadline = time.monotonic() + 2.0
         state = link.state(1)
-        while state.position is None and time.monotonic() < deadline:
-            link.poll(time.monotonic())
-            time.sleep(0.01)
+        wait_until(lambda: link.poll(time.monotonic()) or state.position is not None, period_s=0.01)
         assert state.position is not None, "the valid packets after the garbage were not read"
         assert np.isfinite(state.position).all() and np.isfinite(state.velocity).all()
         assert state.mode == "AUTO.LOITER"

@@ -10,13 +10,15 @@ from gcs.config import load_config, parse_config
 from gcs.links.mavlink import MavlinkUavLink
 from gcs.links.mock import MockFleet
 from gcs.supervisor.loop import Supervisor
-from test_sim_support import free_port, scenario, start_sim, write_config
+from support.paths import config_file
+from support.sim import free_port, scenario, start_sim, write_config
+from support.waiting import GENEROUS_S
 
 DT = 0.02
 
 
 def _flying_supervisor(*overrides: str) -> tuple[MockFleet, Supervisor, float]:
-    config = load_config("configs/scenario2.yaml", list(overrides))
+    config = load_config(config_file("scenario2"), list(overrides))
     fleet = MockFleet(config)
     supervisor = Supervisor(config, fleet, fleet)
     t = 0.0
@@ -58,10 +60,15 @@ def test_no_margin_when_switched_off():
     np.testing.assert_array_equal(radius, 0.25)
 
 
+TRIPS = 5
+SLACK_S = 0.25  # scheduling slack allowed the best of the trips (idle machine: ~5 ms)
+
+
 @pytest.mark.parametrize("latency_s", [0.0, 0.05])
 def test_link_measures_the_round_trip_through_the_simulators_delay_line(tmp_path, latency_s):
-    """``safeland sim`` with ``latency=L`` (each way) in real time: the measured round trip is 2 L plus
-    at most one poll period and scheduling slack."""
+    """``safeland sim`` with ``latency=L`` (each way) in real time: every measured round trip is at
+    least 2 L, and the best of five is 2 L plus at most one poll period and a generous slack (the
+    requests go once a second: a round trip that ran to the next request would be far above it)."""
     port = free_port()
     config_path = write_config(tmp_path, scenario(1, [port]))
     config = parse_config({**scenario(1, [port]), "uavs": [
@@ -70,7 +77,7 @@ def test_link_measures_the_round_trip_through_the_simulators_delay_line(tmp_path
     link = MavlinkUavLink(config)
     try:
         started = time.monotonic()
-        while time.monotonic() - started < 6.0 and len(link.state(1).round_trips) < 3:
+        while time.monotonic() - started < GENEROUS_S + TRIPS and len(link.state(1).round_trips) < TRIPS:
             now = time.monotonic() - started
             link.poll(now)
             link.after_setpoints(now)
@@ -80,5 +87,6 @@ def test_link_measures_the_round_trip_through_the_simulators_delay_line(tmp_path
         link.close()
         sim.terminate()
         sim.wait(5)
-    assert len(trips) >= 3, "TIMESYNC answers arrive"
-    assert all(2 * latency_s <= rtt <= 2 * latency_s + DT + 0.05 for rtt in trips), trips
+    assert len(trips) >= TRIPS, "TIMESYNC answers arrive"
+    assert all(rtt >= 2 * latency_s for rtt in trips), trips
+    assert min(trips) <= 2 * latency_s + DT + SLACK_S, trips

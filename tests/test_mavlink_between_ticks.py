@@ -1,5 +1,6 @@
 """The MAVLink link reads telemetry between ticks (``wait``) and stamps it at the next poll; heartbeats are spread."""
 import os
+import selectors
 import socket
 import time
 
@@ -11,29 +12,26 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.config import load_config
 from gcs.links.mavlink import HEARTBEAT_PERIOD_S, MavlinkUavLink
 from gcs.logs.tlog import TlogWriter, read_tlog
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from gcs.loopback import distinct_free_ports
+from support.paths import config_file
+from support.waiting import GENEROUS_S
 
 
 def _config(urls):
-    return load_config("configs/scenario1.yaml", [f"uavs.{k}.mavlink.url={url}" for k, url in enumerate(urls)])
+    return load_config(config_file("scenario1"), [f"uavs.{k}.mavlink.url={url}" for k, url in enumerate(urls)])
 
 
-def _wait_for(link, predicate, seconds=2.0):
+def _wait_for(link, predicate, seconds=GENEROUS_S):
     deadline = time.monotonic() + seconds
     while not predicate() and time.monotonic() < deadline:
         link.wait(0.01)
 
 
 def test_telemetry_read_between_ticks_is_logged_at_once_and_stamped_by_the_next_poll(tmp_path):
-    port = _free_udp_port()
+    ports = distinct_free_ports(3)
+    port = ports[0]
     tlog = TlogWriter(tmp_path / "flight.tlog")
-    link = MavlinkUavLink(_config([f"udpin:127.0.0.1:{port}", f"udpin:127.0.0.1:{_free_udp_port()}",
-                                   f"udpin:127.0.0.1:{_free_udp_port()}"]), tlog=tlog)
+    link = MavlinkUavLink(_config([f"udpin:127.0.0.1:{p}" for p in ports]), tlog=tlog)
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     frames = [mav.heartbeat_encode(2, 12, 29 | 128, 0x00060000, 4).pack(mav),
               mav.global_position_int_encode(1000, 473977420, 85455940, 488100, 100, 10, -20, 30, 0).pack(mav),
@@ -60,32 +58,34 @@ def test_telemetry_read_between_ticks_is_logged_at_once_and_stamped_by_the_next_
 
 def test_each_vehicle_gets_one_heartbeat_a_period_on_its_own_phase():
     receivers = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3)]
-    for receiver in receivers:
+    watch = selectors.DefaultSelector()
+    for k, receiver in enumerate(receivers):
         receiver.bind(("127.0.0.1", 0))
         receiver.setblocking(False)
+        watch.register(receiver, selectors.EVENT_READ, k)
     link = MavlinkUavLink(_config([f"udpout:127.0.0.1:{r.getsockname()[1]}" for r in receivers]))
     parser = mavlink.MAVLink(None)
     try:
         per_poll, per_vehicle = [], [0, 0, 0]
         for tick in range(100):  # two periods at 50 Hz
+            sent_before = link.sent
             link.poll(tick * 0.02)
             link.after_setpoints(tick * 0.02)
-            time.sleep(0.001)
-            vehicles = set()
-            for k, receiver in enumerate(receivers):
-                while True:
-                    try:
-                        datagram = receiver.recv(2048)
-                    except BlockingIOError:
-                        break
+            vehicles, expected, deadline = set(), link.sent - sent_before, time.monotonic() + GENEROUS_S
+            while expected and time.monotonic() < deadline:  # every datagram this tick sent, however long they take
+                for key, _ in watch.select(deadline - time.monotonic()):
+                    datagram = receivers[key.data].recv(2048)
+                    expected -= 1
                     if parser.decode(bytearray(datagram)).get_type() == "HEARTBEAT":
-                        per_vehicle[k] += 1
-                        vehicles.add(k)
+                        per_vehicle[key.data] += 1
+                        vehicles.add(key.data)
+            assert expected == 0, f"tick {tick}: {expected} datagrams never arrived"
             per_poll.append(len(vehicles))
         assert per_vehicle == [round(2.0 / HEARTBEAT_PERIOD_S)] * 3
         assert max(per_poll) == 1, "no poll sends more than one vehicle's heartbeat"
     finally:
         link.close()
+        watch.close()
         for receiver in receivers:
             receiver.close()
 
@@ -95,10 +95,10 @@ def test_polls_send_nothing_and_setpoints_are_logged_after_the_tick_in_time_orde
     and the setpoints' tlog records come with ``after_setpoints``, the records stamped when sent."""
     receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     receiver.bind(("127.0.0.1", 0))
-    receiver.settimeout(1.0)
+    receiver.settimeout(GENEROUS_S)
     tlog = TlogWriter(tmp_path / "flight.tlog")
     link = MavlinkUavLink(_config([f"udpout:127.0.0.1:{receiver.getsockname()[1]}"] +
-                                  [f"udpin:127.0.0.1:{_free_udp_port()}" for _ in range(2)]), tlog=tlog)
+                                  [f"udpin:127.0.0.1:{p}" for p in distinct_free_ports(2)]), tlog=tlog)
     parser = mavlink.MAVLink(None)
     try:
         link.poll(0.0)

@@ -8,12 +8,14 @@ from pymavlink import mavutil
 
 from gcs.config import load_config
 from gcs.links.mavlink_ugv import ROVER_SYSID_BASE, MavlinkUgvSource
-from gcs.loopback import free_port
+from gcs.loopback import distinct_free_ports
+from support.paths import config_file
+from support.waiting import wait_until
 
 
 def test_ugv_positions_are_taken_and_strangers_counted_as_rejected():
-    ports = [free_port() for _ in range(3)]
-    config = load_config("configs/scenario2.yaml", [f"ugvs.{k}.mavlink.url=udpin:127.0.0.1:{port}"
+    ports = distinct_free_ports(3)
+    config = load_config(config_file("scenario2"), [f"ugvs.{k}.mavlink.url=udpin:127.0.0.1:{port}"
                                                     for k, port in enumerate(ports)])
     source = MavlinkUgvSource(config)
     rover = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ports[0]}", source_system=ROVER_SYSID_BASE + 1)
@@ -23,10 +25,7 @@ def test_ugv_positions_are_taken_and_strangers_counted_as_rejected():
     try:
         stranger.mav.global_position_int_send(0, lat, lon, alt_mm, 0, 0, 0, 0, 0)
         rover.mav.global_position_int_send(0, lat, lon, alt_mm, 0, 50, 0, 0, 0)  # 0.5 m/s north
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and (source.received < 1 or source.rejected < 1):
-            source.poll(time.monotonic())
-            time.sleep(0.02)
+        wait_until(lambda: source.poll(time.monotonic()) or (source.received >= 1 and source.rejected >= 1))
         assert source.received == 1 and source.latest(1) is not None
         np.testing.assert_allclose(source.latest(1).position, [0.0, 0.0, 0.1], atol=1e-3)
         np.testing.assert_allclose(source.latest(1).velocity, [0.0, 0.5, 0.0], atol=1e-9)  # ENU: north is y

@@ -7,7 +7,7 @@ still after a 0.8 s stall of the loop (MAVSDK's own 20 Hz resend covers it); a p
 disarm in the air is refused (DENIED: MAVSDK folds PX4's TEMPORARILY_REJECTED into it); once
 setpoints stop, the link ends MAVSDK's own resend and PX4 holds; the forced disarm goes out as
 a real COMMAND_LONG and is ACCEPTED; close() is idempotent and stops the discovery thread.
-The simulator runs at 2x; everything waits at most a few seconds.
+The simulator runs at 2x; every wait is on the event, with a generous timeout.
 """
 from __future__ import annotations
 
@@ -21,7 +21,8 @@ import yaml
 from gcs.config import load_config
 from gcs.links.base import CMD_ARM_DISARM, CMD_DO_SET_MODE, FORCE_DISARM
 from gcs.links.mavsdk import MavsdkUavLink
-from test_sim_support import free_port, start_sim, stop_sim
+from support.sim import free_port, start_sim, stop_sim
+from support.waiting import GENEROUS_S
 
 SPEED = 2.0
 START_ENU = [3.0, -2.0, 0.0]
@@ -56,7 +57,7 @@ def test_mavsdk_link_reads_state_commands_offboard_arm_and_climbs(tmp_path):
     state = link.state(1)
     zero, up = np.zeros(3), np.array([0.0, 0.0, 1.0])
     try:
-        assert _wait(link, clock, lambda: state.position is not None and clock() - state.heartbeat_time < 1.0, 10.0)
+        assert _wait(link, clock, lambda: state.position is not None and clock() - state.heartbeat_time < 1.0, GENEROUS_S)
         assert state.mode == "AUTO.LOITER" and not state.armed and state.landed_state == 1
         assert state.system_status == 3
         np.testing.assert_allclose(state.position, START_ENU, atol=0.05)
@@ -65,29 +66,29 @@ def test_mavsdk_link_reads_state_commands_offboard_arm_and_climbs(tmp_path):
         _wait(link, clock, lambda: False, 0.5, zero)
         sent = clock()
         link.send_command(1, CMD_DO_SET_MODE, (1.0, 6.0, 0.0), sent)
-        assert _wait(link, clock, lambda: state.mode == "OFFBOARD", 3.0, zero)
-        assert _wait(link, clock, lambda: state.ack_since(CMD_DO_SET_MODE, sent) is not None, 2.0, zero)
+        assert _wait(link, clock, lambda: state.mode == "OFFBOARD", GENEROUS_S, zero)
+        assert _wait(link, clock, lambda: state.ack_since(CMD_DO_SET_MODE, sent) is not None, GENEROUS_S, zero)
         assert state.ack_since(CMD_DO_SET_MODE, sent).result == 0
         sent = clock()
         link.send_command(1, CMD_ARM_DISARM, (1.0,), sent)
-        assert _wait(link, clock, lambda: state.armed, 3.0, zero)
-        assert _wait(link, clock, lambda: state.ack_since(CMD_ARM_DISARM, sent) is not None, 2.0, zero)
+        assert _wait(link, clock, lambda: state.armed, GENEROUS_S, zero)
+        assert _wait(link, clock, lambda: state.ack_since(CMD_ARM_DISARM, sent) is not None, GENEROUS_S, zero)
         assert state.ack_since(CMD_ARM_DISARM, sent).result == 0
 
         time.sleep(0.8)  # one stall of the loop: MAVSDK's own resend covers it, the link must not stop that
-        assert _wait(link, clock, lambda: state.position[2] > START_ENU[2] + 1.0, 8.0, up), state.position
+        assert _wait(link, clock, lambda: state.position[2] > START_ENU[2] + 1.0, GENEROUS_S, up), state.position
         assert state.velocity[2] > 0.3 and np.hypot(*(state.position[:2] - START_ENU[:2])) < 0.3
         assert state.mode == "OFFBOARD"
 
         sent = clock()
         link.send_command(1, CMD_ARM_DISARM, (0.0,), sent)
-        assert _wait(link, clock, lambda: state.ack_since(CMD_ARM_DISARM, sent) is not None, 3.0, zero)
+        assert _wait(link, clock, lambda: state.ack_since(CMD_ARM_DISARM, sent) is not None, GENEROUS_S, zero)
         assert state.ack_since(CMD_ARM_DISARM, sent).result == 2 and state.armed
 
-        assert _wait(link, clock, lambda: state.mode == "AUTO.LOITER", 3.0)
+        assert _wait(link, clock, lambda: state.mode == "AUTO.LOITER", GENEROUS_S)
         sent = clock()
         link.send_command(1, CMD_ARM_DISARM, (0.0, FORCE_DISARM), sent)
-        assert _wait(link, clock, lambda: not state.armed, 3.0)
+        assert _wait(link, clock, lambda: not state.armed, GENEROUS_S)
         assert state.ack_since(CMD_ARM_DISARM, sent).result == 0
     finally:
         link.close()

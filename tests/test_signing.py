@@ -11,21 +11,18 @@ from pymavlink import mavutil
 from gcs.config import load_config
 from gcs.links.mavlink import MavlinkUavLink
 from gcs.config import SigningKey, SigningKeyError
+from gcs.loopback import distinct_free_ports
+from support.paths import config_file
+from support.waiting import wait_until
 
 SECRET = bytes(range(32))
-
-
-def _port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _link(tmp_path):
     key_file = tmp_path / "key.hex"
     key_file.write_text(SECRET.hex())
-    ports = [_port() for _ in range(3)]
-    config = load_config("configs/scenario1.yaml",
+    ports = distinct_free_ports(3)
+    config = load_config(config_file("scenario1"),
                          [f"uavs.{k}.mavlink.url=udpin:127.0.0.1:{p}" for k, p in enumerate(ports)])
     return MavlinkUavLink(config, signing=SigningKey.load(key_file)), ports[0], key_file
 
@@ -37,11 +34,9 @@ def _vehicle(port, secret=None):
     return vehicle
 
 
-def _poll(link, seconds=1.0):
-    deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        link.poll(time.monotonic())
-        time.sleep(0.01)
+def _poll_until(link, predicate) -> bool:
+    """Poll the link until ``predicate()``; False after a generous timeout."""
+    return wait_until(lambda: link.poll(time.monotonic()) or predicate(), period_s=0.01)
 
 
 def test_unsigned_and_wrongly_signed_frames_are_dropped_and_counted(tmp_path):
@@ -50,14 +45,13 @@ def test_unsigned_and_wrongly_signed_frames_are_dropped_and_counted(tmp_path):
         for stranger in (_vehicle(port), _vehicle(port, bytes(32))):
             for _ in range(5):
                 stranger.mav.heartbeat_send(2, 12, 29 | 128, 0x00060000, 4)
-        _poll(link)
         state = link.state(1)
+        assert _poll_until(link, lambda: state.dropped >= 10), state.dropped
         assert state.heartbeat_time == float("-inf") and not state.armed
-        assert state.dropped >= 10
         friend = _vehicle(port, SECRET)
         friend.mav.heartbeat_send(2, 12, 29, 0x03040000, 3)
-        _poll(link)
-        assert state.heartbeat_time > 0 and state.mode == "AUTO.LOITER"
+        assert _poll_until(link, lambda: state.heartbeat_time > 0)
+        assert state.mode == "AUTO.LOITER" and state.dropped == 10
     finally:
         link.close()
 
@@ -82,14 +76,15 @@ def test_bad_key_files_are_refused_with_the_file_name(tmp_path):
 
 @pytest.mark.slow
 def test_a_rogue_sender_without_the_key_cannot_command_a_signed_simulator(tmp_path):
-    from test_supervisor_live import _start_sim, _stop, loopback_scenario2
+    from support.live import loopback_config, start_sim, stop
+
     key_file = tmp_path / "key.hex"
     key_file.write_text(SECRET.hex())
-    config_path = loopback_scenario2(tmp_path)
+    config_path = loopback_config(tmp_path)
     config = load_config(config_path)
     config_path.write_text(config_path.read_text() + f"mavlink:\n  signing:\n    key_file: {key_file}\n")
     port = int(config.uavs[0].mavlink.url.rsplit(":", 1)[1])
-    sim = _start_sim(config_path, tmp_path / "sim.out", tmp_path / "sim.err")
+    sim = start_sim(config_path, tmp_path / "sim.out", tmp_path / "sim.err", 2.0)
     try:
         rogue = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=66, source_component=1)
         rogue.wait_heartbeat(timeout=5)  # it hears the vehicle (signed frames still parse without a key)
@@ -109,7 +104,7 @@ def test_a_rogue_sender_without_the_key_cannot_command_a_signed_simulator(tmp_pa
         assert heartbeat.custom_mode == 0x03040000, "mode changed by a stranger"
         rogue.close()
     finally:
-        _stop(sim)
+        stop(sim)
     out = (tmp_path / "sim.out").read_text()
     dropped = [int(line.split("dropped ")[1].split()[0]) for line in out.splitlines() if line.startswith("UAV sysid 1:")
                and "dropped" in line]

@@ -7,7 +7,7 @@ import math
 
 from gcs.config import parse_config
 from sim_bridge.server import SimServer
-from test_sim_support import RawGcs, free_port, scenario
+from support.sim import RawGcs, free_port, scenario
 
 VEL_YAW = 2503       # velocity + yaw (what MAVSDK sends)
 POS_YAW = 0b1001_1111_1000  # position + yaw

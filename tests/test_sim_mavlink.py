@@ -15,7 +15,7 @@ import pytest
 
 from gcs.config import parse_config
 from sim_bridge.server import SimServer, bench_sim
-from test_sim_support import RawGcs, free_port, scenario
+from support.sim import RawGcs, free_port, held_consecutive_ports, scenario
 
 from pymavlink.dialects.v20 import development as mavlink
 
@@ -188,9 +188,11 @@ def test_offboard_flight_never_sends_nan(sim):
 
 
 def test_bench_sim_reports_a_real_time_factor():
-    result = bench_sim((2,), sim_seconds=0.5, port_base=free_port())
-    run = result["runs"]["2"]
-    assert run["rtf"] > 0 and run["messages_per_wall_s"] > 0 and 0 < run["physics_share"] < 1
+    with held_consecutive_ports(2) as receivers:
+        result = bench_sim((2,), sim_seconds=0.5, port_base=receivers[0].getsockname()[1])
+        run = result["runs"]["2"]
+        assert run["rtf"] > 0 and run["messages_per_wall_s"] > 0 and 0 < run["physics_share"] < 1
+        assert all(r.recv(65536) for r in receivers), "each UAV streams to its own port from the base"
 
 
 def test_mavlink20_is_on():

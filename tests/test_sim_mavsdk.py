@@ -19,7 +19,8 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
-from test_sim_support import free_port, scenario, start_sim, stop_sim, write_config
+from support.sim import free_ports, scenario, start_sim, stop_sim, write_config
+from support.waiting import GENEROUS_S
 
 SPEED = 3.0
 LEG_S = 20.0  # simulated seconds of the horizontal leg
@@ -39,19 +40,19 @@ async def wait_for(predicate, timeout_s: float, period_s: float = 0.05):
 async def fly(system, north: float, east: float, origin_lat: float) -> dict:
     """The whole sequence for one system; returns what was measured."""
     tel, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
-    out = {"health_ok": await wait_for(tel.health_all_ok, 5.0)}
-    await wait_for(lambda: _mode_known(tel), 3.0)
+    out = {"health_ok": await wait_for(tel.health_all_ok, GENEROUS_S)}
+    await wait_for(lambda: _mode_known(tel), GENEROUS_S)
     out["mode_at_connect"] = await tel.flight_mode()
     position = await tel.position()
     out["lat_error_deg"] = abs(position.latitude_deg - origin_lat)
     await action.arm()
     await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, -1.0, 0.0))
     await offboard.start()
-    out["climbed"] = await wait_for(lambda: _below(tel, -2.0), 20.0)
+    out["climbed"] = await wait_for(lambda: _below(tel, -2.0), GENEROUS_S)
     await offboard.set_velocity_ned(VelocityNedYaw(north, east, 0.0, 0.0))
     samples = []
     started = await sim_time(tel)
-    deadline = time.monotonic() + 60.0
+    deadline = time.monotonic() + 4 * GENEROUS_S
     while (elapsed := await sim_time(tel) - started) < LEG_S and time.monotonic() < deadline:
         pv = await tel.position_velocity_ned()
         samples.append((elapsed, pv.position.north_m, pv.position.east_m))
@@ -60,14 +61,14 @@ async def fly(system, north: float, east: float, origin_lat: float) -> dict:
     dt = late[-1][0] - late[0][0]
     out["velocity"] = ((late[-1][1] - late[0][1]) / dt, (late[-1][2] - late[0][2]) / dt)
     await offboard.stop()
-    out["hold"] = await wait_for(lambda: _mode_is(tel, FlightMode.HOLD), 2.0)
+    out["hold"] = await wait_for(lambda: _mode_is(tel, FlightMode.HOLD), GENEROUS_S)
     held = await sim_time(tel)
     while await sim_time(tel) - held < 4.0:
         await asyncio.sleep(0.1)
     pv = await tel.position_velocity_ned()
     out["hold_speed"] = math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s)
     await action.land()
-    out["disarmed"] = await wait_for(lambda: _not(tel.armed), 30.0)
+    out["disarmed"] = await wait_for(lambda: _not(tel.armed), 2 * GENEROUS_S)
     out["landed_state"] = await tel.landed_state()
     return out
 
@@ -97,7 +98,7 @@ async def connect(ports: list[int]):
     mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     for port in ports:
         await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-    deadline = time.monotonic() + 10.0
+    deadline = time.monotonic() + GENEROUS_S
     systems = []
     while time.monotonic() < deadline:
         systems = [s for s in await mavsdk.get_systems() if await s.has_autopilot()]
@@ -119,7 +120,7 @@ def check(result: dict, north: float, east: float) -> None:
 
 
 def run_flights(tmp_path, legs: list[tuple[float, float]]) -> list[dict]:
-    ports = [free_port() for _ in legs]
+    ports = free_ports(len(legs))
     data = scenario(len(legs), ports)
     proc = start_sim(write_config(tmp_path, data), "--only", "uavs", "--speed", str(SPEED))
 
@@ -128,7 +129,7 @@ def run_flights(tmp_path, legs: list[tuple[float, float]]) -> list[dict]:
         try:
             assert sorted(systems) == list(range(1, len(legs) + 1))
             return await asyncio.wait_for(
-                asyncio.gather(*(fly(systems[k + 1], n, e, 47.397742) for k, (n, e) in enumerate(legs))), 150.0)
+                asyncio.gather(*(fly(systems[k + 1], n, e, 47.397742) for k, (n, e) in enumerate(legs))), 10 * GENEROUS_S)
         finally:
             mavsdk.destroy()
 

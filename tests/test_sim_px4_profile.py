@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from test_sim_support import free_port, scenario, start_sim, stop_sim, write_config
+from support.sim import free_port, scenario, start_sim, stop_sim, write_config
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 PROBE = SHARED / "tools" / "px4_profile.py"

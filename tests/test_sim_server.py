@@ -1,4 +1,4 @@
-"""``safeland sim`` as a process: quick start, clean stop on SIGTERM and Ctrl-C, options, errors."""
+"""``safeland sim`` as a process: it streams, stops cleanly on SIGTERM and Ctrl-C, options, errors."""
 from __future__ import annotations
 
 import signal
@@ -8,22 +8,18 @@ import time
 
 import pytest
 
-from test_sim_support import SAFELAND, RawGcs, free_port, scenario, start_sim, stop_sim, write_config
+from support.sim import SAFELAND, RawGcs, free_port, free_ports, scenario, start_sim, stop_sim, write_config
+from support.waiting import wait_until
 
 
-def test_starts_within_3_s_streams_and_stops_on_sigterm(tmp_path):
+def test_streams_once_ready_and_stops_on_sigterm(tmp_path):
+    """Start-up time is measured by ``safeland bench``, not here: this is what a started simulator does."""
     port = free_port()
     gcs = RawGcs(port)
-    started = time.monotonic()
-    proc = start_sim(write_config(tmp_path, scenario(1, [port], zenoh_port=free_port(socket.SOCK_STREAM))))
+    proc = start_sim(write_config(tmp_path, scenario(1, [port])))
     try:
-        deadline = time.monotonic() + 3.0
         got = []
-        while time.monotonic() < deadline and not any(m.get_type() == "HEARTBEAT" for m in got):
-            got.extend(gcs.drain())
-            time.sleep(0.02)
-        assert any(m.get_type() == "HEARTBEAT" for m in got)
-        assert time.monotonic() - started < 3.0
+        assert wait_until(lambda: got.extend(gcs.drain()) or any(m.get_type() == "HEARTBEAT" for m in got))
     finally:
         gcs.close()
         status = stop_sim(proc)
@@ -37,14 +33,15 @@ def test_ctrl_c_stops_cleanly(tmp_path):
 
 
 def test_duration_at_max_speed_is_not_paced_to_the_wall_clock(tmp_path):
-    """``--speed max`` never sleeps: 20 simulated seconds end before 20 wall seconds (start-up included),
-    which a run paced to real time cannot do, however loaded the machine."""
-    config = write_config(tmp_path, scenario(2, [free_port(), free_port()]))
+    """``--speed max`` never waits for the wall clock: 60 simulated seconds end before 60 wall seconds
+    (start-up included), which a run paced to real time cannot do. On an idle machine the run
+    takes about 5 s: the bound is more than ten times that, so a busy machine does not reach it."""
+    config = write_config(tmp_path, scenario(2, free_ports(2)))
     started = time.monotonic()
-    out = subprocess.run([SAFELAND, "sim", str(config), "--only", "uavs", "--speed", "max", "--duration", "20",
-                          "--gcs-port", "0"], capture_output=True, text=True, timeout=60)
+    out = subprocess.run([SAFELAND, "sim", str(config), "--only", "uavs", "--speed", "max", "--duration", "60",
+                          "--gcs-port", "0"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert "stopped at t=20.00 s" in out.stdout and time.monotonic() - started < 20.0
+    assert "stopped at t=60.00 s" in out.stdout and time.monotonic() - started < 60.0
 
 
 @pytest.mark.parametrize("args, message", [(["--faults", "loss=3"], "--faults"), (["--speed", "-1"], "speed")])
@@ -72,12 +69,18 @@ def test_zenoh_port_in_use_is_a_clean_error(tmp_path):
 
 
 def test_only_ugvs_serves_no_uav(tmp_path):
-    port = free_port()
-    gcs = RawGcs(port)
-    proc = start_sim(write_config(tmp_path, scenario(1, [port], zenoh_port=free_port(socket.SOCK_STREAM))), "--only", "ugvs")
+    """While the UGV rover streams (a second of its positions: the UAV would have sent 50 of its own
+    in that time), nothing arrives on the UAV's port."""
+    uav_port, rover_port = free_ports(2)
+    uav, rover = RawGcs(uav_port), RawGcs(rover_port)
+    proc = start_sim(write_config(tmp_path, scenario(1, [uav_port], ugv_ports=[rover_port])), "--only", "ugvs")
     try:
-        time.sleep(1.5)
-        assert not gcs.drain()
+        from_rover, from_uav = [], []
+        assert wait_until(lambda: from_rover.extend(m for m in rover.drain() if m.get_type() == "GLOBAL_POSITION_INT")
+                          or len(from_rover) >= 20), "the rover streams"
+        from_uav.extend(uav.drain())
+        assert not from_uav, from_uav[:3]
     finally:
-        gcs.close()
+        uav.close()
+        rover.close()
         assert stop_sim(proc) == 0

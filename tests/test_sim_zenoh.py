@@ -17,7 +17,8 @@ import zenoh
 from pymavlink.dialects.v20 import development as mavlink
 
 from sim_bridge.ugv_endpoints import SCHEMA, SCHEMA_VERSION
-from test_sim_support import free_port, scenario, start_sim, stop_sim, write_config
+from support.sim import free_port, free_ports, scenario, start_sim, stop_sim, write_config
+from support.waiting import GENEROUS_S, wait_until
 
 
 def subscriber_session(port: int):
@@ -34,9 +35,9 @@ def subscriber_session(port: int):
 @pytest.mark.slow
 def test_ugv_state_rate_schema_pause_liveliness_and_rover(tmp_path):
     zport = free_port(socket.SOCK_STREAM)
-    rover_ports = [free_port(), free_port()]
-    data = scenario(2, [free_port(), free_port()], ugv_ports=rover_ports,
-                    ugv_motion={"kind": "constant", "velocity": [0.5, 0.0, 0.0]})
+    ports = free_ports(4)
+    rover_ports = ports[2:]
+    data = scenario(2, ports[:2], ugv_ports=rover_ports, ugv_motion={"kind": "constant", "velocity": [0.5, 0.0, 0.0]})
     data["zenoh"] = {"listen": [], "connect": [f"tcp/127.0.0.1:{zport}"], "publish_hz": 20.0}
     rover = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rover.bind(("127.0.0.1", rover_ports[0]))
@@ -53,16 +54,27 @@ def test_ugv_state_rate_schema_pause_liveliness_and_rover(tmp_path):
         with lock:
             alive.append((str(sample.key_expr), str(sample.kind)))
 
+    def simulated_past(t: float) -> bool:
+        """Both UGVs' states have arrived up to simulated time ``t``."""
+        with lock:
+            return all(any(s["t"] >= t for s in samples.get(f"safeland/@v1/ugv/{k}/state", [])) for k in (1, 2))
+
+    keys = ("safeland/@v1/ugv/1/alive", "safeland/@v1/ugv/2/alive")
+
+    def tokens_gone() -> bool:
+        with lock:
+            return all((k, "SampleKind.DELETE") in alive for k in keys)
+
     session = subscriber_session(zport)
     try:
         session.declare_subscriber("safeland/@v1/ugv/*/state", on_state)
         session.liveliness().declare_subscriber("safeland/@v1/ugv/*/alive", on_alive, history=True)
         proc = start_sim(write_config(tmp_path, data), "--only", "ugvs", "--faults", "ugv_pause=2:2-3")
         try:
-            time.sleep(4.5)
+            assert wait_until(lambda: simulated_past(4.05)), "the UGV states of 4 simulated seconds arrive"
             rover_msgs = []
             parser = mavlink.MAVLink(None)
-            deadline = time.monotonic() + 2.0
+            deadline = time.monotonic() + GENEROUS_S
             while time.monotonic() < deadline and len({m.get_type() for m in rover_msgs}) < 2:
                 try:
                     rover_msgs.extend(parser.parse_buffer(rover.recv(4096)) or [])
@@ -70,7 +82,7 @@ def test_ugv_state_rate_schema_pause_liveliness_and_rover(tmp_path):
                     pass
         finally:
             assert stop_sim(proc) == 0
-        time.sleep(2.0)
+        assert wait_until(tokens_gone), "the liveliness tokens go with the simulator"
         with lock:
             got = {k: list(v) for k, v in samples.items()}
             events = list(alive)
@@ -90,7 +102,6 @@ def test_ugv_state_rate_schema_pause_liveliness_and_rover(tmp_path):
     assert abs(x[3.0] - x[1.0] - 1.0) < 1e-6  # 0.5 m/s for 2 s of simulated time, on a 20 Hz grid
     paused = [s["t"] for s in two if 2.0 <= s["t"] < 3.0]
     assert not paused and [s for s in two if 3.0 <= s["t"] <= 4.0]
-    keys = ("safeland/@v1/ugv/1/alive", "safeland/@v1/ugv/2/alive")
     assert all((k, "SampleKind.PUT") in events for k in keys), events
     assert all((k, "SampleKind.DELETE") in events for k in keys), events
     hb = [m for m in rover_msgs if m.get_type() == "HEARTBEAT"]
@@ -107,7 +118,7 @@ def test_ugv_publications_are_spread_over_the_period():
     from sim_bridge.faults import FaultPlan
     from sim_bridge.ugv_endpoints import UgvZenohPublisher
 
-    config = parse_config(scenario(10, [free_port() for _ in range(10)], zenoh_port=free_port()))
+    config = parse_config(scenario(10, free_ports(10)))
     publisher = UgvZenohPublisher(config.zenoh, config.ugvs, FaultPlan(), np.random.default_rng(0))
     try:
         per_tick, position, velocity = [], np.zeros((10, 3)), np.zeros((10, 3))

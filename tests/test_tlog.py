@@ -70,9 +70,8 @@ def test_records_are_stamp_then_packet(tmp_path):
 
 
 def test_mavproxy_mavlogdump_reads_the_file(tmp_path):
-    dump = Path(sys.executable).parent / "mavlogdump.py"
-    if not dump.is_file():
-        pytest.skip("mavlogdump.py (MAVProxy/pymavlink tools) not installed in this environment")
+    dump = Path(sys.executable).parent / "mavlogdump.py"  # installed with pymavlink, a dependency
+    assert dump.is_file(), "pymavlink's mavlogdump.py is missing: a broken install"
     path = tmp_path / "flight.tlog"
     _write(path, _packets())
     result = subprocess.run([sys.executable, str(dump), str(path)], capture_output=True, text=True, timeout=60,
