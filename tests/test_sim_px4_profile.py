@@ -11,9 +11,10 @@ from pathlib import Path
 
 import pytest
 
+from support.paths import shared_folder
 from support.sim import free_port, scenario, start_sim, stop_sim, write_config
 
-SHARED = Path(__file__).resolve().parents[2] / "shared"
+SHARED = shared_folder()
 PROBE = SHARED / "tools" / "px4_profile.py"
 REFERENCE = SHARED / "reference" / "px4-sih-profile.json"
 IGNORED = "LINK_NODE_STATUS,TIME_ESTIMATE_TO_TARGET,CURRENT_EVENT_SEQUENCE"
