@@ -41,7 +41,7 @@ def test_radius_grows_by_speed_times_the_largest_recent_round_trip():
     radius, velocity = _radii(supervisor, fleet, t)
     speed = np.minimum(np.linalg.norm(velocity, axis=1), supervisor.config.control.sigma_mps)
     assert speed.min() > 0.05, "the UAVs are moving at switch-on + 1 s"
-    np.testing.assert_allclose(radius, 0.25 + speed * np.array([0.30, 0.0, 0.05]), rtol=1e-12)
+    np.testing.assert_allclose(radius, 0.25 + supervisor.uncertainty + speed * np.array([0.30, 0.0, 0.05]), rtol=1e-12)
 
 
 def test_margin_is_capped():
@@ -49,7 +49,7 @@ def test_margin_is_capped():
     for uav_id in supervisor.uav_ids:
         fleet.state(uav_id).round_trips.append(2.0)
     radius, _ = _radii(supervisor, fleet, t)
-    np.testing.assert_allclose(radius, 0.26, rtol=1e-12)
+    np.testing.assert_allclose(radius, 0.26 + supervisor.uncertainty, rtol=1e-12)
 
 
 def test_no_margin_when_switched_off():
@@ -57,7 +57,7 @@ def test_no_margin_when_switched_off():
     for uav_id in supervisor.uav_ids:
         fleet.state(uav_id).round_trips.append(0.3)
     radius, _ = _radii(supervisor, fleet, t)
-    np.testing.assert_array_equal(radius, 0.25)
+    np.testing.assert_array_equal(radius, 0.25 + supervisor.uncertainty)
 
 
 TRIPS = 5

@@ -53,7 +53,7 @@ import numpy as np
 from gcs.config import Config
 from gcs.control.filter import SafetyFilter
 from gcs.control.snapshot import Command, Snapshot
-from gcs.links.base import CMD_DO_SET_MODE, UavLink, UgvSource
+from gcs.links.base import CMD_DO_SET_MODE, SEVERITY_WARNING, UavLink, UgvSource
 from gcs.supervisor.garbage import TickGarbage
 from gcs.supervisor.mission import AIRBORNE_PHASES, HOLD_MODE_PARAMS, STREAMING_PHASES, Mission, PadView, Phase
 from gcs.supervisor.stale import stale_reach
@@ -330,13 +330,13 @@ class Supervisor:
         self._maybe_switch_on(now)
 
     def _take_statustexts(self, states) -> None:
-        """Log what each vehicle said since the last tick (PX4's reasons for what it does)."""
+        """Log what each vehicle said since the last tick (PX4's reasons for what it does; the tlog
+        keeps every STATUSTEXT too)."""
         for k, state in enumerate(states):
             for when, severity, text in state.statustexts:
                 if when > self._statustexts_seen[k]:
-                    log.info("UAV %d says: %s", self.uav_ids[k], text)
-                    if self.recorder is not None:
-                        self.recorder.statustext(when, self.uav_ids[k], severity, text)
+                    log.log(logging.WARNING if severity <= SEVERITY_WARNING else logging.INFO, "UAV %d says: %s",
+                            self.uav_ids[k], text)
             if state.statustexts:
                 self._statustexts_seen[k] = max(self._statustexts_seen[k], state.statustexts[-1][0])
 

@@ -12,6 +12,7 @@ airborne UAV to hold (AUTO.LOITER). Logs are closed on every path.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import sys
@@ -36,9 +37,15 @@ class PacedClock:
     def __init__(self, speed: float = 1.0):
         self.speed = speed
         self._origin = time.monotonic()
+        self._origin_unix = time.time()
 
     def __call__(self) -> float:
         return (time.monotonic() - self._origin) * self.speed
+
+    def anchor(self) -> dict[str, float]:
+        """Where this clock's zero lies on the machine's clocks: ``{"monotonic_s", "unix_s", "speed"}``
+        (a log's supervisor time ``t`` is ``monotonic_s + t / speed`` on CLOCK_MONOTONIC)."""
+        return {"monotonic_s": self._origin, "unix_s": self._origin_unix, "speed": self.speed}
 
 
 class Stop(Exception):
@@ -78,6 +85,7 @@ def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
     key_file = config.mavlink.signing.key_file
     signing = SigningKey.load(key_file) if key_file else None
     recorder = RunRecorder(run_dir, config)
+    (run_dir / "clock.json").write_text(json.dumps(clock.anchor()) + "\n")
     garbage = TickGarbage()
     uavs = ugvs = supervisor = None
     status = 1

@@ -106,10 +106,6 @@ class RunRecorder:
     def event(self, now: float, uav_id: int, before: str, after: str, reason: str) -> None:
         self.events.write({"time": now, "uav": uav_id, "from": before, "to": after, "reason": reason})
 
-    def statustext(self, now: float, uav_id: int, severity: int, text: str) -> None:
-        """What a vehicle said (STATUSTEXT), into ``events.jsonl``."""
-        self.events.write({"time": now, "uav": uav_id, "severity": severity, "text": text})
-
     def close(self, touchdowns: dict[int, tuple[float, float] | None], min_separation_m: float, qp_stats: dict,
               inputs: dict | None = None, plots: bool = True) -> dict | None:
         """Close every file, then write summary.json (and the plots) from ticks.csv; idempotent."""

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from gcs.config import dump_config, load_config
-from gcs.links.mavlink import GCS_SYSTEM_ID
+from gcs.config import MavlinkConfig
 from gcs.logs.tlog import read_tlog
 from gcs.loopback import on_free_ports
 from support.paths import config_file
@@ -107,17 +107,21 @@ def wait_for_exit(proc: subprocess.Popen, timeout_s: float = GENEROUS_S) -> int 
         return None
 
 
+#: the supervisor's own MAVLink system id in the bundled configs
+SUPERVISOR_SYSTEM_ID = MavlinkConfig().system_id
+
+
 def sent_setpoints(tlog: Path) -> list[tuple[float, int, np.ndarray]]:
     """Every velocity setpoint the ground station sent, from its tlog: (Unix time s, target system,
     velocity world ENU m/s)."""
     return [(t, m.target_system, np.array([m.vy, m.vx, -m.vz])) for t, m in read_tlog(tlog)
-            if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.get_srcSystem() == GCS_SYSTEM_ID]
+            if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.get_srcSystem() == SUPERVISOR_SYSTEM_ID]
 
 
 def sent_commands(tlog: Path) -> list[tuple[float, int, int, tuple[float, ...]]]:
     """Every COMMAND_LONG the ground station sent, from its tlog: (Unix time s, target system, command, params)."""
     return [(t, m.target_system, m.command, (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7))
-            for t, m in read_tlog(tlog) if m.get_type() == "COMMAND_LONG" and m.get_srcSystem() == GCS_SYSTEM_ID]
+            for t, m in read_tlog(tlog) if m.get_type() == "COMMAND_LONG" and m.get_srcSystem() == SUPERVISOR_SYSTEM_ID]
 
 
 def uav_ports(config_path: Path) -> list[int]:

@@ -1,0 +1,223 @@
+"""One flight of the supervisor against genuine PX4 SITL, judged on PX4's ground truth.
+
+:func:`fly` starts the UGVs (``safeland sim --only ugvs``) and ``safeland supervise`` as real
+processes against a :class:`~support.px4_sitl.Px4Fleet`, on the PX4 instances' own ports and a
+free Zenoh port, waits for the supervisor to end, and returns a :class:`Flight`: the supervisor's
+exit status, phases and events, SIH's true trajectories (world ENU about the config's origin)
+and the pads' positions as the UGVs published them, both on this process's monotonic clock.
+:class:`Verdict` measures what the genuine-PX4 tests judge: the true smallest separation (pair
+and time), who took off, each UAV's true touchdown error against its pad, and the lowest true
+height of a UAV far from its pad after its take-off.
+"""
+from __future__ import annotations
+
+import json
+import math
+import socket
+import subprocess
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from gcs.config import ZenohConfig, dump_config, parse_config, zenoh_session_config
+from gcs.loopback import free_port
+from support.live import CLI, events, start_sim, stop, tail
+from support.px4_sitl import Px4Fleet, east_of
+
+ORIGIN = (47.397742, 8.545594, 488.0)
+#: SIH keeps its home in 32-bit floats: the vehicles really boot this far north of it (m)
+SIH_HOME_NORTH_M = 0.13
+TRUTH_GRID_S = 0.02
+#: a UAV this high (true, m) has left the ground
+AIRBORNE_M = 0.5
+#: a UAV lower than this above the ground (true, m) has landed
+ON_GROUND_M = 0.08
+
+
+def px4_scenario(homes_east_m: list[float], pads_east_m: list[float], pad_velocity=(0.0, 0.0, 0.0),
+                 positioning: str = "gps", **supervisor) -> dict:
+    """A config mapping for UAVs booted ``homes_east_m`` east of :data:`ORIGIN` (on the ground), UAV
+    ``k`` landing on UGV ``k`` whose pad (ground level) starts ``pads_east_m[k]`` east and moves at
+    ``pad_velocity`` (world ENU, m/s). PX4 instance ``k`` of the fleet flies UAV ``k + 1``."""
+    lat, lon, alt = ORIGIN
+    ugvs = [{"id": k + 1, "start": [x, SIH_HOME_NORTH_M, 0.0], "pad_radius_m": 0.3,
+             "motion": {"kind": "constant", "velocity": list(pad_velocity)}} for k, x in enumerate(pads_east_m)]
+    uavs = [{"id": k + 1, "target_ugv": k + 1, "start": [x, SIH_HOME_NORTH_M, 0.0], "radius_m": 0.25,
+             "tau_s": [1.5, 0.35], "positioning": positioning} for k, x in enumerate(homes_east_m)]
+    return {"name": "px4-sitl", "origin": {"lat_deg": lat, "lon_deg": lon, "alt_m": alt},
+            "control": {"barrier": {"order": 2, "tau_fast_ratio": 0.28}},
+            "sim": {"gcs_port": None}, "supervisor": supervisor, "ugvs": ugvs, "uavs": uavs}
+
+
+def homes(homes_east_m: list[float]) -> list[tuple[float, float, float]]:
+    """The PX4 homes (lat, lon, alt) of UAVs booted ``homes_east_m`` east of :data:`ORIGIN`."""
+    lat, lon, alt = ORIGIN
+    return [(lat, east_of(lat, lon, x), alt) for x in homes_east_m]
+
+
+class PadRecorder:
+    """Every UGV state published on Zenoh, stamped with this process's monotonic clock."""
+
+    def __init__(self, zenoh: ZenohConfig):
+        import zenoh as zenoh_api
+
+        self.samples: dict[int, list[tuple[float, tuple[float, float, float]]]] = {}
+        self._lock = threading.Lock()
+        self._session = zenoh_api.open(zenoh_session_config(zenoh, "supervisor"))
+        self._subscriber = self._session.declare_subscriber("safeland/@v1/ugv/*/state", self._on_sample)
+
+    def _on_sample(self, sample) -> None:
+        try:
+            state = json.loads(sample.payload.to_string())
+            position = tuple(float(v) for v in state["position_enu_m"])
+            ugv = int(state["id"])
+        except (ValueError, KeyError, TypeError):
+            return
+        with self._lock:
+            self.samples.setdefault(ugv, []).append((time.monotonic(), position))
+
+    def position_at(self, ugv: int, t: float) -> np.ndarray:
+        """The pad centre of ``ugv`` at monotonic time ``t`` (m, world ENU; the nearest sample)."""
+        with self._lock:
+            samples = list(self.samples.get(ugv, []))
+        if not samples:
+            raise ValueError(f"no state of UGV {ugv} was published")
+        times = np.array([s[0] for s in samples])
+        return np.array(samples[int(np.argmin(np.abs(times - t)))][1])
+
+    def close(self) -> None:
+        try:
+            self._subscriber.undeclare()
+            self._session.close()
+        except Exception:  # a session that cannot close cleanly is gone anyway
+            pass
+
+
+@dataclass
+class Flight:
+    """What one flight left: the supervisor's exit status, run folder and output, the truth, the pads."""
+
+    status: int | None
+    run_dir: Path
+    config: dict
+    truth: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]
+    pads: PadRecorder
+    stderr: str
+    phases: dict[int, str] = field(default_factory=dict)
+
+    @property
+    def events(self) -> list[dict]:
+        return events(self.run_dir)
+
+    def summary(self) -> dict:
+        path = self.run_dir / "summary.json"
+        return json.loads(path.read_text()) if path.exists() else {}
+
+
+def fly(work: Path, fleet: Px4Fleet, config: dict, timeout_s: float = 240.0, on_start=None) -> Flight:
+    """Fly ``config`` (from :func:`px4_scenario`) on ``fleet``; see the module docstring.
+
+    ``on_start(supervisor_process)`` runs once the supervisor has started (a test's fault).
+    """
+    data = json.loads(json.dumps(config))
+    for uav, instance in zip(data["uavs"], fleet.instances):
+        uav["mavlink"] = {"system_id": instance.system_id, "url": instance.url}
+    data["zenoh"] = {"listen": [f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"], "publish_hz": 20.0}
+    parsed = parse_config(data, "<px4 flight>")
+    path = work / "flight.yaml"
+    path.write_text(dump_config(parsed))
+    run_dir = work / "run"
+    pads = PadRecorder(parsed.zenoh)
+    ugvs = supervisor = None
+    try:
+        ugvs = start_sim(path, work / "ugvs.out", work / "ugvs.err", 1.0, "--only", "ugvs")
+        with open(work / "supervise.out", "w") as out, open(work / "supervise.err", "w") as err:
+            supervisor = subprocess.Popen(CLI + ["-v", "supervise", str(path), "--run-dir", str(run_dir)],
+                                          stdout=out, stderr=err)
+        if on_start is not None:
+            on_start(supervisor)
+        try:
+            status = supervisor.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            status = None
+    finally:
+        stop(supervisor)
+        stop(ugvs)
+    phases = {}
+    for line in (work / "supervise.out").read_text().splitlines() + (work / "supervise.err").read_text().splitlines():
+        if line.startswith("UAV ") and ":" in line:
+            uav, rest = line[4:].split(":", 1)
+            if uav.isdigit():
+                phases[int(uav)] = rest.strip().split(" ")[0]
+    return Flight(status=status, run_dir=run_dir, config=data, truth=fleet.truth_arrays(), pads=pads,
+                  stderr=tail(work / "supervise.err", 6000), phases=phases)
+
+
+@dataclass
+class Verdict:
+    """The truth of a :class:`Flight`, measured (all in metres and seconds, world ENU)."""
+
+    min_separation_m: float
+    closest: tuple[int, int, float]
+    """the pair (UAV ids) and the monotonic time of the smallest separation"""
+    took_off: dict[int, bool]
+    touchdown_error_m: dict[int, float]
+    lowest_far_from_pad_m: dict[int, float]
+    """per UAV: its lowest true height above the ground while farther than ``far_m`` from its pad, after take-off"""
+
+    @classmethod
+    def of(cls, flight: Flight, far_m: float = 1.5) -> "Verdict":
+        ids = sorted(flight.truth)
+        start = max(flight.truth[i][0][0] for i in ids)
+        end = min(flight.truth[i][0][-1] for i in ids)
+        grid = np.arange(start, end, TRUTH_GRID_S)
+        position = {i: np.column_stack([np.interp(grid, flight.truth[i][0], flight.truth[i][1][:, a])
+                                        for a in range(3)]) for i in ids}
+        best = (math.inf, (0, 0, 0.0))
+        for a in range(len(ids)):
+            for b in range(a + 1, len(ids)):
+                d = np.linalg.norm(position[ids[a]] - position[ids[b]], axis=1)
+                k = int(np.argmin(d))
+                if d[k] < best[0]:
+                    best = (float(d[k]), (ids[a], ids[b], float(grid[k])))
+        took_off, touchdown, lowest = {}, {}, {}
+        for i in ids:
+            z = position[i][:, 2]
+            up = np.flatnonzero(z > AIRBORNE_M)
+            took_off[i] = up.size > 0
+            if not up.size:
+                continue
+            pad = np.array([flight.pads.position_at(i, t) for t in grid])
+            far = np.hypot(*(position[i][:, :2] - pad[:, :2]).T) > far_m
+            after = np.arange(grid.size) >= up[0]
+            lowest[i] = float(z[far & after].min()) if np.any(far & after) else math.inf
+            airborne_after = np.flatnonzero(z > ON_GROUND_M)
+            last_up = airborne_after[-1]
+            if last_up + 1 < grid.size:  # it came down and stayed down
+                k = last_up + 1
+                touchdown[i] = float(np.hypot(*(position[i][k, :2] - pad[k, :2])))
+        return cls(min_separation_m=best[0], closest=best[1], took_off=took_off, touchdown_error_m=touchdown,
+                   lowest_far_from_pad_m=lowest)
+
+    def line(self) -> str:
+        """One line for a test's output and the docs' tables."""
+        a, b, _ = self.closest
+        td = ", ".join(f"{i}: {e:.2f}" for i, e in sorted(self.touchdown_error_m.items()))
+        low = ", ".join(f"{i}: {z:.2f}" for i, z in sorted(self.lowest_far_from_pad_m.items()))
+        return (f"true min separation {self.min_separation_m:.3f} m (UAVs {a}-{b}); touchdown errors {td} m; "
+                f"lowest far from pad {low} m")
+
+
+def write_verdict(work: Path, flight: Flight, verdict: Verdict) -> None:
+    """Keep the verdict beside the run (``verdict.json``) for the docs' tables."""
+    (work / "verdict.json").write_text(json.dumps({
+        "status": flight.status, "phases": flight.phases, "min_separation_m": verdict.min_separation_m,
+        "closest": verdict.closest, "took_off": verdict.took_off, "touchdown_error_m": verdict.touchdown_error_m,
+        "lowest_far_from_pad_m": verdict.lowest_far_from_pad_m}, indent=1))
+    yaml.safe_dump(flight.config, open(work / "flight-config.yaml", "w"))
+    np.savez_compressed(work / "truth.npz", **{f"uav{i}_{name}": array for i, arrays in flight.truth.items()
+                                               for name, array in zip(("t", "position", "velocity"), arrays)})
