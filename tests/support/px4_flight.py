@@ -105,6 +105,7 @@ class Flight:
     run_dir: Path
     config: dict
     truth: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]
+    """per UAV id: ``(t, position, velocity)`` of its true track (monotonic s, world ENU m, m/s)"""
     pads: PadRecorder
     stderr: str
     phases: dict[int, str] = field(default_factory=dict)
@@ -153,7 +154,9 @@ def fly(work: Path, fleet: Px4Fleet, config: dict, timeout_s: float = 240.0, on_
             uav, rest = line[4:].split(":", 1)
             if uav.isdigit():
                 phases[int(uav)] = rest.strip().split(" ")[0]
-    return Flight(status=status, run_dir=run_dir, config=data, truth=fleet.truth_arrays(), pads=pads,
+    truth_by_system = fleet.truth_arrays()
+    truth = {uav["id"]: truth_by_system[instance.system_id] for uav, instance in zip(data["uavs"], fleet.instances)}
+    return Flight(status=status, run_dir=run_dir, config=data, truth=truth, pads=pads,
                   stderr=tail(work / "supervise.err", 6000), phases=phases)
 
 
