@@ -4,8 +4,9 @@ name: scenario1
 control:
   rate_hz: 50
   kp: 2.0
+  nominal_turn_deg: 0.0   # the paper's nominal command
   sigma_mps: 2.0
-  barrier: {order: 2, alpha: 2.0, beta: 1.0, rho_l: 10.0, rho_s: 10.0, k1: 3.0, k2: 3.0}
+  barrier: {order: 2, landing_shape: paper, alpha: 2.0, beta: 1.0, rho_l: 10.0, rho_s: 10.0, k1: 3.0, k2: 3.0}
 sim:
   dynamics: quadrotor
   velocity_loop: paper

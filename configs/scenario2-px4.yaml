@@ -8,7 +8,8 @@ control:
   sigma_mps: 2.0
   # tau_fast_ratio: PX4's velocity loop starts faster than the unit-gain tau_s below says
   # (genuine PX4's recorded steps: 0.28-0.53 of it; safeland identify --mavlink prints it)
-  barrier: {order: 2, alpha: 2.0, beta: 1.0, rho_l: 10.0, rho_s: 10.0, k1: 3.0, k2: 3.0, tau_fast_ratio: 0.28}
+  barrier: {order: 2, landing_shape: bowl, clearance_m: 1.0, cone_radius_m: 1.5, rho_l: 10.0, rho_s: 10.0, k1: 3.0, k2: 3.0,
+            tau_fast_ratio: 0.28}
 sim:
   dynamics: quadrotor
   velocity_loop: paper

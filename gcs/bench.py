@@ -73,8 +73,7 @@ def _time_cvxpy(states: list[Snapshot], control: ControlConfig) -> dict | None:
     for snap in states:
         start = time.perf_counter()
         n = snap.n_uavs
-        gains = LawGains(order=1, alpha=b.alpha, beta=b.beta, rho_l=b.rho_l, rho_s=b.rho_s, k1=b.k1, k2=b.k2,
-                         sigma=control.sigma_mps, tau=np.full((n, 3), 0.5))
+        gains = LawGains.of(control, np.full((n, 3), 0.5))
         nominal = control.kp * (snap.target_position - snap.position) + snap.target_velocity
         landing = landing_rows(gains, snap.position, snap.velocity, snap.pad_position, snap.pad_velocity,
                                snap.pad_acceleration)

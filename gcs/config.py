@@ -45,6 +45,11 @@ class Origin(Strict):
     alt_m: Finite = 488.0
 
 
+RECOVERY_BOX_FACTOR = 1.5
+"""A UAV below its landing boundary is asked to climb at up to this many times ``recovery_speed_mps``
+(``gcs.control.rows``)."""
+
+
 class BarrierConfig(Strict):
     """Parameters of the landing and collision barriers (``eq:lcbf``, ``eq:scbf``).
 
@@ -54,9 +59,22 @@ class BarrierConfig(Strict):
     vehicles' true lag may be as short as this fraction of their ``tau_s`` (a fast rise before
     a slow creep, as PX4's velocity loop has); every row then holds for any lag in that range
     (``gcs.control.rows``). 1 trusts ``tau_s`` exactly.
+
+    ``landing_shape`` is the landing boundary ``e_z = f(d)`` over each UAV's pad
+    (``gcs.control.barriers``): ``bowl`` rises from zero on the pad's axis to ``clearance_m`` (m
+    above the pad) at ``cone_radius_m`` (m from the axis) and stays there beyond, so a UAV transits
+    at least that high and descends only over its pad; ``paper`` is the paper's
+    ``alpha beta d exp(-alpha d)`` (``alpha`` in 1/m, ``beta`` in m), which falls back to zero far
+    from the pad. ``recovery_speed_mps``: how fast (m/s, relative to the pad) a UAV below its
+    boundary, as one that starts on another UGV or on the ground, is asked to climb back to it;
+    at most ``sigma_mps / 1.5`` so that the climb fits the box.
     """
 
     order: Literal[1, 2] = 2
+    landing_shape: Literal["paper", "bowl"] = "bowl"
+    clearance_m: PositiveFloat = 1.0
+    cone_radius_m: PositiveFloat = 1.5
+    recovery_speed_mps: PositiveFloat = 1.0
     alpha: PositiveFloat = 2.0
     beta: PositiveFloat = 1.0
     rho_l: PositiveFloat = 10.0
@@ -93,15 +111,29 @@ class TouchdownConfig(Strict):
 
 
 class ControlConfig(Strict):
-    """The supervisor's law: nominal tracking, safety filter, rate."""
+    """The supervisor's law: nominal tracking, safety filter, rate.
+
+    ``nominal_turn_deg``: the tracking command ``kp (p_target - p)`` is turned clockwise (seen from
+    above) by this angle in its horizontal plane, so that UAVs meeting head-on pass each other
+    (``gcs.control.nominal``); 0 is the paper's command.
+    """
 
     rate_hz: PositiveFloat = 50.0
     kp: PositiveFloat = 2.0
+    nominal_turn_deg: Annotated[float, Field(ge=0.0, le=45.0, allow_inf_nan=False)] = 15.0
     sigma_mps: PositiveFloat = 2.0
     solver: Literal["daqp", "osqp"] = "daqp"
     pruning: bool = True
     barrier: BarrierConfig = BarrierConfig()
     touchdown: TouchdownConfig = TouchdownConfig()
+
+    @model_validator(mode="after")
+    def _recovery_inside_the_box(self) -> "ControlConfig":
+        if self.barrier.recovery_speed_mps * RECOVERY_BOX_FACTOR > self.sigma_mps:
+            raise ValueError(f"barrier.recovery_speed_mps must be at most sigma_mps / {RECOVERY_BOX_FACTOR:g} "
+                             f"({self.sigma_mps / RECOVERY_BOX_FACTOR:g} m/s): a UAV climbing back to its boundary "
+                             "is asked for up to that factor of it")
+        return self
 
 
 class ConstantMotion(Strict):

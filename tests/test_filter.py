@@ -20,12 +20,13 @@ from gcs.control.split import connected_labels
 SIGMA = 2.0
 
 
-def _control(order=1, solver="daqp", pruning=True, **barrier):
+def _control(order=1, solver="daqp", pruning=True, nominal_turn_deg=None, **barrier):
     control = ControlConfig()
-    return control.model_copy(update={
-        "solver": solver, "pruning": pruning,
-        "barrier": control.barrier.model_copy(update={"order": order, **barrier}),
-    })
+    update = {"solver": solver, "pruning": pruning,
+              "barrier": control.barrier.model_copy(update={"order": order, **barrier})}
+    if nominal_turn_deg is not None:
+        update["nominal_turn_deg"] = nominal_turn_deg
+    return control.model_copy(update=update)
 
 
 def _random_snapshot(rng, n, spread=2.0, controlled=None):
@@ -46,9 +47,7 @@ def _random_snapshot(rng, n, spread=2.0, controlled=None):
 
 def _all_rows(control, snap, tau):
     """Every row of the full QP (independent of the filter's pruning), as dense A u >= lb."""
-    b = control.barrier
-    gains = LawGains(order=b.order, alpha=b.alpha, beta=b.beta, rho_l=b.rho_l, rho_s=b.rho_s, k1=b.k1, k2=b.k2,
-                     sigma=control.sigma_mps, tau=per_axis_tau(tau), tau_fast_ratio=b.tau_fast_ratio)
+    gains = LawGains.of(control, per_axis_tau(tau))
     n = snap.n_uavs
     landing = landing_rows(gains, snap.position, snap.velocity, snap.pad_position, snap.pad_velocity,
                            snap.pad_acceleration)
@@ -56,7 +55,7 @@ def _all_rows(control, snap, tau):
     pairs = pair_rows(gains, snap.position, snap.velocity, snap.radius, snap.controlled, i, j)
     rows, lbs = [], []
     for k in range(n):
-        if landing.axis_distance[k] >= b.axis_epsilon_m:
+        if landing.axis_distance[k] >= gains.shape.axis_epsilon:
             row = np.zeros(3 * n)
             row[3 * k:3 * k + 3] = landing.a[k]
             rows.append(row)
@@ -187,20 +186,24 @@ def _fleet_near_touchdown(rng, n, order):
                                radius=rng.uniform(0.2, 0.3, n))
 
 
+@pytest.mark.parametrize("shape", ["paper", "bowl"])
 @pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
-def test_small_fleet_kernel_equals_vectorized_path(order, tau_fast_ratio):
+def test_small_fleet_kernel_equals_vectorized_path(order, tau_fast_ratio, shape):
     """One-QP fleets build their QP with a compiled kernel (gcs.control.small_fleet); the all-pairs
-    filter builds the same fixed-shape QP with numpy. Every output must agree, commands to 1e-9."""
-    rng = np.random.default_rng(order * 100 + int(10 * tau_fast_ratio))
+    filter builds the same fixed-shape QP with numpy. Every output must agree, commands to 1e-9
+    (UAVs below their boundaries, on the recovery branch, included; with and without the nominal's turn)."""
+    rng = np.random.default_rng(order * 100 + int(10 * tau_fast_ratio) + len(shape))
     fallbacks = 0
     for case in range(300):
         n = 1 + case % ONE_QP_UP_TO["daqp"]
         snap = _fleet_near_touchdown(rng, n, order)
         tau = [np.full(n, 0.5), rng.uniform(0.3, 0.9, (n, 2)), rng.uniform(0.3, 0.9, (n, 3))][case % 3]
-        barrier = dict(tau_fast_ratio=tau_fast_ratio, radius_margin_m=[0.0, 0.1][case % 2])
-        kernel = SafetyFilter(_control(order=order, **barrier), tau)
+        barrier = dict(tau_fast_ratio=tau_fast_ratio, radius_margin_m=[0.0, 0.1][case % 2], landing_shape=shape,
+                       cone_radius_m=float(rng.uniform(0.8, 2.5)), clearance_m=float(rng.uniform(0.5, 1.5)))
+        turn = [0.0, 15.0, 40.0][case % 3]
+        kernel = SafetyFilter(_control(order=order, nominal_turn_deg=turn, **barrier), tau)
         assert kernel._small is not None  # the path under test
-        vectorized = SafetyFilter(_control(order=order, pruning=False, **barrier), tau)
+        vectorized = SafetyFilter(_control(order=order, pruning=False, nominal_turn_deg=turn, **barrier), tau)
         a, b = kernel.step(snap), vectorized.step(snap)
         np.testing.assert_array_equal(a.status, b.status)
         np.testing.assert_allclose(a.velocity, b.velocity, atol=1e-9, rtol=0)
@@ -265,9 +268,7 @@ def test_pairs_beyond_the_candidate_radius_cannot_bind(order, tau_fast_ratio):
         velocity = rng.uniform(-1.0, 1.0, (n, 3)) * rng.uniform(0.0, 3.0)
         radius = rng.uniform(0.15, 0.35, n)
         tau = rng.uniform(0.3, 1.0, (n, 3))
-        b = _control(order=order).barrier
-        gains = LawGains(order=order, alpha=b.alpha, beta=b.beta, rho_l=b.rho_l, rho_s=b.rho_s, k1=b.k1, k2=b.k2,
-                         sigma=SIGMA, tau=tau, tau_fast_ratio=tau_fast_ratio)
+        gains = LawGains.of(_control(order=order, tau_fast_ratio=tau_fast_ratio), tau)
         i, j = np.triu_indices(n, 1)
         rows = pair_rows(gains, snap.position, velocity, radius, snap.controlled, i, j)
         points = candidate_points(gains, snap.position, velocity)
@@ -296,9 +297,7 @@ def test_kept_pair_rows_are_the_reference_rows_that_can_bind(order, tau_fast_rat
         snap = _random_snapshot(rng, n, spread=float(rng.uniform(0.5, 40.0)), controlled=rng.random(n) > 0.2)
         velocity = rng.uniform(-1.0, 1.0, (n, 3)) * rng.uniform(0.0, 3.0)
         radius = rng.uniform(0.15, 0.35, n)
-        b = _control(order=order).barrier
-        gains = LawGains(order=order, alpha=b.alpha, beta=b.beta, rho_l=b.rho_l, rho_s=b.rho_s, k1=b.k1, k2=b.k2,
-                         sigma=SIGMA, tau=rng.uniform(0.3, 1.0, (n, 3)), tau_fast_ratio=tau_fast_ratio)
+        gains = LawGains.of(_control(order=order, tau_fast_ratio=tau_fast_ratio), rng.uniform(0.3, 1.0, (n, 3)))
         i, j = np.triu_indices(n, 1)
         reference = pair_rows(gains, snap.position, velocity, radius, snap.controlled, i, j)
         on = rows_that_can_bind(reference.lb, SIGMA, reference.ci, reference.cj)
@@ -316,8 +315,7 @@ def test_kept_pair_rows_are_the_reference_rows_that_can_bind(order, tau_fast_rat
 def test_within_pair_candidate_radius_is_the_radius_test(tau_fast_ratio):
     """The filter's per-pair test (a quadratic in the distance) keeps exactly the pairs within the radius."""
     rng = np.random.default_rng(int(100 * tau_fast_ratio))
-    gains = LawGains(order=2, alpha=2.0, beta=1.0, rho_l=10.0, rho_s=10.0, k1=3.0, k2=3.0, sigma=SIGMA,
-                     tau=rng.uniform(0.3, 1.0, (5, 3)), tau_fast_ratio=tau_fast_ratio)
+    gains = LawGains.of(_control(order=2, tau_fast_ratio=tau_fast_ratio), rng.uniform(0.3, 1.0, (5, 3)))
     reach = float(rng.uniform(0.3, 0.8))
     closing_speed = rng.uniform(0.0, 6.0, 20000)
     radius = pair_candidate_radius(gains, reach, closing_speed)
@@ -409,23 +407,48 @@ def test_closed_form_projection_of_many_rows_matches_one_qp_each():
     assert moved > 100  # most rows needed the breakpoint search, not just the box projection
 
 
-def test_landing_row_dropped_on_the_pad_axis():
+def test_landing_row_dropped_on_the_pad_axis_of_the_paper_shape_kept_on_the_bowls():
+    """On the axis of the paper's cone point the row is dropped (the nominal command goes through); the
+    bowl is smooth there and its row slows a UAV 16 cm above the pad (above its touchdown zone) that is told
+    to dive through it."""
     pad = np.array([[0.0, 0.0, 0.1]])
-    snap = Snapshot.landing_fleet(0.0, np.array([[0.0, 0.0, 1.0]]), np.zeros((1, 3)), pad, np.zeros((1, 3)),
+    snap = Snapshot.landing_fleet(0.0, np.array([[0.0, 0.0, 0.26]]), np.zeros((1, 3)), pad, np.zeros((1, 3)),
                                   np.array([0.25]))
-    command = SafetyFilter(_control(order=1), np.array([0.5])).step(snap)
-    np.testing.assert_allclose(command.velocity, command.nominal)  # on the axis: the nominal command
-    assert command.active_rows == 0
+    snap = dataclasses.replace(snap, target_position=pad - [0.0, 0.0, 2.0])
+    for order in (1, 2):
+        paper = SafetyFilter(_control(order=order, landing_shape="paper"), np.array([0.5])).step(snap)
+        np.testing.assert_allclose(paper.velocity, np.clip(paper.nominal, -SIGMA, SIGMA))
+        assert paper.active_rows == 0 and paper.velocity[0, 2] == -SIGMA
+        bowl = SafetyFilter(_control(order=order, landing_shape="bowl"), np.array([0.5])).step(snap)
+        assert bowl.active_rows == 1 and (bowl.status == STATUS_OK).all()
+        expected = -10.0 * 0.16 if order == 1 else -0.5 * 9.0 * 0.16  # rho_l h; order 2: tau k1 k2 h
+        assert bowl.velocity[0, 2] == pytest.approx(expected, abs=1e-6)
+
+
+def test_nominal_turn_rotates_the_horizontal_tracking_command_clockwise():
+    """``nominal_turn_deg``: the tracking part of the nominal command turned to the right (seen from above),
+    its vertical part and the target's velocity untouched; a UAV due west of its target heads east-south-east."""
+    position = np.array([[-3.0, 0.0, 1.5]])
+    pad = np.array([[0.0, 0.0, 0.1]])
+    pad_velocity = np.array([[0.3, -0.2, 0.0]])
+    snap = Snapshot.landing_fleet(0.0, position, np.zeros((1, 3)), pad, pad_velocity, np.array([0.25]))
+    for pruning in (True, False):
+        straight = SafetyFilter(_control(nominal_turn_deg=0.0, pruning=pruning), np.array([0.5])).step(snap).nominal
+        turned = SafetyFilter(_control(nominal_turn_deg=30.0, pruning=pruning), np.array([0.5])).step(snap).nominal
+        tracking = straight[0] - [0.3, -0.2, 0.0]
+        np.testing.assert_allclose(tracking, [6.0, 0.0, -2.8])
+        np.testing.assert_allclose(turned[0], [6.0 * np.cos(np.pi / 6) + 0.3, -6.0 * np.sin(np.pi / 6) - 0.2, -2.8])
 
 
 def test_collision_rows_stay_hard_when_landing_rows_are_infeasible():
-    """A UAV far below its boundary and two UAVs almost touching: landing relaxed, pair rows kept."""
-    position = np.array([[0.5, 0.0, -0.4], [0.5, 0.3, -0.4]])
+    """Two UAVs almost touching, one falling through its boundary (1 cm below it) faster than a 1.5 s lag can
+    turn it: landing relaxed, pair rows kept."""
+    position = np.array([[0.5, 0.0, 0.1 + np.exp(-1.0) - 0.01], [0.5, 0.3, 0.1 + np.exp(-1.0) - 0.01]])
     pad = np.array([[0.0, 0.0, 0.1], [5.0, 5.0, 0.1]])
     velocity = np.array([[0.0, 0.0, -2.0], [0.0, 0.0, -2.0]])
     snap = Snapshot.landing_fleet(0.0, position, velocity, pad, np.zeros((2, 3)), np.full(2, 0.25))
-    control = _control(order=2)
-    command = SafetyFilter(control, np.full(2, 0.5)).step(snap)
+    control = _control(order=2, landing_shape="paper")
+    command = SafetyFilter(control, np.full(2, 1.5)).step(snap)
     assert np.isfinite(command.velocity).all() and np.abs(command.velocity).max() <= SIGMA
     assert set(command.status.tolist()) <= {STATUS_LANDING_RELAXED, STATUS_COLLISIONS_RELAXED}
 

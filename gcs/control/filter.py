@@ -55,6 +55,7 @@ The status of each UAV is reported per tick; nothing non-finite is ever returned
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -125,11 +126,8 @@ class SafetyFilter:
 
     def __init__(self, control: ControlConfig, tau: np.ndarray, backend: QpBackend | None = None,
                  pruning: bool | None = None):
-        barrier = control.barrier
         self.control = control
-        self.gains = LawGains(order=barrier.order, alpha=barrier.alpha, beta=barrier.beta, rho_l=barrier.rho_l,
-                              rho_s=barrier.rho_s, k1=barrier.k1, k2=barrier.k2, sigma=control.sigma_mps,
-                              tau=per_axis_tau(tau), tau_fast_ratio=barrier.tau_fast_ratio)
+        self.gains = LawGains.of(control, per_axis_tau(tau))
         self.n_uavs = int(self.gains.tau.shape[0])
         self.backend = backend if backend is not None else make_backend(control.solver)
         self.pruning = control.pruning if pruning is None else pruning
@@ -212,9 +210,10 @@ class SafetyFilter:
                                         snap.pad_velocity, snap.pad_acceleration)
         zone = touchdown_zone(touchdown, relative_position, landing.axis_distance, relative_velocity, snap.touchdown)
         nominal = apply_touchdown_descent(
-            nominal_command(self.control.kp, snap.position, snap.target_position, snap.target_velocity),
+            nominal_command(self.control.kp, snap.position, snap.target_position, snap.target_velocity,
+                            math.radians(self.control.nominal_turn_deg)),
             zone, snap.pad_velocity, touchdown.descent_speed_mps)
-        landing_on = landing.axis_distance >= barrier.axis_epsilon_m
+        landing_on = landing.axis_distance >= self.gains.shape.axis_epsilon
         landing_on &= snap.controlled
         landing_on &= snap.landing
         if np.count_nonzero(zone):

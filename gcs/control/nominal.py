@@ -1,6 +1,13 @@
 """Nominal tracking command and the touchdown zone.
 
-Paper ``eq:position_control``: ``u' = Kp (p_target - p) + p_target'`` (world ENU, m/s).
+Paper ``eq:position_control``: ``u' = Kp (p_target - p) + p_target'`` (world ENU, m/s), with the
+horizontal part of ``Kp (p_target - p)`` turned clockwise (seen from above, to the UAV's right)
+by ``turn`` radians (``control.nominal_turn_deg``). Two UAVs that meet head-on at the same height
+then pass each other instead of stopping nose to nose on their collision boundary (the CBF-QP has
+no deadlock resolution of its own, and a bowl-shaped landing boundary puts every transit at the
+same clearance height). The turned field still converges to the target for turns below 90
+degrees (its eigenvalues are ``Kp exp(+-i turn)``), along a path longer by at most
+``1 / cos(turn)``. Safety never depends on it: it only shapes the command the filter projects.
 
 The touchdown zone is where the landing boundary no longer helps: it meets the pad only on
 its axis, so a UAV a few centimetres off-centre would hover above the boundary's floor
@@ -17,15 +24,25 @@ itself stays a pure function of the snapshot.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from gcs.config import TouchdownConfig
 from gcs.control.barriers import row_dot
 
 
-def nominal_command(kp: float, position: np.ndarray, target_position: np.ndarray, target_velocity: np.ndarray) -> np.ndarray:
-    """``u' = kp (p_target - p) + p_target'`` for every UAV, (N, 3) m/s."""
-    return kp * (target_position - position) + target_velocity
+def nominal_command(kp: float, position: np.ndarray, target_position: np.ndarray, target_velocity: np.ndarray,
+                    turn: float = 0.0) -> np.ndarray:
+    """``u' = kp (p_target - p) + p_target'`` for every UAV, (N, 3) m/s, its tracking part turned by ``turn``
+    (rad, clockwise seen from above; module docstring)."""
+    tracking = kp * (target_position - position)
+    if turn:
+        cos, sin = math.cos(turn), math.sin(turn)
+        east, north = tracking[:, 0].copy(), tracking[:, 1].copy()
+        tracking[:, 0] = cos * east + sin * north
+        tracking[:, 1] = cos * north - sin * east
+    return tracking + target_velocity
 
 
 def touchdown_zone(

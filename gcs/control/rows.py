@@ -5,7 +5,7 @@ a pair row ``c_i . u_i + c_j . u_j >= lb_ij``. World ENU, SI units.
 
 Order 1 (the paper, ``eq:cbf_form``)::
 
-    landing:  grad h_l . u_k >= -rho_l h_l + grad h_l . p_d'
+    landing:  grad h_l . u_k >= -a_l(h_l) + grad h_l . p_d'
     pair:     2 r . (u_i - u_j) >= -rho_s h_s,   r = p_i - p_j
 
 Order 2 (lag-aware: velocity loop ``v' = (u - v)/tau``, ``h'' + (k1 + k2) h' + k1 k2 h >= 0``)::
@@ -14,6 +14,19 @@ Order 2 (lag-aware: velocity loop ``v' = (u - v)/tau``, ``h'' + (k1 + k2) h' + k
     h_s'  = 2 r . (v_i - v_j),   h_s'' = 2 ||v_i - v_j||^2 + 2 r . ((u_i - v_i)/tau_i - (u_j - v_j)/tau_j)
 
 so ``a_k = grad / tau_k`` and ``c_i = 2 r / tau_i``, ``c_j = -2 r / tau_j``.
+
+Recovery (landing rows): a UAV may start well below its boundary (on another UGV, on the ground
+far from its pad: ``h_l = -1 m`` under a bowl of 1 m clearance), and a linear rate would then ask
+for ``rho_l |h_l| = 10 m/s``, far outside the box: the QP would be infeasible. So the landing
+rows use extended class-K functions that are linear above zero and saturate below it,
+:func:`recovery` ``a(x) = g x`` for ``x >= 0``, ``cap tanh(g x / cap)`` for ``x < 0`` (C2 at 0,
+strictly increasing, so the boundary stays forward invariant and attracts from below). Order 1:
+``a_l`` with gain ``rho_l`` and cap ``v_rec`` (``recovery_speed``): a UAV far below its boundary is
+asked to climb at ``v_rec`` relative to its pad. Order 2 is written ``psi' + a_2(psi) >= 0`` with
+``psi = h' + a_1(h)``, ``a_1`` of gain ``k1`` and cap ``v_rec``, ``a_2`` of gain ``k2`` and cap
+``v_rec / (2 tau_z)``; for ``h >= 0`` and ``psi >= 0`` it is exactly the row above. A UAV resting
+far below its boundary is asked for at most ``v_z + (v_rec / 2) tanh(...)`` while it climbs towards
+``v_rec``: at most ``1.5 v_rec``, inside the box when ``v_rec <= sigma / 1.5`` (config check).
 
 A lag known only within a range (order 2): a real velocity loop is not one first-order lag. PX4's
 rises to about 0.8 of a step within half a second, then creeps to the rest, so a unit-gain fit
@@ -45,7 +58,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from gcs.control.barriers import (landing_profile, landing_quadratic_form_from_profile, landing_value_and_gradient,
+from gcs.control.barriers import (LandingShape, landing_gradient, landing_profile, landing_quadratic_form_from_profile,
                                   pair_barrier, pair_difference, row_dot, row_l1)
 
 
@@ -56,11 +69,11 @@ class LawGains:
     ``tau`` (N, 3) is each UAV's velocity-loop time constant per world axis x, y, z in seconds
     (order 2 only): the model is ``v_k' = (u_k - v_k) / tau_k`` axis by axis. The true lag may be
     as short as ``tau_fast_ratio * tau`` (in ``(0, 1]``; see the module docstring).
+    ``recovery_speed`` (m/s) caps the climb asked of a UAV below its landing boundary.
     """
 
     order: int
-    alpha: float
-    beta: float
+    shape: LandingShape
     rho_l: float
     rho_s: float
     k1: float
@@ -68,6 +81,15 @@ class LawGains:
     sigma: float
     tau: np.ndarray
     tau_fast_ratio: float = 1.0
+    recovery_speed: float = 1.0
+
+    @classmethod
+    def of(cls, control, tau: np.ndarray) -> "LawGains":
+        """The gains of a ``control`` config (:class:`gcs.config.ControlConfig`) for lags ``tau`` (N, 3), s."""
+        barrier = control.barrier
+        return cls(order=barrier.order, shape=LandingShape.of(barrier), rho_l=barrier.rho_l, rho_s=barrier.rho_s,
+                   k1=barrier.k1, k2=barrier.k2, sigma=control.sigma_mps, tau=tau,
+                   tau_fast_ratio=barrier.tau_fast_ratio, recovery_speed=barrier.recovery_speed_mps)
 
     @cached_property
     def inv_tau(self) -> np.ndarray:
@@ -118,18 +140,32 @@ def landing_rows_relative(gains: LawGains, relative_position: np.ndarray, relati
                           velocity: np.ndarray, pad_velocity: np.ndarray, pad_acceleration: np.ndarray) -> LandingRows:
     """:func:`landing_rows` from ``e = p - p_d`` and ``v - p_d'`` (N, 3), which the caller also needs."""
     e = relative_position
-    d, scaled_decay, c = landing_profile(e, gains.alpha, gains.beta)
-    h, grad = landing_value_and_gradient(e, d, scaled_decay, c)
+    profile = landing_profile(e, gains.shape)
+    h, grad = profile.h, landing_gradient(e, profile)
+    cap = gains.recovery_speed
     if gains.order == 1:
-        lb = row_dot(grad, pad_velocity) - gains.rho_l * h
-        return LandingRows(h=h, axis_distance=d, a=grad, lb=lb)
-    # rest = h'' without L(u) + (k1 + k2) h' + k1 k2 h, with h' = grad . (v - p_d')
+        lb = row_dot(grad, pad_velocity) - recovery(h, gains.rho_l, cap)
+        return LandingRows(h=h, axis_distance=profile.d, a=grad, lb=lb)
+    # rest = h'' without L(u) + a_1'(h) h' + a_2(psi), psi = h' + a_1(h), h' = grad . (v - p_d')
     a = grad * gains.inv_tau
-    curvature = landing_quadratic_form_from_profile(e, relative_velocity, d, scaled_decay, c, gains.alpha)
-    rest = curvature + gains.k1 * gains.k2 * h + row_dot(grad, (gains.k1 + gains.k2) * relative_velocity
-                                                         - pad_acceleration)
+    h_dot = row_dot(grad, relative_velocity)
+    psi = h_dot + recovery(h, gains.k1, cap)
+    curvature = landing_quadratic_form_from_profile(e, relative_velocity, profile)
+    rest = (curvature - row_dot(grad, pad_acceleration) + recovery_slope(h, gains.k1, cap) * h_dot
+            + recovery(psi, gains.k2, cap * 0.5 * gains.inv_tau[:, 2]))
     lb = lag_robust_bound(row_dot(a, velocity), rest, gains.tau_fast_ratio)
-    return LandingRows(h=h, axis_distance=d, a=a, lb=lb)
+    return LandingRows(h=h, axis_distance=profile.d, a=a, lb=lb)
+
+
+def recovery(x: np.ndarray, gain: float, cap: np.ndarray | float) -> np.ndarray:
+    """The landing rows' class-K function (module docstring): ``gain x`` above 0, ``cap tanh(gain x / cap)`` below."""
+    return np.where(x >= 0.0, gain * x, cap * np.tanh(gain * np.minimum(x, 0.0) / cap))
+
+
+def recovery_slope(x: np.ndarray, gain: float, cap: np.ndarray | float) -> np.ndarray:
+    """The derivative of :func:`recovery` in ``x``: ``gain`` above 0, ``gain (1 - tanh^2)`` below."""
+    squashed = np.tanh(gain * np.minimum(x, 0.0) / cap)
+    return gain * (1.0 - squashed * squashed)
 
 
 def pair_rows(gains: LawGains, position: np.ndarray, velocity: np.ndarray, radius: np.ndarray,

@@ -29,9 +29,10 @@ from gcs.control.snapshot import Snapshot
 
 # where each law constant sits in the vector the kernel takes (numba is cheapest with one array; and a
 # constant a kernel read from another module would be frozen into numba's cache, which only watches this file)
-(_ORDER, _ALPHA, _ALPHA_BETA, _RHO_L, _RHO_S, _K_SUM, _K_PRODUCT, _TAU_FAST_RATIO, _KP, _AXIS_EPSILON,
- _RADIUS_MARGIN, _ZONE_RADIUS, _ZONE_HEIGHT, _ZONE_SPEED_SQ, _EXIT_RADIUS, _EXIT_HEIGHT, _DESCENT, _SIGMA,
- _AXIS_FLOOR, _NO_BOUND, _MARGIN, _BOX_TOLERANCE, _ROW_TOLERANCE, _ACTIVE_TOLERANCE, _LAW_SIZE) = range(25)
+(_ORDER, _BOWL, _ALPHA, _ALPHA_BETA, _CLEARANCE, _INV_CONE_RADIUS_SQ, _RECOVERY_SPEED, _RHO_L, _RHO_S, _K1, _K2,
+ _TAU_FAST_RATIO, _KP, _TURN_COS, _TURN_SIN, _AXIS_EPSILON, _RADIUS_MARGIN, _ZONE_RADIUS, _ZONE_HEIGHT,
+ _ZONE_SPEED_SQ, _EXIT_RADIUS, _EXIT_HEIGHT, _DESCENT, _SIGMA, _AXIS_FLOOR, _NO_BOUND, _MARGIN, _BOX_TOLERANCE,
+ _ROW_TOLERANCE, _ACTIVE_TOLERANCE, _LAW_SIZE) = range(31)
 
 
 class SmallFleetTick(NamedTuple):
@@ -78,13 +79,17 @@ class SmallFleetLaw:
 
     def __init__(self, control: ControlConfig, gains: LawGains, pair_i: np.ndarray, pair_j: np.ndarray,
                  A: np.ndarray, tolerances: Tolerances):
-        barrier, touchdown = control.barrier, control.touchdown
+        barrier, touchdown, shape = control.barrier, control.touchdown, gains.shape
         law = np.zeros(_LAW_SIZE)
-        law[_ORDER], law[_ALPHA], law[_ALPHA_BETA] = gains.order, gains.alpha, gains.alpha * gains.beta
-        law[_RHO_L], law[_RHO_S] = gains.rho_l, gains.rho_s
-        law[_K_SUM], law[_K_PRODUCT] = gains.k1 + gains.k2, gains.k1 * gains.k2
+        law[_ORDER], law[_BOWL] = gains.order, shape.kind == "bowl"
+        law[_ALPHA], law[_ALPHA_BETA] = shape.alpha, shape.alpha * shape.beta
+        law[_CLEARANCE], law[_INV_CONE_RADIUS_SQ] = shape.clearance, 1.0 / shape.cone_radius**2
+        law[_RECOVERY_SPEED], law[_RHO_L], law[_RHO_S] = gains.recovery_speed, gains.rho_l, gains.rho_s
+        law[_K1], law[_K2] = gains.k1, gains.k2
         law[_TAU_FAST_RATIO], law[_KP], law[_SIGMA] = gains.tau_fast_ratio, control.kp, gains.sigma
-        law[_AXIS_EPSILON], law[_RADIUS_MARGIN] = barrier.axis_epsilon_m, barrier.radius_margin_m
+        turn = math.radians(control.nominal_turn_deg)
+        law[_TURN_COS], law[_TURN_SIN] = (math.cos(turn), math.sin(turn)) if turn else (1.0, 0.0)
+        law[_AXIS_EPSILON], law[_RADIUS_MARGIN] = shape.axis_epsilon, barrier.radius_margin_m
         law[_ZONE_RADIUS], law[_ZONE_HEIGHT] = touchdown.radius_m, touchdown.height_m
         law[_ZONE_SPEED_SQ] = touchdown.max_relative_speed_mps ** 2
         law[_EXIT_RADIUS], law[_EXIT_HEIGHT] = touchdown.exit_radius_m, touchdown.exit_height_m
@@ -146,9 +151,8 @@ def _one_qp_tick(law, inv_tau, pair_i, pair_j, p, v, pad_p, pad_v, pad_a, target
     """Fill ``target``, ``A``, ``lb``, ``held`` and the arrays after them (see :class:`SmallFleetTick`);
     return ``(finite, holds, worst, active)`` (``finite`` is False when an input or a row is not)."""
     n, n_pairs = p.shape[0], pair_i.shape[0]
-    order, alpha, ab, rho_l = law[_ORDER], law[_ALPHA], law[_ALPHA_BETA], law[_RHO_L]
-    k_sum, k_product, fast, sigma, no_bound = law[_K_SUM], law[_K_PRODUCT], law[_TAU_FAST_RATIO], law[_SIGMA], law[_NO_BOUND]
-    axis_floor = law[_AXIS_FLOOR]
+    order, rho_l, k1, k2, cap = law[_ORDER], law[_RHO_L], law[_K1], law[_K2], law[_RECOVERY_SPEED]
+    k_sum, k_product, fast, sigma, no_bound = k1 + k2, k1 * k2, law[_TAU_FAST_RATIO], law[_SIGMA], law[_NO_BOUND]
     finite = True
     for k in range(n):
         for axis in range(3):
@@ -159,29 +163,30 @@ def _one_qp_tick(law, inv_tau, pair_i, pair_j, p, v, pad_p, pad_v, pad_a, target
         ex, ey, ez = p[k, 0] - pad_p[k, 0], p[k, 1] - pad_p[k, 1], p[k, 2] - pad_p[k, 2]
         wx, wy, wz = v[k, 0] - pad_v[k, 0], v[k, 1] - pad_v[k, 1], v[k, 2] - pad_v[k, 2]
         # the landing row (rows.landing_rows_relative)
-        d = math.hypot(ex, ey)
-        scaled_decay = ab * math.exp(-alpha * d)
-        c = (alpha * d - 1.0) * scaled_decay / max(d, axis_floor)
-        h = ez - d * scaled_decay
+        d, boundary, c, kappa = _landing_profile(law, ex, ey)
+        h = ez - boundary
         gx, gy = c * ex, c * ey
         if order == 1:
             ax, ay, az = gx, gy, 1.0
-            row_lb = gx * pad_v[k, 0] + gy * pad_v[k, 1] + pad_v[k, 2] - rho_l * h
+            row_lb = gx * pad_v[k, 0] + gy * pad_v[k, 1] + pad_v[k, 2] - _recovery(h, rho_l, cap)
         else:
             ax, ay, az = gx * inv_tau[k, 0], gy * inv_tau[k, 1], inv_tau[k, 2]
-            along = (ex * wx + ey * wy) / d if d > axis_floor else wx
-            radial = alpha * (2.0 - alpha * d) * scaled_decay
-            curvature = (radial - c) * along * along + c * (wx * wx + wy * wy)
-            rest = (curvature + k_product * h + gx * (k_sum * wx - pad_a[k, 0]) + gy * (k_sum * wy - pad_a[k, 1])
-                    + (k_sum * wz - pad_a[k, 2]))
+            along = ex * wx + ey * wy
+            curvature = c * (wx * wx + wy * wy) + kappa * along * along
+            h_dot = gx * wx + gy * wy + wz
+            psi = h_dot + _recovery(h, k1, cap)
+            rest = (curvature - (gx * pad_a[k, 0] + gy * pad_a[k, 1] + pad_a[k, 2])
+                    + _recovery_slope(h, k1, cap) * h_dot + _recovery(psi, k2, cap * 0.5 * inv_tau[k, 2]))
             row_lb = _lag_robust_bound(ax * v[k, 0] + ay * v[k, 1] + az * v[k, 2], rest, fast)
         # the touchdown zone (nominal.touchdown_zone) and the nominal command (nominal.nominal_command)
         in_zone = (d < law[_ZONE_RADIUS] and ez < law[_ZONE_HEIGHT]
                    and wx * wx + wy * wy + wz * wz < law[_ZONE_SPEED_SQ])
         in_zone = in_zone or (was_in_zone[k] and d < law[_EXIT_RADIUS] and ez < law[_EXIT_HEIGHT])
         kp = law[_KP]
-        for axis in range(3):
-            nominal[k, axis] = kp * (target_p[k, axis] - p[k, axis]) + target_v[k, axis]
+        east, north = kp * (target_p[k, 0] - p[k, 0]), kp * (target_p[k, 1] - p[k, 1])
+        nominal[k, 0] = law[_TURN_COS] * east + law[_TURN_SIN] * north + target_v[k, 0]
+        nominal[k, 1] = law[_TURN_COS] * north - law[_TURN_SIN] * east + target_v[k, 1]
+        nominal[k, 2] = kp * (target_p[k, 2] - p[k, 2]) + target_v[k, 2]
         if in_zone:
             nominal[k, 2] = min(nominal[k, 2], pad_v[k, 2] - law[_DESCENT])
         on = d >= law[_AXIS_EPSILON] and controlled[k] and landing[k] and not in_zone
@@ -277,6 +282,39 @@ def _gaps_at(x, A, lb, held, pair_i, pair_j, margin, active_tolerance):  # pragm
 def _dot3(A, row, first, x):  # pragma: no cover - compiled
     """``A[row, first:first + 3] . x[first:first + 3]``."""
     return A[row, first] * x[first] + A[row, first + 1] * x[first + 1] + A[row, first + 2] * x[first + 2]
+
+
+@njit(cache=True)
+def _landing_profile(law, ex, ey):  # pragma: no cover - compiled
+    """``(d, f(d), c, kappa)`` of :func:`~gcs.control.barriers.landing_profile` for one UAV at ``e_xy = (ex, ey)``."""
+    d_sq = ex * ex + ey * ey
+    d = math.sqrt(d_sq)
+    if law[_BOWL]:
+        rest = max(1.0 - d_sq * law[_INV_CONE_RADIUS_SQ], 0.0)
+        height, inv_r_sq = law[_CLEARANCE], law[_INV_CONE_RADIUS_SQ]
+        return (d, height * (1.0 - rest * rest * rest), (-6.0 * height * inv_r_sq) * rest * rest,
+                (24.0 * height * inv_r_sq * inv_r_sq) * rest)
+    alpha = law[_ALPHA]
+    scaled_decay = law[_ALPHA_BETA] * math.exp(-alpha * d)
+    floored = max(d, law[_AXIS_FLOOR])
+    c = (alpha * d - 1.0) * scaled_decay / floored
+    radial = (alpha * (2.0 - alpha * d)) * scaled_decay
+    return d, d * scaled_decay, c, (radial - c) / (floored * floored)
+
+
+@njit(cache=True)
+def _recovery(x, gain, cap):  # pragma: no cover - compiled
+    """:func:`~gcs.control.rows.recovery` of one number."""
+    return gain * x if x >= 0.0 else cap * math.tanh(gain * x / cap)
+
+
+@njit(cache=True)
+def _recovery_slope(x, gain, cap):  # pragma: no cover - compiled
+    """:func:`~gcs.control.rows.recovery_slope` of one number."""
+    if x >= 0.0:
+        return gain
+    squashed = math.tanh(gain * x / cap)
+    return gain * (1.0 - squashed * squashed)
 
 
 @njit(cache=True)

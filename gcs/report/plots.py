@@ -7,8 +7,8 @@
 - ``trajectories_3d.png``: 3-D paths of the UAVs and of their UGV pads; circles at the start,
   squares at switch-on, stars at touchdown, triangles at the end (``fig:sce_2_traj_3d``).
 - ``landing_barrier_error_frame.png``: each UAV's path in its pad's error frame, horizontal
-  distance ``d`` to the pad axis against height ``e_z`` above the pad, with the boundary
-  ``e_z = alpha beta d exp(-alpha d)`` (a 2-D cut of ``fig:lcbf_3d``).
+  distance ``d`` to the pad axis against height ``e_z`` above the pad, with the configured
+  boundary ``e_z = f(d)`` (``control.barrier.landing_shape``; the paper's is a 2-D cut of ``fig:lcbf_3d``).
 
 World ENU frame, metres, seconds since controller switch-on. Figures are drawn on
 matplotlib's Agg canvas directly (no pyplot, no screen, no global figure registry).
@@ -26,6 +26,7 @@ from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d import Axes3D
 
 from gcs.config import Config
+from gcs.control.barriers import LandingShape
 from gcs.logs.ticks import PerUavTicks, TicksTable
 from gcs.report.summary import pair_distances, uav_radii
 
@@ -194,8 +195,17 @@ def _trajectories_figure(ticks: PerUavTicks, config: Config, landing_ticks: list
     return figure
 
 
+def _boundary_label(shape: LandingShape) -> str:
+    """The legend entry of the landing boundary ``e_z = f(d)``."""
+    if shape.kind == "paper":
+        return rf"$e_z = \alpha\beta d\,e^{{-\alpha d}}$ ($\alpha$={shape.alpha:g}, $\beta$={shape.beta:g})"
+    return (rf"$e_z = H\,(1 - (1 - d^2/R^2)^3)$, $H$ beyond $R$ ($H$={shape.clearance:g} m, "
+            rf"$R$={shape.cone_radius:g} m)")
+
+
 def _error_frame_figure(ticks: PerUavTicks, config: Config, landing_ticks: list[int | None]) -> Figure:
     barrier = config.control.barrier
+    shape = LandingShape.of(barrier)
     figure = Figure(figsize=(7, 5), layout="constrained")
     ax: Axes = figure.subplots()
     e = ticks.position - ticks.pad_position
@@ -206,12 +216,12 @@ def _error_frame_figure(ticks: PerUavTicks, config: Config, landing_ticks: list[
             ax.plot(d[0, k], e[0, k, 2], "s", color=_colour(k))
         if landing_ticks[k] is not None:
             ax.plot(d[landing_ticks[k], k], e[landing_ticks[k], k, 2], "*", color=_colour(k), markersize=10)
-    d_max = max(float(d.max()) if d.size else 0.0, 3.0 / barrier.alpha) * 1.05
+    reach = 3.0 / shape.alpha if shape.kind == "paper" else 1.5 * shape.cone_radius
+    d_max = max(float(d.max()) if d.size else 0.0, reach) * 1.05
     grid = np.linspace(0.0, d_max, 400)
-    boundary = barrier.alpha * barrier.beta * grid * np.exp(-barrier.alpha * grid)
+    boundary = shape.boundary(grid)
     floor = min(float(e[..., 2].min()) if e.size else 0.0, 0.0) - 0.05
-    ax.plot(grid, boundary, color="black", linewidth=1.5,
-            label=rf"$e_z = \alpha\beta d\,e^{{-\alpha d}}$ ($\alpha$={barrier.alpha:g}, $\beta$={barrier.beta:g})")
+    ax.plot(grid, boundary, color="black", linewidth=1.5, label=_boundary_label(shape))
     ax.fill_between(grid, floor, boundary, color="grey", alpha=0.25, label="unsafe ($h_l < 0$)")
     ax.set_xlim(0.0, d_max)
     ax.set_ylim(bottom=floor)
