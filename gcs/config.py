@@ -45,9 +45,9 @@ class Origin(Strict):
     alt_m: Finite = 488.0
 
 
-RECOVERY_BOX_FACTOR = 1.5
-"""A UAV below its landing boundary is asked to climb at up to this many times ``recovery_speed_mps``
-(``gcs.control.rows``)."""
+RECOVERY_BOX_FACTOR = 2.0
+"""``recovery_speed_mps`` is at most ``sigma_mps`` over this: a UAV climbing back to its landing boundary is asked
+for at most ``sigma_mps / 2`` beyond its own climb (``gcs.control.rows``)."""
 
 
 class BarrierConfig(Strict):
@@ -67,7 +67,7 @@ class BarrierConfig(Strict):
     ``alpha beta d exp(-alpha d)`` (``alpha`` in 1/m, ``beta`` in m), which falls back to zero far
     from the pad. ``recovery_speed_mps``: how fast (m/s, relative to the pad) a UAV below its
     boundary, as one that starts on another UGV or on the ground, is asked to climb back to it;
-    at most ``sigma_mps / 1.5`` so that the climb fits the box.
+    at most ``sigma_mps / 2`` so that the climb fits the box.
     """
 
     order: Literal[1, 2] = 2
@@ -131,8 +131,8 @@ class ControlConfig(Strict):
     def _recovery_inside_the_box(self) -> "ControlConfig":
         if self.barrier.recovery_speed_mps * RECOVERY_BOX_FACTOR > self.sigma_mps:
             raise ValueError(f"barrier.recovery_speed_mps must be at most sigma_mps / {RECOVERY_BOX_FACTOR:g} "
-                             f"({self.sigma_mps / RECOVERY_BOX_FACTOR:g} m/s): a UAV climbing back to its boundary "
-                             "is asked for up to that factor of it")
+                             f"({self.sigma_mps / RECOVERY_BOX_FACTOR:g} m/s), so that the climb back to the "
+                             "landing boundary fits the box")
         return self
 
 

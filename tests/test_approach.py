@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.config import ControlConfig, RECOVERY_BOX_FACTOR, parse_config
+from gcs.config import ControlConfig, parse_config
 from gcs.control.filter import per_axis_tau
 from gcs.control.rows import LawGains, landing_rows
 from gcs.harness import run_closed_loop
@@ -49,7 +49,7 @@ def test_uavs_below_their_boundary_are_climbed_back_by_the_rows_inside_the_box(t
         climb, nominal_climb = ticks.command[far_below, k, 2] - pad_vz, ticks.nominal[far_below, k, 2] - pad_vz
         assert climb.min() >= 0.45 * RECOVERY, "the rows ask for the recovery climb"
         assert (climb - nominal_climb).min() >= 0.25, "the nominal command (to pad height) would not climb as fast"
-        assert ticks.command[:, k, 2].max() <= RECOVERY_BOX_FACTOR * RECOVERY + 1e-9
+        assert ticks.command[:, k, 2].max() <= SIGMA / 2 + RECOVERY + 1e-9
         reached = np.flatnonzero(h >= -0.02)
         assert reached.size and ticks.t[reached[0]] <= 3.0
         assert np.diff(h[:reached[0]]).min() >= -1e-4, "h rises all the way up"

@@ -211,9 +211,11 @@ def test_row_dot_and_row_l1_match_their_definitions(rows):
 
 
 def _lag_range_cases(count=3000, seed=7):
-    """Random pairs of UAVs and their pads, with commands in the box (sigma = 2), world ENU."""
+    """Random pairs of UAVs and their pads, with commands in the box (sigma = 2), world ENU; every UAV above its
+    landing boundary (below it the recovery cap, a design constant of the model lag, enters the rows)."""
     rng = np.random.default_rng(seed)
     position = rng.uniform(-1.5, 1.5, (count, 2, 3)) + [0.0, 0.0, 1.5]
+    position[:, :, 2] = rng.uniform(0.4, 3.0, (count, 2))
     velocity = rng.uniform(-1.5, 1.5, (count, 2, 3))
     command = rng.uniform(-2.0, 2.0, (count, 2, 3))
     pad = rng.uniform(-1.5, 1.5, (count, 2, 3)) * [1.0, 1.0, 0.0]

@@ -156,10 +156,11 @@ def test_row_generation_equals_the_all_pairs_filter_when_it_needs_more_rounds(or
         controlled = rng.random(n) > 0.1
         snap = _random_snapshot(rng, n, spread=float(rng.uniform(2.0, 8.0)), controlled=controlled)
         tau = np.full(n, 0.5)
-        pruned_filter = SafetyFilter(_control(order=order, tau_fast_ratio=tau_fast_ratio), tau)
+        barrier = dict(tau_fast_ratio=tau_fast_ratio, landing_shape="paper")  # UAVs above their boundaries: QPs solve
+        pruned_filter = SafetyFilter(_control(order=order, **barrier), tau)
         rounds.append(0)
         pruned = pruned_filter.step(snap)
-        full = SafetyFilter(_control(order=order, pruning=False, tau_fast_ratio=tau_fast_ratio), tau).step(snap)
+        full = SafetyFilter(_control(order=order, pruning=False, **barrier), tau).step(snap)
         if (full.status[controlled] == STATUS_OK).all():
             np.testing.assert_array_equal(pruned.status, full.status)
             np.testing.assert_allclose(pruned.velocity, full.velocity, atol=1e-6)

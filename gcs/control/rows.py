@@ -18,26 +18,15 @@ so ``a_k = grad / tau_k`` and ``c_i = 2 r / tau_i``, ``c_j = -2 r / tau_j``.
 Recovery (landing rows): a UAV may start well below its boundary (on another UGV, on the ground
 far from its pad: ``h_l = -1 m`` under a bowl of 1 m clearance), and a linear rate would then ask
 for ``rho_l |h_l| = 10 m/s``, far outside the box: the QP would be infeasible. So the landing
-rows use extended class-K functions that are linear above zero and saturate below it,
+rows use an extended class-K function that is linear above zero and saturates below it,
 :func:`recovery` ``a(x) = g x`` for ``x >= 0``, ``cap tanh(g x / cap)`` for ``x < 0`` (C2 at 0,
-strictly increasing, so the boundary stays forward invariant and attracts from below). Order 1:
-``a_l`` with gain ``rho_l`` and cap ``v_rec`` (``recovery_speed``): a UAV far below its boundary is
-asked to climb at ``v_rec`` relative to its pad. Order 2 is written ``psi' + a_2(psi) >= 0`` with
-``psi = h' + a_1(h)``, ``a_1`` of gain ``k1`` and cap ``v_rec``, ``a_2`` of gain ``k2`` and cap
-``v_rec / (2 tau_z)``; for ``h >= 0`` and ``psi >= 0`` it is exactly the row above. A UAV resting
-far below its boundary is asked for at most ``v_z + (v_rec / 2) tanh(...)`` while it climbs towards
-``v_rec``: at most ``1.5 v_rec``, inside the box when ``v_rec <= sigma / 1.5`` (config check).
-
-A lag known only within a range (order 2): a real velocity loop is not one first-order lag. PX4's
-rises to about 0.8 of a step within half a second, then creeps to the rest, so a unit-gain fit
-(``tau``, the slow side) understates how fast a command takes effect at first. The law assumes
-the true lag is ``s tau`` for some ``s`` in ``[tau_fast_ratio, 1]``, common to the fleet. Write a
-row as ``L(u) / s >= -rest`` with ``L(u) = c . (u - v)`` (the command's part of ``h''`` for
-``s = 1``) and ``rest`` everything else in ``h'' + (k1 + k2) h' + k1 k2 h``. It holds for every
-such ``s`` exactly when ``L(u) >= -s* rest`` with ``s* = tau_fast_ratio`` if ``rest > 0`` (the
-vehicle may close faster than the model says: closing commands are limited by the fast side)
-and ``s* = 1`` otherwise (it may turn away more slowly: the slow side is the worst case). The
-row stays linear in ``u``: ``lb = c . v - s* rest``.
+strictly increasing, so the boundary stays forward invariant and attracts from below). Order 1
+uses it with gain ``rho_l`` and cap ``v_rec`` (``recovery_speed``): a UAV far below its boundary
+is asked to climb at ``v_rec`` relative to its pad. Order 2 is written ``psi' + k2 psi >= 0``
+with ``psi = h' + a_1(h)``, ``a_1`` of gain ``k1`` and cap ``v_1 = min(v_rec, sigma / (2 k2
+tau_z))``; for ``h >= 0`` it is exactly the row above. A UAV resting far below its boundary is
+then asked for ``tau_z k2 v_1 <= sigma / 2`` at first and, as it climbs, for at most
+``max(v_z, sigma / 2)``: inside the box (``v_rec <= sigma / 2``, a config check).
 
 A UAV that is not controlled (an obstacle) has no decision variable: order 1 assumes it keeps
 its measured velocity, order 2 that its acceleration is zero; its coefficients are zero and its
@@ -97,6 +86,11 @@ class LawGains:
         return 1.0 / self.tau
 
     @cached_property
+    def order2_recovery_speed(self) -> np.ndarray:
+        """``v_1 = min(v_rec, sigma / (2 k2 tau_z))`` (N,), m/s: the order-2 rows' recovery cap (module docstring)."""
+        return np.minimum(self.recovery_speed, self.sigma * 0.5 * self.inv_tau[:, 2] / self.k2)
+
+    @cached_property
     def tau_min(self) -> float:
         """The shortest time constant of the fleet, s."""
         return float(np.min(self.tau))
@@ -142,17 +136,16 @@ def landing_rows_relative(gains: LawGains, relative_position: np.ndarray, relati
     e = relative_position
     profile = landing_profile(e, gains.shape)
     h, grad = profile.h, landing_gradient(e, profile)
-    cap = gains.recovery_speed
     if gains.order == 1:
-        lb = row_dot(grad, pad_velocity) - recovery(h, gains.rho_l, cap)
+        lb = row_dot(grad, pad_velocity) - recovery(h, gains.rho_l, gains.recovery_speed)
         return LandingRows(h=h, axis_distance=profile.d, a=grad, lb=lb)
-    # rest = h'' without L(u) + a_1'(h) h' + a_2(psi), psi = h' + a_1(h), h' = grad . (v - p_d')
+    # rest = h'' without L(u) + a_1'(h) h' + k2 psi, psi = h' + a_1(h), h' = grad . (v - p_d')
     a = grad * gains.inv_tau
     h_dot = row_dot(grad, relative_velocity)
-    psi = h_dot + recovery(h, gains.k1, cap)
+    cap = gains.order2_recovery_speed
     curvature = landing_quadratic_form_from_profile(e, relative_velocity, profile)
     rest = (curvature - row_dot(grad, pad_acceleration) + recovery_slope(h, gains.k1, cap) * h_dot
-            + recovery(psi, gains.k2, cap * 0.5 * gains.inv_tau[:, 2]))
+            + gains.k2 * (h_dot + recovery(h, gains.k1, cap)))
     lb = lag_robust_bound(row_dot(a, velocity), rest, gains.tau_fast_ratio)
     return LandingRows(h=h, axis_distance=profile.d, a=a, lb=lb)
 

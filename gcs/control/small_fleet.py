@@ -174,9 +174,9 @@ def _one_qp_tick(law, inv_tau, pair_i, pair_j, p, v, pad_p, pad_v, pad_a, target
             along = ex * wx + ey * wy
             curvature = c * (wx * wx + wy * wy) + kappa * along * along
             h_dot = gx * wx + gy * wy + wz
-            psi = h_dot + _recovery(h, k1, cap)
+            cap_k = min(cap, sigma * 0.5 * inv_tau[k, 2] / k2)
             rest = (curvature - (gx * pad_a[k, 0] + gy * pad_a[k, 1] + pad_a[k, 2])
-                    + _recovery_slope(h, k1, cap) * h_dot + _recovery(psi, k2, cap * 0.5 * inv_tau[k, 2]))
+                    + _recovery_slope(h, k1, cap_k) * h_dot + k2 * (h_dot + _recovery(h, k1, cap_k)))
             row_lb = _lag_robust_bound(ax * v[k, 0] + ay * v[k, 1] + az * v[k, 2], rest, fast)
         # the touchdown zone (nominal.touchdown_zone) and the nominal command (nominal.nominal_command)
         in_zone = (d < law[_ZONE_RADIUS] and ez < law[_ZONE_HEIGHT]
