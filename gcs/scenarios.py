@@ -105,6 +105,40 @@ def px4_like_scenario(n: int, seed: int, **kwargs) -> Config:
                            tau_fast_ratio=PX4_LIKE_TAU_FAST_RATIO, **kwargs)
 
 
+def circle_swap_scenario(n: int, radius_m: float = 4.0, duration_s: float = 30.0) -> Config:
+    """``n`` static UGVs evenly on a circle of ``radius_m`` (m) round the origin; UAV k starts on UGV k and
+    must land on the opposite one (for odd ``n``, the one ``n // 2`` further on), so every path crosses the
+    centre at once. Schema defaults for the law, the offline quadrotor's lag ``[0.8, 0.5]``."""
+    if n < 2:
+        raise ValueError("a circle swap needs at least 2 UAV-UGV pairs")
+    angle = 2.0 * math.pi * np.arange(n) / n
+    ugvs = [{"id": k + 1, "start": [float(radius_m * math.cos(a)), float(radius_m * math.sin(a)), 0.1]}
+            for k, a in enumerate(angle)]
+    uavs = [{"id": k + 1, "target_ugv": (k + n // 2) % n + 1, "start_on_ugv": k + 1, "radius_m": 0.25,
+             "tau_s": [0.8, 0.5]} for k in range(n)]
+    data = {"name": f"circle-swap-{n}", "sim": {"dynamics": "quadrotor", "start_time_s": 0.0, "duration_s": duration_s},
+            "ugvs": ugvs, "uavs": uavs}
+    return parse_config(data, f"circle swap (n={n})")
+
+
+def abreast_convoy_scenario(n: int = 5, spacing_m: float = 1.2, speed_mps: float = 1.4,
+                            duration_s: float = 30.0) -> Config:
+    """``n`` UGVs in a line abreast ``spacing_m`` (m) apart (along y), all driving along +x at ``speed_mps``
+    (m/s) from ``t = -3 s``; UAV k starts on UGV k and must land on UGV ``n + 1 - k`` (reverse order: the
+    outer UAVs cross over the whole line; for odd ``n`` the middle one lands where it rides)."""
+    if n < 2:
+        raise ValueError("a convoy needs at least 2 UAV-UGV pairs")
+    offsets = (np.arange(n) - (n - 1) / 2.0) * spacing_m
+    ugvs = [{"id": k + 1, "start": [0.0, float(y), 0.1], "max_speed_mps": speed_mps + 0.1,
+             "motion": {"kind": "constant", "velocity": [speed_mps, 0.0, 0.0]}} for k, y in enumerate(offsets)]
+    uavs = [{"id": k + 1, "target_ugv": n - k, "start_on_ugv": k + 1, "radius_m": 0.25, "tau_s": [0.8, 0.5]}
+            for k in range(n)]
+    data = {"name": f"abreast-convoy-{n}",
+            "sim": {"dynamics": "quadrotor", "start_time_s": -3.0, "duration_s": duration_s},
+            "ugvs": ugvs, "uavs": uavs}
+    return parse_config(data, f"abreast convoy (n={n})")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="kind", required=True, metavar="KIND")
     rnd = sub.add_parser("random", help="N UAV-UGV pairs on a grid, crossing paths, moving UGVs")

@@ -5,6 +5,10 @@
 - ``study robustness``: the order-2 law on the quadrotor with a wrong ``tau`` (the vehicle's
   lag half and twice the modelled one, by changing the paper velocity loop's ``Kv``), with added
   command latency, and with a radius margin.
+- ``study approach``: the paper's landing boundary against the bowl (``control.barrier.landing_shape``),
+  order 2 on the quadrotor, on both scenarios, two UAVs swapping ends 8 m apart, ten swapping across a
+  circle of radius 4 m and a convoy of five abreast landing in reverse order
+  (:mod:`gcs.scenarios`).
 
 Each row is one ``safeland simulate`` run (no plots); the table is printed as Markdown.
 """
@@ -14,16 +18,20 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from gcs.config import load_config
+from gcs.config import Config, load_config, with_overrides
 from gcs.harness import run_closed_loop
+from gcs.scenarios import abreast_convoy_scenario, circle_swap_scenario
 
 SCENARIOS = ("configs/scenario1.yaml", "configs/scenario2.yaml")
 
 
-def _row(label: str, config_path: str, overrides: list[str], dynamics: str) -> str:
-    config = load_config(config_path, overrides)
+def _summary(config: Config, dynamics: str) -> dict:
     with tempfile.TemporaryDirectory() as out:
-        summary = run_closed_loop(config, Path(out), dynamics=dynamics, plots=False).summary
+        return run_closed_loop(config, Path(out), dynamics=dynamics, plots=False).summary
+
+
+def _row(label: str, config_path: str, overrides: list[str], dynamics: str) -> str:
+    summary = _summary(load_config(config_path, overrides), dynamics)
     landed = summary["landing_time_s"]
     dips = [v for v in summary["max_landing_dip_m"].values() if v is not None]
     errors = [v for v in summary["touchdown_error_m"].values() if v is not None]
@@ -60,12 +68,51 @@ def robustness_rows() -> list[str]:
     return [_row(label, path, overrides, "quadrotor") for label, overrides in cases for path in SCENARIOS]
 
 
+APPROACH_HEADER = ("| landing shape | scenario | smallest separation (m) | lowest transit height (m) | "
+                   "deepest dip below boundary (m) | landed | last landing (s) | fallback ticks |\n"
+                   "|---|---|---|---|---|---|---|---|")
+
+
+def approach_scenarios() -> list[Config]:
+    """The fleets of ``study approach``: the paper's two, and three whose UAVs cross far from their pads."""
+    return [load_config(path) for path in SCENARIOS] + [
+        circle_swap_scenario(2), circle_swap_scenario(10), abreast_convoy_scenario(5)]
+
+
+def approach_row(shape: str, config: Config) -> str:
+    """One ``study approach`` row: ``config`` flown with the landing ``shape`` (order 2, quadrotor).
+
+    The lowest transit height is the lowest any UAV flew above its pad while farther than the cone
+    radius plus 0.5 m from it, after reaching its boundary (``min_transit_height_m`` of the summary;
+    ``-`` when no UAV was in transit then).
+    """
+    summary = _summary(with_overrides(config, [f"control.barrier.landing_shape={shape}", "control.barrier.order=2"]),
+                       "quadrotor")
+    heights = [v for v in summary["min_transit_height_m"].values() if v is not None]
+    dips = [v for v in summary["max_landing_dip_m"].values() if v is not None]
+    times = [t for t in summary["landing_time_s"].values() if t is not None]
+    fallback = sum(summary["qp"].get("fallback_ticks", {}).values())
+    lowest = f"{min(heights):.3f}" if heights else "-"
+    last = f"{max(times):.1f}" if times else "-"
+    return (f"| {shape} | {config.name} | {summary['min_separation_m']:.3f} | {lowest} | "
+            f"{max(dips) if dips else 0.0:.3f} | {len(times)}/{len(summary['landed'])} | {last} | {fallback} |")
+
+
+def approach_rows() -> list[str]:
+    return [approach_row(shape, config) for config in approach_scenarios() for shape in ("paper", "bowl")]
+
+
+TABLES = {"law": (HEADER, law_rows), "robustness": (HEADER, robustness_rows),
+          "approach": (APPROACH_HEADER, approach_rows)}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("table", choices=["law", "robustness"], help="which table to measure")
+    parser.add_argument("table", choices=sorted(TABLES), help="which table to measure")
 
 
 def run(args: argparse.Namespace) -> int:
-    rows = law_rows() if args.table == "law" else robustness_rows()
-    print(HEADER)
-    print("\n".join(rows))
+    header, rows = TABLES[args.table]
+    print(header)
+    for row in rows():
+        print(row, flush=True)
     return 0

@@ -233,6 +233,31 @@ def test_landing_dip_without_a_touchdown_counts_the_whole_run(constructed):
     assert dips["1"] == pytest.approx(0.1, abs=1e-15)
 
 
+def test_transit_height_counts_far_from_the_pad_after_reaching_the_boundary_and_before_touchdown(tmp_path):
+    """UAV 1 is 3 m from its pad (the cone's radius is 1.5 m, so in transit beyond 2 m) at 0.05 m before
+    it reaches its boundary (excluded), at 0.9 m then 0.4 m, then 1.9 m from it (not in transit) at 0.1 m,
+    and at 0.02 m after touchdown (excluded); UAV 2 never leaves its cone; UAV 3, 2.5 m from its pad at
+    0.7 m, stays 1 cm under its boundary (reached: the rows bring h_l up to 0 from below)."""
+    t = np.arange(TICKS) * DT
+    pad = np.tile(np.array([[0.0, 0.0, 0.1], [10.0, 0.0, 0.1], [20.0, 0.0, 0.1]]), (TICKS, 1, 1))
+    position = pad + [1.0, 0.0, 1.0]
+    h = np.tile([0.3, 0.4, -0.01], (TICKS, 1))
+    position[:, 0] = pad[:, 0] + [3.0, 0.0, 0.9]
+    position[0, 0, 2], h[0, 0] = pad[0, 0, 2] + 0.05, -0.9
+    position[6, 0, 2] = pad[6, 0, 2] + 0.4
+    position[9, 0] = pad[9, 0] + [1.9, 0.0, 0.1]
+    position[15:, 0, 2] = pad[15:, 0, 2] + 0.02
+    position[:, 2] = pad[:, 2] + [2.5, 0.0, 0.7]
+    status = [["ok"] * 3 for _ in range(TICKS)]
+    table = _write_run(tmp_path / "ticks.csv", t, [1, 2, 3], position, np.zeros_like(pad), pad, np.zeros_like(pad),
+                       h, status)
+    heights = summarize(table, _config(), {1: (float(t[15]), 0.01), 2: None, 3: None},
+                        qp_stats={})["min_transit_height_m"]
+    assert heights["1"] == pytest.approx(0.4, abs=1e-9)
+    assert heights["2"] is None
+    assert heights["3"] == pytest.approx(0.7, abs=1e-9)
+
+
 def test_summary_qp_block_counts_fallback_ticks_and_passes_solver_stats(constructed):
     table, touchdowns, _ = constructed
     qp = summarize(table, _config(), touchdowns, qp_stats={"median_solve_us": 42.0, "max_violation": float("nan")})["qp"]

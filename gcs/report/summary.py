@@ -32,6 +32,12 @@ centre at touchdown, or ``None`` when the UAV did not land."""
 
 QUIET_STATUSES = ("ok", "idle")
 
+TRANSIT_MARGIN_M = 0.5
+"""A UAV is in transit when farther than the landing cone's radius plus this (m) from its pad's axis."""
+REACHED_BOUNDARY_M = 0.02
+"""A UAV has reached its landing boundary (taken off, or climbed back from below) once ``h_l`` is above
+minus this (m): the landing rows bring ``h_l`` up to 0 asymptotically from below."""
+
 
 def pair_distances(position: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centre distances and collision barrier values of every pair over time.
@@ -103,6 +109,24 @@ def landing_dips(ticks: PerUavTicks, zone: np.ndarray, touchdown_times: list[flo
     return dips
 
 
+def transit_heights(ticks: PerUavTicks, far_m: float, touchdown_times: list[float | None]) -> list[float | None]:
+    """Lowest height above its pad (``e_z``, m) per UAV while farther than ``far_m`` (m) from the pad's axis.
+
+    Counted from the tick the UAV first reached its boundary (``h_l > -REACHED_BOUNDARY_M``: after
+    take-off, or after climbing back from below) up to its touchdown. ``None`` for a UAV with no such tick.
+    """
+    relative = ticks.position - ticks.pad_position
+    far = np.hypot(relative[..., 0], relative[..., 1]) > far_m
+    heights: list[float | None] = []
+    for k, touchdown_time in enumerate(touchdown_times):
+        reached = np.flatnonzero(ticks.h_landing[:, k] > -REACHED_BOUNDARY_M)
+        counted = far[:, k] & (np.arange(far.shape[0]) >= (reached[0] if reached.size else far.shape[0]))
+        if touchdown_time is not None:
+            counted &= ticks.t < touchdown_time
+        heights.append(float(relative[counted, k, 2].min()) if counted.any() else None)
+    return heights
+
+
 def qp_health(ticks: PerUavTicks, qp_stats: Mapping[str, object] | None) -> dict[str, object]:
     """The ``qp`` block: tick counts from the log, solver numbers from ``qp_stats``.
 
@@ -158,6 +182,8 @@ def summarize(
       the smallest centre distance over all pairs and logged ticks, and where it happened;
     - ``landed``, ``landing_time_s``, ``touchdown_error_m``: per UAV id;
     - ``max_landing_dip_m``: per UAV id, see :func:`landing_dips`;
+    - ``min_transit_height_m``: per UAV id, its lowest height above its pad while farther than the
+      cone radius plus ``TRANSIT_MARGIN_M`` from it, see :func:`transit_heights`;
     - ``min_h_s_m2``: per pair ``"i-j"``, the smallest collision barrier value with the
       config's ``radius_m`` (m^2);
     - ``qp``: see :func:`qp_health`;
@@ -189,6 +215,7 @@ def summarize(
     landed_at = [touchdowns.get(uid) for uid in ids]
     touchdown_times = [None if td is None else float(td[0]) for td in landed_at]
     dips = landing_dips(ticks, in_touchdown_zone(config, ticks), touchdown_times)
+    transit = transit_heights(ticks, config.control.barrier.cone_radius_m + TRANSIT_MARGIN_M, touchdown_times)
     summary: dict[str, object] = {
         "name": config.name,
         "uav_ids": ids,
@@ -199,6 +226,7 @@ def summarize(
         "landing_time_s": {str(uid): time for uid, time in zip(ids, touchdown_times)},
         "touchdown_error_m": {str(uid): None if td is None else td[1] for uid, td in zip(ids, landed_at)},
         "max_landing_dip_m": {str(uid): dip for uid, dip in zip(ids, dips)},
+        "min_transit_height_m": {str(uid): height for uid, height in zip(ids, transit)},
         "min_h_s_m2": {f"{ids[i]}-{ids[j]}": float(h_s[:, p].min()) if h_s.shape[0] else None
                        for p, (i, j) in enumerate(pairs)},
         "qp": qp_health(ticks, qp_stats),
