@@ -5,9 +5,11 @@ control:
   rate_hz: 50
   kp: 2.0
   sigma_mps: 2.0
+  # clearance_m: a UAV transits at least this high above its pad (m); PX4's altitude estimate over GPS
+  # may be 0.8 m off, so 1.5 m keeps the true height above 0.2 m with margin.
   # tau_fast_ratio: PX4's velocity loop starts faster than the unit-gain tau_s below says
   # (genuine PX4's recorded steps: 0.28-0.53 of it; safeland identify --mavlink prints it)
-  barrier: {order: 2, landing_shape: bowl, clearance_m: 1.0, cone_radius_m: 1.5, rho_l: 10.0, rho_s: 10.0, k1: 3.0, k2: 3.0,
+  barrier: {order: 2, landing_shape: bowl, clearance_m: 1.5, cone_radius_m: 1.5, rho_l: 10.0, rho_s: 10.0, k1: 3.0, k2: 3.0,
             tau_fast_ratio: 0.28}
 sim:
   dynamics: quadrotor

@@ -9,11 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.config import ControlConfig, parse_config
+from gcs.config import ControlConfig, parse_config, with_overrides
 from gcs.control.filter import per_axis_tau
 from gcs.control.rows import LawGains, landing_rows
 from gcs.harness import run_closed_loop
 from gcs.logs.ticks import read_ticks
+from gcs.scenarios import circle_swap_scenario
 
 SIGMA = 2.0
 RECOVERY = ControlConfig().barrier.recovery_speed_mps
@@ -85,3 +86,17 @@ def test_a_uav_below_its_boundary_can_meet_its_landing_row_inside_the_box(x, y, 
         linear = landing_rows(LawGains.of(control.model_copy(update={"barrier": barrier}), tau).__class__(
             **{**gains.__dict__, "recovery_speed": 1e9}), pad + e, velocity, pad, pad_velocity, np.zeros((1, 3)))
         assert linear.lb[0] > SIGMA * np.abs(linear.a[0]).sum()
+
+
+@pytest.mark.parametrize("shape", ["paper", "bowl"])
+def test_two_uavs_swapping_ends_8_m_apart_transit_at_the_clearance_only_under_the_bowl(tmp_path, shape):
+    """The paper's boundary lets UAVs swapping ends fly at pad height far from their pads; the bowl holds them
+    within 5 cm of its clearance there (``min_transit_height_m``), and both land."""
+    config = with_overrides(circle_swap_scenario(2, radius_m=4.0), [f"control.barrier.landing_shape={shape}"])
+    summary = run_closed_loop(config, tmp_path, dynamics="quadrotor", plots=False).summary
+    lowest = min(summary["min_transit_height_m"].values())
+    if shape == "bowl":
+        assert lowest >= config.control.barrier.clearance_m - 0.05
+    else:
+        assert lowest < 0.05
+    assert all(summary["landed"].values()) and summary["min_separation_m"] >= 0.5

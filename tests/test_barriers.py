@@ -11,7 +11,8 @@ from gcs.control.rows import LawGains, landing_rows, pair_rows
 
 PAPER = LandingShape("paper", alpha=2.0, beta=1.0)
 BOWL = LandingShape("bowl", clearance=1.0, cone_radius=1.5, axis_epsilon=0.0)
-SHAPES = pytest.mark.parametrize("shape", [PAPER, BOWL], ids=["paper", "bowl"])
+STEEP_BOWL = LandingShape("bowl", clearance=1.5, cone_radius=1.0, axis_epsilon=0.0)
+SHAPES = pytest.mark.parametrize("shape", [PAPER, BOWL, STEEP_BOWL], ids=["paper", "bowl", "steep-bowl"])
 coord = st.floats(-3.0, 3.0)
 vec = st.tuples(coord, coord, coord)
 
