@@ -397,7 +397,12 @@ class SupervisorConfig(Strict):
     ``link``: ``pymavlink`` (default) or ``mavsdk``. ``ugv_source``: ``zenoh`` (default) or
     ``mavlink`` (the UGVs' GLOBAL_POSITION_INT). Data older than ``telemetry_timeout_s`` (UAVs)
     or ``ugv_timeout_s`` (UGVs) is stale. ``hold_height_m``: height above a stale pad's last
-    known position at which its UAV waits. Commands wait ``command_timeout_s`` for their
+    known position at which its UAV waits. ``approach_height_m``: the nominal command tracks a
+    point this high above its pad until the UAV is in its touchdown zone, so that the UAV comes
+    over the pad first and then descends vertically (0, the default, tracks the pad itself as the
+    paper does; with GPS positioning, whose altitude may be 0.8 m off, a UAV following the
+    landing boundary down would meet the ground before it reaches the pad's axis: set it, with
+    ``control.touchdown.height_m`` above it, see docs/px4.md). Commands wait ``command_timeout_s`` for their
     COMMAND_ACK and are sent at most ``command_attempts`` times. ``speed`` runs the supervisor's
     clock that many times faster than the wall clock (to pair with ``safeland sim --speed``).
 
@@ -427,6 +432,7 @@ class SupervisorConfig(Strict):
     telemetry_timeout_s: PositiveFloat = 0.5
     ugv_timeout_s: PositiveFloat = 0.5
     hold_height_m: PositiveFloat = 1.5
+    approach_height_m: NonNegFloat = 0.0
     preflight_timeout_s: PositiveFloat = 30.0
     px4_params: dict[Annotated[str, Field(pattern=r"^[A-Z0-9_]{1,16}$")], Finite] = {"COM_OBL_RC_ACT": 5.0}
     max_offboard_loss_s: PositiveFloat = 2.0

@@ -21,7 +21,14 @@ Telemetry used (all world ENU through the mission origin, SI units):
   ``"AUTO.LOITER"``, ...; ``Telemetry.landed_state()`` (same numbering as EXTENDED_SYS_STATE);
   ``Telemetry.status_text()``;
 - the raw HEARTBEAT through ``MavlinkDirect`` for ``heartbeat_time`` and ``system_status``
-  (MAVSDK's telemetry does not expose either).
+  (MAVSDK's telemetry does not expose either), and likewise SYS_STATUS (PX4's pre-arm check bit),
+  ESTIMATOR_STATUS (position accuracies) and GPS_RAW_INT (fix type), read as the pymavlink link
+  reads them.
+
+Parameters: ``Param.get_param_int`` / ``get_param_float`` and ``set_param_*`` (MAVSDK knows each
+parameter's type and its byte-wise encoding). They block, so one worker thread per link runs them
+in order; each answer lands in the state's ``params`` at the next poll, a parameter MAVSDK cannot
+read (timeout, no such parameter) never does, as a lost PARAM_VALUE would not.
 
 Setpoints: ``Offboard.set_velocity_ned`` (velocity + yaw, NED, yaw in degrees; MAVSDK sends
 SET_POSITION_TARGET_LOCAL_NED with type_mask 2503, as the pymavlink link does). MAVSDK then
@@ -57,6 +64,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import queue
 import re
 import threading
 import time
@@ -69,11 +77,13 @@ from mavsdk import logging as mavsdk_logging
 from mavsdk.plugins.action import Action, ActionResult
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkDirectResult, MavlinkMessage
 from mavsdk.plugins.offboard import Offboard, OffboardError, OffboardResult, VelocityNedYaw
+from mavsdk.plugins.param import Param, ParamError, ParamResult
 from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
 from gcs.config import Config
 from gcs.frames import enu_to_ned, geodetic_to_enu, ned_to_enu, yaw_enu_to_ned
-from gcs.links.base import CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_NAV_LAND, FORCE_DISARM, CommandAck, VehicleState
+from gcs.links.base import (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_NAV_LAND, FORCE_DISARM, SENSOR_PREARM_CHECK,
+                            CommandAck, VehicleState)
 from gcs.links.mavlink import GCS_COMPONENT_ID, default_url, uav_system_id
 
 log = logging.getLogger(__name__)
@@ -107,6 +117,9 @@ OFFBOARD_RESULTS = {
     OffboardResult.COMMAND_DENIED: 2, OffboardResult.FAILED: 4,
 }
 MAIN_MODE_OFFBOARD, MAIN_MODE_AUTO, SUB_MODE_LOITER = 6, 4, 3
+#: the health messages read through MavlinkDirect (MAVSDK's telemetry has no pre-arm bit or EKF accuracies)
+_HEALTH_MESSAGES = ("SYS_STATUS", "ESTIMATOR_STATUS", "GPS_RAW_INT")
+_WRONG_TYPE = (ParamResult.WRONG_TYPE, ParamResult.TYPE_MISMATCH)
 _PYMAVLINK_URL = re.compile(r"^(udpin|udpout|udp|tcpin|tcp):([^:]*):(\d+)$")
 _MAVSDK_SCHEME = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcpin": "tcpin", "tcp": "tcpout"}
 _MAVSDK_LOG_LEVELS = {mavsdk_logging.LogLevel.DEBUG: logging.DEBUG, mavsdk_logging.LogLevel.INFO: logging.INFO,
@@ -142,6 +155,10 @@ class _Inbox:
     armed: bool | None = None
     custom_mode: int | None = None
     landed_state: int | None = None
+    prearm_ok: bool | None = None
+    accuracy: tuple[float, float] | None = None
+    gps_fix_type: int | None = None
+    params: dict[str, float] = field(default_factory=dict)
     acks: deque = field(default_factory=lambda: deque(maxlen=32))
     statustexts: deque = field(default_factory=lambda: deque(maxlen=32))
     dropped: int = 0
@@ -156,6 +173,7 @@ class _Vehicle:
     action: Action
     offboard: Offboard
     direct: MavlinkDirect
+    param: Param
     last_setpoint: float | None = None
     polls_since_setpoint: int = 0
 
@@ -197,6 +215,9 @@ class MavsdkUavLink:
             raise
         self._discovery = threading.Thread(target=self._discover, name="mavsdk-discovery", daemon=True)
         self._discovery.start()
+        self._param_jobs: queue.Queue = queue.Queue()
+        self._param_worker = threading.Thread(target=self._run_param_jobs, name="mavsdk-params", daemon=True)
+        self._param_worker.start()
 
     # ----------------------------------------------------------------- discovery (background thread)
     def _discover(self) -> None:
@@ -212,7 +233,8 @@ class MavsdkUavLink:
     def _attach(self, uav_id: int, system: System) -> None:
         inbox = self._inboxes[uav_id]
         system_id = self._states[uav_id].system_id
-        vehicle = _Vehicle(system, Telemetry(system), Action(system), Offboard(system), MavlinkDirect(system))
+        vehicle = _Vehicle(system, Telemetry(system), Action(system), Offboard(system), MavlinkDirect(system),
+                           Param(system))
         telemetry = vehicle.telemetry
         if uav_id in self._local_origin:
             telemetry.subscribe_position_velocity_ned(lambda pv, _: self._put_local(inbox, pv))
@@ -227,6 +249,8 @@ class MavsdkUavLink:
         telemetry.subscribe_landed_state(lambda landed, _: self._put(inbox, "landed_state", int(landed)))
         telemetry.subscribe_status_text(lambda text, _: self._put_text(inbox, text))
         vehicle.direct.subscribe_message("HEARTBEAT", lambda msg, _: self._put_heartbeat(inbox, system_id, msg))
+        for name in _HEALTH_MESSAGES:
+            vehicle.direct.subscribe_message(name, lambda msg, _: self._put_health(inbox, system_id, msg))
         self._vehicles[uav_id] = vehicle
         log.info("UAV %d: MAVSDK autopilot (system %d) attached", uav_id, system_id)
 
@@ -262,6 +286,26 @@ class MavsdkUavLink:
             inbox.heartbeat_status = status
 
     @staticmethod
+    def _put_health(inbox: _Inbox, system_id: int, msg: MavlinkMessage) -> None:
+        """SYS_STATUS, ESTIMATOR_STATUS or GPS_RAW_INT of the autopilot, read as the pymavlink link reads them."""
+        if msg.system_id != system_id or msg.component_id != AUTOPILOT_COMPONENT_ID:
+            return
+        try:
+            fields = json.loads(msg.fields_json)
+            if msg.message_name == "SYS_STATUS":
+                value = ("prearm_ok", bool(int(fields["onboard_control_sensors_health"]) & SENSOR_PREARM_CHECK))
+            elif msg.message_name == "ESTIMATOR_STATUS":
+                value = ("accuracy", (float(fields["pos_horiz_accuracy"]), float(fields["pos_vert_accuracy"])))
+            else:
+                value = ("gps_fix_type", int(fields["fix_type"]))
+        except (ValueError, KeyError, TypeError):
+            with inbox.lock:
+                inbox.dropped += 1
+            return
+        with inbox.lock:
+            setattr(inbox, *value)
+
+    @staticmethod
     def _put_ack(inbox: _Inbox, uav_id: int, command: int, result: int | None, what: str) -> None:
         if result is None:
             log.warning("UAV %d: command %d: no answer (%s)", uav_id, command, what)
@@ -290,6 +334,10 @@ class MavsdkUavLink:
                 armed, inbox.armed = inbox.armed, None
                 custom_mode, inbox.custom_mode = inbox.custom_mode, None
                 landed_state, inbox.landed_state = inbox.landed_state, None
+                prearm_ok, inbox.prearm_ok = inbox.prearm_ok, None
+                accuracy, inbox.accuracy = inbox.accuracy, None
+                gps_fix_type, inbox.gps_fix_type = inbox.gps_fix_type, None
+                params, inbox.params = inbox.params, {}
                 acks, texts = list(inbox.acks), list(inbox.statustexts)
                 inbox.acks.clear()
                 inbox.statustexts.clear()
@@ -303,6 +351,13 @@ class MavsdkUavLink:
                 state.custom_mode = custom_mode
             if landed_state is not None:
                 state.landed_state = landed_state
+            if prearm_ok is not None:
+                state.prearm_ok = prearm_ok
+            if accuracy is not None:
+                state.horizontal_accuracy_m, state.vertical_accuracy_m = accuracy
+            if gps_fix_type is not None:
+                state.gps_fix_type = gps_fix_type
+            state.params.update(params)
             if position is not None and velocity_ned is not None:
                 self._set_position(state, position, velocity_ned, now)
             state.acks.extend(CommandAck(command=c, result=r, time=now) for c, r in acks)
@@ -393,20 +448,71 @@ class MavsdkUavLink:
 
         vehicle.direct.send_command_async(message, callback)
 
+    # ----------------------------------------------------------------- parameters (worker thread)
+    def request_params(self, uav_id: int, names: list[str], now: float) -> None:
+        for name in names:
+            self._param_jobs.put((uav_id, name, None))
+
+    def set_param(self, uav_id: int, name: str, value: float, now: float) -> None:
+        self._param_jobs.put((uav_id, name, float(value)))
+
+    def _run_param_jobs(self) -> None:
+        """Read or set one parameter at a time (MAVSDK's Param calls block) until close()."""
+        while not self._stop.is_set():
+            try:
+                uav_id, name, value = self._param_jobs.get(timeout=DISCOVERY_PERIOD_S)
+            except queue.Empty:
+                continue
+            vehicle = self._vehicles.get(uav_id)
+            if vehicle is None:
+                log.debug("UAV %d: parameter %s dropped: autopilot not discovered yet", uav_id, name)
+                continue
+            try:
+                read = self._set_param(vehicle.param, name, value) if value is not None else _read_param(vehicle.param, name)
+            except ParamError as error:
+                log.warning("UAV %d: parameter %s: %s", uav_id, name, error.result.name)
+                continue
+            inbox = self._inboxes[uav_id]
+            with inbox.lock:
+                inbox.params[name] = read
+
+    @staticmethod
+    def _set_param(param: Param, name: str, value: float) -> float:
+        """Set ``name`` with its own type (integer first, as PX4's are mostly INT32) and read it back."""
+        try:
+            if value != int(value):
+                raise ParamError(ParamResult.WRONG_TYPE, "set_param_int()", name, value)
+            param.set_param_int(name, int(value))
+        except ParamError as error:
+            if error.result not in _WRONG_TYPE:
+                raise
+            param.set_param_float(name, value)
+        return _read_param(param, name)
+
     def close(self) -> None:
-        """Stop the discovery thread, then MAVSDK (its resends and callbacks end); idempotent."""
+        """Stop the discovery and parameter threads, then MAVSDK (its resends and callbacks end); idempotent."""
         if self._closed:
             return
         self._closed = True
         self._stop.set()
-        discovery = getattr(self, "_discovery", None)
-        if discovery is not None:
-            discovery.join(JOIN_TIMEOUT_S)
-            if discovery.is_alive():
-                log.warning("MAVSDK discovery thread still running after %.1f s", JOIN_TIMEOUT_S)
+        for thread in (getattr(self, "_discovery", None), getattr(self, "_param_worker", None)):
+            if thread is not None:
+                thread.join(JOIN_TIMEOUT_S)
+                if thread.is_alive():
+                    log.warning("MAVSDK %s thread still running after %.1f s", thread.name, JOIN_TIMEOUT_S)
         self._vehicles.clear()
         self._mavsdk.destroy()
         mavsdk_logging.log_unsubscribe()
+
+
+def _read_param(param: Param, name: str) -> float:
+    """``name``'s value, read as an integer parameter or, if it is not one, as a float."""
+    try:
+        return float(param.get_param_int(name))
+    except ParamError as error:
+        if error.result not in _WRONG_TYPE:
+            raise
+        return float(param.get_param_float(name))
 
 
 def _forward_mavsdk_log(level, message: str, file: str | None, line: int) -> bool:

@@ -22,6 +22,8 @@ tick:
      barrier, keeps it from changing much), so each UAV may be that far from where the law
      believes it is. The cap keeps a link that stalls (a round trip of seconds) from growing
      the radii until no command is feasible: such a link is the stale-telemetry failsafe's job;
+   - the nominal command tracks a point ``approach_height_m`` above each UAV's pad until the UAV is
+     in its touchdown zone, then the pad itself;
    - a UAV whose UGV state is stale, or whose UGV's liveliness token is gone, stops descending:
      its landing row is dropped and it tracks a point ``hold_height_m`` above the pad's last
      known position until fresh state returns;
@@ -120,6 +122,7 @@ class Supervisor:
         self.pad_radius = np.array([pads[u.target_ugv].pad_radius_m for u in config.uavs])
         self._pairs = np.triu_indices(len(self.uav_ids), 1)
         self._hold_offset = np.array([0.0, 0.0, self.cfg.hold_height_m])
+        self._approach_offset = np.array([0.0, 0.0, self.cfg.approach_height_m])
         self.missions = [Mission(u, config, self._sender(u.id), uavs, self._transition) for u in config.uavs]
         self._uncertainty_floor = floors(config)
         self.uncertainty = np.full(len(self.uav_ids), self.cfg.uncertainty.max_m)
@@ -247,7 +250,8 @@ class Supervisor:
         reach = np.array([stale_reach(s, self._last_setpoint[k]) for k, s in enumerate(states)])
         grown = np.where(fresh, self._latency_margin(states, measured), np.minimum(sigma * age, reach))
         radius = self.radius + self.uncertainty + grown
-        target_position = np.where(pad_fresh[:, None], pad_position, pad_position + self._hold_offset)
+        approach = np.where(self.in_touchdown[:, None], pad_position, pad_position + self._approach_offset)
+        target_position = np.where(pad_fresh[:, None], approach, pad_position + self._hold_offset)
         target_velocity = np.where(pad_fresh[:, None], pad_velocity, 0.0)
         return Snapshot(
             t=now - self.switch_on_time, position=position, velocity=velocity, pad_position=pad_position,

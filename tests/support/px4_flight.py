@@ -31,10 +31,12 @@ from support.px4_sitl import Px4Fleet, east_of
 ORIGIN = (47.397742, 8.545594, 488.0)
 #: how high above its pad a UAV transits (m): PX4's GPS altitude may be 0.8 m off, motion capture's cm
 TRANSIT_CLEARANCE_M = {"gps": 1.5, "external_vision": 1.0}
-#: the touchdown zone's exit (m from the pad axis, m above the pad): a GPS estimate of a vehicle resting on
-#: its pad wanders by half a metre within seconds, which must not throw it out of its final descent
-TOUCHDOWN_EXIT_M = {"gps": {"exit_radius_m": 1.0, "exit_height_m": 1.3},
-                    "external_vision": {"exit_radius_m": 0.3, "exit_height_m": 0.5}}
+#: the final approach per positioning (docs/px4.md): under GPS a UAV comes over its pad at
+#: APPROACH_HEIGHT_M (its altitude may be 0.8 m off) and descends vertically from there, in a touchdown
+#: zone whose exit is wide, as a GPS estimate of a vehicle resting on its pad wanders by half a metre
+#: within seconds; motion capture flies the defaults
+APPROACH_HEIGHT_M = {"gps": 1.0, "external_vision": 0.0}
+TOUCHDOWN = {"gps": {"height_m": 1.15, "exit_radius_m": 1.0, "exit_height_m": 1.5}, "external_vision": {}}
 #: SIH keeps its home in 32-bit floats: the vehicles really boot this far north of it (m)
 SIH_HOME_NORTH_M = 0.13
 TRUTH_GRID_S = 0.02
@@ -57,8 +59,9 @@ def px4_scenario(homes_east_m: list[float], pads_east_m: list[float], pad_veloci
     return {"name": "px4-sitl", "origin": {"lat_deg": lat, "lon_deg": lon, "alt_m": alt},
             "control": {"barrier": {"order": 2, "tau_fast_ratio": 0.28, "landing_shape": "bowl",
                                     "clearance_m": TRANSIT_CLEARANCE_M[positioning]},
-                        "touchdown": TOUCHDOWN_EXIT_M[positioning]},
-            "sim": {"gcs_port": None}, "supervisor": supervisor, "ugvs": ugvs, "uavs": uavs}
+                        "touchdown": TOUCHDOWN[positioning]},
+            "sim": {"gcs_port": None},
+            "supervisor": {"approach_height_m": APPROACH_HEIGHT_M[positioning], **supervisor}, "ugvs": ugvs, "uavs": uavs}
 
 
 def homes(homes_east_m: list[float]) -> list[tuple[float, float, float]]:
