@@ -12,6 +12,7 @@ with ``t = 0`` at controller switch-on.
 from __future__ import annotations
 
 import math
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -147,6 +148,23 @@ class MavlinkEndpoint(Strict):
     url: str | None = None
     sim_port: Annotated[int, Field(ge=1, le=65535)] | None = None
     local_origin_enu: FiniteVec3 | None = None
+
+    @field_validator("url")
+    @classmethod
+    def _connection_string(cls, url: str | None) -> str | None:
+        if url is None or _SERIAL_DEVICE.match(url):
+            return url
+        match = _NETWORK_URL.match(url)
+        if match is None or not 1 <= int(match.group(2)) <= 65535:
+            raise ValueError(f"{url!r} is not a connection string: expected udpin:HOST:PORT, udpout:HOST:PORT, "
+                             "udp:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT (PORT 1-65535) or a serial device "
+                             "such as /dev/ttyACM0")
+        return url
+
+
+_NETWORK_URL = re.compile(r"^(udpin|udpout|udp|udpbcast|tcpin|tcp):[^:\s]*:(\d{1,5})$")
+_SERIAL_DEVICE = re.compile(r"^(/dev/\S+|COM\d+)$")
+"""pymavlink connection strings the links open (``mavutil.mavlink_connection``)."""
 
 
 class UgvConfig(Strict):
@@ -542,15 +560,25 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
     """
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
+        with open(path, encoding="utf-8") as stream:  # the stream's name goes into YAML's error marks
+            data = yaml.safe_load(stream)
     except OSError as error:
         raise ConfigError(f"{path}: cannot read: {error.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (not UTF-8)") from None
     except yaml.YAMLError as error:
-        raise ConfigError(f"{path}: not valid YAML: {error}") from None
+        raise ConfigError(f"{path}: not valid YAML: {_yaml_problem(error)}") from None
     if isinstance(data, dict):
         for assignment in overrides or []:
             apply_override(data, assignment, str(path))
     return parse_config(data, str(path))
+
+
+def _yaml_problem(error: yaml.YAMLError) -> str:
+    """A YAML error as one line: where (line and column, from 1) and what."""
+    mark = getattr(error, "problem_mark", None)
+    problem = getattr(error, "problem", None) or str(error).splitlines()[0]
+    return problem if mark is None else f"line {mark.line + 1}, column {mark.column + 1}: {problem}"
 
 
 def with_overrides(config: Config, overrides: list[str], source: str = "--set") -> Config:
@@ -573,7 +601,11 @@ def apply_override(data: dict, assignment: str, source: str) -> None:
     for depth, key in enumerate(keys[:-1]):
         node = _child(node, key, keys[: depth + 1], source, create=True)
     last = keys[-1]
-    value = yaml.safe_load(text)
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{source}: override {assignment!r}: the value is not valid YAML: "
+                          f"{_yaml_problem(error)}") from None
     if isinstance(node, list):
         node[_index(node, last, keys, source)] = value
     elif isinstance(node, dict):

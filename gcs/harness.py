@@ -8,11 +8,20 @@ flight stacks (optionally ``sim.command_latency_s`` later). The UGVs move from
 
 Touchdown: a UAV that rests on its own target pad (physical contact, inside the pad) is
 disarmed and from then on is an obstacle that the others avoid. Separation is monitored
-five times per control tick.
+five times per control tick, per pair.
+
+The run folder (``--out``) gets ``config.yaml`` (the config as flown, overrides applied),
+``snapshots.jsonl`` (what the law saw and commanded at each tick: ``safeland replay`` re-runs
+it), ``ticks.csv``, ``summary.json`` and the figures.
+
+Exit status: 0 when every UAV landed and no pair came closer than the sum of their
+``radius_m``; 1 otherwise, with one line per failure on stderr; 2 on a bad input. A warning
+goes to stderr when the law's barrier order does not fit ``--dynamics``.
 """
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -20,15 +29,20 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.config import Config, load_config
+from gcs.config import Config, dump_config, load_config
 from gcs.control.filter import SafetyFilter
 from gcs.control.snapshot import Command, Snapshot
+from gcs.inputs import config_file, output_folder, positive_float
+from gcs.logs.snapshots import SnapshotLog
 from gcs.logs.ticks import TicksWriter, read_ticks
-from gcs.report.plots import plot_run
+from gcs.report.plots import FIGURE_FORMATS, plot_run
 from gcs.report.summary import summarize, write_summary
+from gcs.report.verdict import FAILED, model_mismatch, run_failures
 from sim_bridge.world import World
 
 MONITOR_SUBSTEPS = 5
+SNAPSHOT_BATCH_S = 1.0
+"""Snapshot log lines wait at most this long (wall clock, s) before they are written."""
 
 
 @dataclass
@@ -64,7 +78,8 @@ class ClosedLoop:
         self.landed = np.zeros(len(config.uavs), dtype=bool)
         self.in_touchdown = np.zeros(len(config.uavs), dtype=bool)
         self.touchdowns = _Touchdowns()
-        self.min_separation = np.inf
+        self._pair_i, self._pair_j = np.triu_indices(len(config.uavs), 1)
+        self.pair_min_distance = np.full(self._pair_i.size, np.inf)
         self.step_times: list[float] = []
         self.solve_times: list[float] = []
         self.max_violation = 0.0
@@ -88,7 +103,17 @@ class ClosedLoop:
         if self.world.t < 0.0:
             self.world.step(-self.world.t)
 
-    def tick(self, writer: TicksWriter | None) -> Command:
+    @property
+    def min_separation(self) -> float:
+        """The smallest centre distance of any pair so far, m (inf for one UAV)."""
+        return float(self.pair_min_distance.min(initial=np.inf))
+
+    def pair_minima(self) -> dict[str, float]:
+        """Per pair ``"i-j"`` (UAV ids), the smallest centre distance so far, m."""
+        return {f"{self.uav_ids[i]}-{self.uav_ids[j]}": float(d)
+                for i, j, d in zip(self._pair_i, self._pair_j, self.pair_min_distance)}
+
+    def tick(self, writer: TicksWriter | None, snapshots: SnapshotLog | None = None) -> Command:
         """One control tick: snapshot, filter, setpoints, physics until the next tick."""
         snap = self.snapshot()
         start = time.perf_counter()
@@ -97,10 +122,12 @@ class ClosedLoop:
         self.solve_times.append(command.solve_time_s)
         self._account(command)
         self.in_touchdown = command.in_touchdown_zone & ~self.landed
+        statuses = command.status_names()
         if writer is not None:
             writer.write_tick(snap.t, self.uav_ids, snap.position, snap.velocity, snap.pad_position,
-                              snap.pad_velocity, command.nominal, command.velocity, command.h_landing,
-                              command.status_names())
+                              snap.pad_velocity, command.nominal, command.velocity, command.h_landing, statuses)
+        if snapshots is not None:
+            snapshots.write(snap, command.velocity, statuses)
         self._send(snap.t, command.velocity)
         dt = 1.0 / self.config.control.rate_hz
         for _ in range(MONITOR_SUBSTEPS):
@@ -128,11 +155,10 @@ class ClosedLoop:
             self.fallback_ticks[name] = self.fallback_ticks.get(name, 0) + 1
 
     def _monitor_separation(self) -> None:
-        p = self.world.uav_position
-        if p.shape[0] < 2:
-            return
-        i, j = np.triu_indices(p.shape[0], 1)
-        self.min_separation = min(self.min_separation, float(np.min(np.linalg.norm(p[i] - p[j], axis=1))))
+        if self._pair_i.size:
+            p = self.world.uav_position
+            np.minimum(self.pair_min_distance, np.linalg.norm(p[self._pair_i] - p[self._pair_j], axis=1),
+                       out=self.pair_min_distance)
 
     def _detect_touchdowns(self) -> None:
         w = self.world
@@ -162,30 +188,35 @@ class ClosedLoop:
 
 
 def run_closed_loop(config: Config, out_dir: Path, dynamics: str | None = None, duration_s: float | None = None,
-                    progress: bool = False, plots: bool = True) -> RunResult:
-    """Fly ``config`` from switch-on for ``duration_s`` (default ``sim.duration_s``).
+                    progress: bool = False, plots: bool = True, figure_format: str = "png") -> RunResult:
+    """Fly ``config`` from switch-on for ``duration_s`` (default ``sim.duration_s``; at least one tick).
 
-    Writes ``ticks.csv``, ``summary.json`` and (with ``plots``) the PNG plots into ``out_dir``.
+    Writes ``config.yaml``, ``snapshots.jsonl``, ``ticks.csv``, ``summary.json`` and (with
+    ``plots``) the figures, as ``figure_format`` files, into ``out_dir``.
     """
     loop = ClosedLoop(config, dynamics=dynamics)
     loop.ride_until_switch_on()
     loop.world.arm(np.arange(len(config.uavs)))
     duration = config.sim.duration_s if duration_s is None else duration_s
-    n_ticks = int(round(duration * config.control.rate_hz))
+    n_ticks = max(1, int(round(duration * config.control.rate_hz)))
     out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "config.yaml").write_text(dump_config(config))
     ticks_path = out_dir / "ticks.csv"
-    with TicksWriter(ticks_path) as writer, _progress(progress, n_ticks, config.name) as advance:
+    with (TicksWriter(ticks_path) as writer,
+          SnapshotLog(out_dir / "snapshots.jsonl", loop.uav_ids, max_delay_s=SNAPSHOT_BATCH_S) as snapshots,
+          _progress(progress, n_ticks, config.name) as advance):
         for _ in range(n_ticks):
-            loop.tick(writer)
+            loop.tick(writer, snapshots)
             advance()
     table = read_ticks(ticks_path)
     summary = summarize(table, config, loop.touchdowns.as_summary_input(loop.uav_ids),
-                        min_separation_m=float(loop.min_separation), qp_stats=loop.qp_stats())
+                        min_separation_m=loop.min_separation, qp_stats=loop.qp_stats(),
+                        pair_min_distance_m=loop.pair_minima())
     summary["dynamics"] = dynamics or config.sim.dynamics
     write_summary(out_dir / "summary.json", summary)
     result = RunResult(summary=summary, out_dir=out_dir)
     if plots:
-        result.plots = plot_run(table, config, summary, out_dir)
+        result.plots = plot_run(table, config, summary, out_dir, figure_format=figure_format)
     return result
 
 
@@ -213,23 +244,33 @@ class _progress:
 
 # ---------------------------------------------------------------------- command line
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("config", type=Path, help="scenario YAML (e.g. configs/scenario2.yaml)")
+    parser.add_argument("config", type=config_file,
+                        help="scenario: a YAML file or the name of a shipped one (scenario1, scenario2, ...)")
     parser.add_argument("--dynamics", choices=["kinematic", "quadrotor"], help="override sim.dynamics")
-    parser.add_argument("--duration", type=float, metavar="S", help="seconds from switch-on (default sim.duration_s)")
-    parser.add_argument("--out", type=Path, metavar="DIR", help="output folder (default runs/simulate-<name>-<dynamics>)")
+    parser.add_argument("--duration", type=positive_float, metavar="S",
+                        help="seconds from switch-on (default sim.duration_s)")
+    parser.add_argument("--out", type=output_folder, metavar="DIR",
+                        help="output folder (default runs/simulate-<name>-<dynamics>)")
     parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
                         help="override a config field, e.g. --set control.barrier.order=1 (repeatable)")
-    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    parser.add_argument("--no-plots", action="store_true", help="skip the figures")
+    parser.add_argument("--format", choices=FIGURE_FORMATS, default="png", help="figure file format (default png)")
 
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, args.set)
     dynamics = args.dynamics or config.sim.dynamics
-    out_dir = args.out or Path("runs") / f"simulate-{config.name}-{dynamics}"
+    out_dir = args.out or output_folder(str(Path("runs") / f"simulate-{config.name}-{dynamics}"))
+    mismatch = model_mismatch(config, dynamics)
+    if mismatch:
+        print(f"safeland simulate: warning: {mismatch}", file=sys.stderr)
     result = run_closed_loop(config, out_dir, dynamics=dynamics, duration_s=args.duration, progress=True,
-                             plots=not args.no_plots)
+                             plots=not args.no_plots, figure_format=args.format)
     _print_summary(result)
-    return 0
+    failures = run_failures(result.summary, config)
+    for failure in failures:
+        print(f"safeland simulate: FAILED: {failure}", file=sys.stderr)
+    return FAILED if failures else 0
 
 
 def _print_summary(result: RunResult) -> None:
@@ -249,5 +290,7 @@ def _print_summary(result: RunResult) -> None:
     console = Console()
     console.print(table)
     qp = s["qp"]
-    console.print(f"smallest separation {s['min_separation_m']:.4f} m; QP ticks {qp['ticks']}, not ok {qp['not_ok']}, "
-                  f"median tick {qp['median_tick_us']:.0f} us, max violation {qp['max_violation']:.1e}")
+    separation = s["min_separation_m"]
+    console.print(f"smallest separation {'-' if separation is None else f'{separation:.4f}'} m; QP ticks "
+                  f"{qp['ticks']}, not ok {qp['not_ok']}, median tick {qp['median_tick_us']:.0f} us, "
+                  f"max violation {qp['max_violation']:.1e}")

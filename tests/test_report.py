@@ -6,7 +6,9 @@ import pytest
 
 from gcs.config import parse_config
 from gcs.logs.ticks import HEADER, TicksWriter, read_ticks
-from gcs.report.plots import plot_run
+from gcs.report.canvas import time_window
+from gcs.report.plots import _trajectories_figure, plot_run
+from gcs.report.separation import separation_figure
 from gcs.report.summary import summarize, write_summary
 
 DT = 0.1
@@ -264,15 +266,25 @@ def test_write_summary_is_strict_json_equal_to_the_dict(constructed, tmp_path):
 
 # ---------------------------------------------------------------- figures
 
-FIGURES = ["positions.png", "barriers.png", "trajectories_3d.png", "landing_barrier_error_frame.png"]
+FIGURES = ["positions", "separation", "landing_barrier", "commands", "status", "trajectories",
+           "landing_barrier_error_frame"]
+MAGIC = {"png": b"\x89PNG\r\n\x1a\n", "pdf": b"%PDF", "svg": b"<?xml"}
 
 
-def _is_png(path):
+def _is_figure(path, kind="png"):
     data = path.read_bytes()
-    return data.startswith(b"\x89PNG\r\n\x1a\n") and len(data) > 5000
+    return data.startswith(MAGIC[kind]) and len(data) > 5000
 
 
-def test_plot_run_writes_the_four_figures(constructed, tmp_path):
+def test_summary_min_distance_per_pair_from_the_ticks_or_the_caller(constructed):
+    table, touchdowns, _ = constructed
+    summary = summarize(table, _config(), touchdowns, pair_min_distance_m={"1-3": 0.25})
+    assert summary["min_distance_m"]["1-2"] == pytest.approx(0.7)
+    assert summary["min_distance_m"]["2-3"] == pytest.approx(10.0)
+    assert summary["min_distance_m"]["1-3"] == 0.25
+
+
+def test_plot_run_writes_every_figure(constructed, tmp_path):
     table, touchdowns, _ = constructed
     config = _config()
     summary = summarize(table, config, touchdowns, qp_stats={})
@@ -280,8 +292,17 @@ def test_plot_run_writes_the_four_figures(constructed, tmp_path):
     tracks = {g.id: np.column_stack([before, g.start[0] + 0.2 * before, np.zeros_like(before),
                                      np.full_like(before, 0.1)]) for g in config.ugvs}
     paths = plot_run(table, config, summary, tmp_path / "figures", ugv_tracks=tracks)
-    assert [p.name for p in paths] == FIGURES
-    assert all(p.parent == tmp_path / "figures" and _is_png(p) for p in paths)
+    assert [p.name for p in paths] == [f"{name}.png" for name in FIGURES]
+    assert all(p.parent == tmp_path / "figures" and _is_figure(p) for p in paths)
+
+
+@pytest.mark.parametrize("kind", ["pdf", "svg"])
+def test_plot_run_writes_vector_figures_in_the_format_asked(constructed, tmp_path, kind):
+    table, touchdowns, _ = constructed
+    config = _config()
+    paths = plot_run(table, config, summarize(table, config, touchdowns), tmp_path, figure_format=kind)
+    assert [p.name for p in paths] == [f"{name}.{kind}" for name in FIGURES]
+    assert all(_is_figure(p, kind) for p in paths)
 
 
 def test_plot_run_of_a_20_s_three_uav_50_hz_run_writes_every_figure(tmp_path):
@@ -299,6 +320,34 @@ def test_plot_run_of_a_20_s_three_uav_50_hz_run_writes_every_figure(tmp_path):
     config = _config()
     summary = summarize(table, config, {1: (18.0, 0.01), 2: (19.0, 0.02), 3: None}, qp_stats={})
     paths = plot_run(table, config, summary, tmp_path)
-    assert sorted(p.name for p in paths) == ["barriers.png", "landing_barrier_error_frame.png", "positions.png",
-                                              "trajectories_3d.png"]
-    assert all(_is_png(p) for p in paths)
+    assert sorted(p.name for p in paths) == sorted(f"{name}.png" for name in FIGURES)
+    assert all(_is_figure(p) for p in paths)
+
+
+def test_time_axes_end_after_the_last_touchdown_or_run_to_the_end():
+    t = np.arange(0.0, 20.0, 0.02)
+    assert time_window(t, [4.0, 6.0]) == (0.0, 8.0)  # at least 2 s after the last touchdown
+    assert time_window(t, [4.0, 16.0]) == (0.0, pytest.approx(18.4))  # 15 % of the time to it
+    assert time_window(t, [4.0, None]) == (0.0, pytest.approx(19.98))  # someone did not land
+    assert time_window(t, [19.5]) == (0.0, pytest.approx(19.98))  # never past the run
+
+
+def test_separation_figure_names_the_closest_pair_and_whether_it_broke_its_distance():
+    t = np.linspace(0.0, 10.0, 101)
+    distance = np.column_stack([2.0 + np.sin(t), 3.0 - 0.25 * t, np.full_like(t, 5.0)])
+    figure = separation_figure(t, distance, ["UAVs 1-2", "UAVs 1-3", "UAVs 2-3"], np.array([0.5, 0.6, 0.5]),
+                               "pairs", "t (s)")
+    title = figure.axes[0].get_title()
+    assert "closest: UAVs 1-3, 0.500 m at 10.00 s, BELOW the 0.60 m it must keep" in title
+    kept = separation_figure(t, distance[:, [0]], ["UAVs 1-2"], np.array([0.5]), "pairs", "t (s)")
+    assert "closest: UAVs 1-2, 1.000 m at 4.70 s, above the 0.50 m it must keep" in kept.axes[0].get_title()
+
+
+def test_trajectories_in_3d_use_one_scale_for_every_axis(constructed, tmp_path):
+    table, touchdowns, _ = constructed
+    config = _config()
+    figure = _trajectories_figure(table.per_uav(), config, [None] * 3, {})
+    ax3d = figure.axes[0]
+    spans = np.array([np.ptp(ax3d.get_xlim()), np.ptp(ax3d.get_ylim()), np.ptp(ax3d.get_zlim())])
+    box = np.array(ax3d.get_box_aspect())
+    np.testing.assert_allclose(box / box[0], spans / spans[0], rtol=1e-6)

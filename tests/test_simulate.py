@@ -64,20 +64,43 @@ def test_lag_aware_law_keeps_the_safe_distance_with_command_latency(tmp_path, sc
     assert summary["min_separation_m"] >= SAFE
 
 
-def test_simulate_command_writes_the_run_folder(tmp_path):
-    out = tmp_path / "run"
-    done = subprocess.run([sys.executable, "-m", "gcs.cli", "simulate", "configs/scenario1.yaml", "--dynamics",
-                           "kinematic", "--duration", "2", "--out", str(out)], capture_output=True, text=True,
+def _simulate(*argv):
+    return subprocess.run([sys.executable, "-m", "gcs.cli", "simulate", *argv], capture_output=True, text=True,
                           timeout=120)
+
+
+def test_simulate_command_writes_a_run_folder_that_replays(tmp_path):
+    out = tmp_path / "run"
+    done = _simulate("scenario1", "--dynamics", "kinematic", "--set", "control.barrier.order=1", "--duration", "6",
+                     "--out", str(out))
     assert done.returncode == 0, done.stderr
+    assert done.stderr == "", "no warning: order 1 fits kinematic dynamics"
     assert (out / "ticks.csv").read_text().splitlines()[0] == HEADER
     summary = json.loads((out / "summary.json").read_text())
-    for field in ("min_separation_m", "landed", "landing_time_s", "touchdown_error_m", "qp"):
+    for field in ("min_separation_m", "min_distance_m", "landed", "landing_time_s", "touchdown_error_m", "qp"):
         assert field in summary
     for field in ("ticks", "not_ok", "median_solve_us", "max_violation"):
         assert field in summary["qp"]
-    for png in ("positions.png", "barriers.png", "trajectories_3d.png", "landing_barrier_error_frame.png"):
-        assert (out / png).stat().st_size > 10_000
+    for name in ("positions", "separation", "landing_barrier", "commands", "status", "trajectories",
+                 "landing_barrier_error_frame"):
+        assert (out / f"{name}.png").stat().st_size > 10_000
+    assert load_config(out / "config.yaml").control.barrier.order == 1
+    replayed = subprocess.run([sys.executable, "-m", "gcs.cli", "replay", str(out), "--no-plots"],
+                              capture_output=True, text=True, timeout=120)
+    assert replayed.returncode == 0, replayed.stderr
+    report = json.loads((out / "replay.json").read_text())
+    assert report["ticks"] == 300 and report["max_setpoint_diff"] <= 1e-12 and report["status_mismatches"] == 0
+
+
+def test_simulate_exits_1_naming_every_failure_and_warns_of_the_model_mismatch(tmp_path):
+    """The lag-aware law on a kinematic vehicle: nobody lands in scenario 1, UAVs 1 and 3 come to 0.149 m."""
+    done = _simulate("scenario1", "--dynamics", "kinematic", "--no-plots", "--out", str(tmp_path / "run"))
+    assert done.returncode == 1
+    lines = done.stderr.splitlines()
+    assert "warning: control.barrier.order 2 models a velocity-loop lag" in lines[0]
+    assert [line for line in lines if "did not land" in line] == [
+        f"safeland simulate: FAILED: UAV {k} did not land" for k in (1, 2, 3)]
+    assert any("UAVs 1 and 3 came 0.149 m apart, closer than 0.500 m" in line for line in lines)
 
 
 def test_bad_config_exits_2_naming_file_and_field(tmp_path):

@@ -133,6 +133,7 @@ def summarize(
     min_separation_m: float | None = None,
     qp_stats: Mapping[str, object] | None = None,
     inputs: Mapping[str, object] | None = None,
+    pair_min_distance_m: Mapping[str, float] | None = None,
 ) -> dict[str, object]:
     """The summary of one run as a JSON-safe dict.
 
@@ -144,6 +145,8 @@ def summarize(
         log without an entry did not land.
     min_separation_m : the smallest centre distance of any pair measured by the caller (for
         example at the physics rate), m. Without it the tick-sampled minimum is used.
+    pair_min_distance_m : per pair ``"i-j"``, the smallest centre distance measured by the
+        caller, m; it replaces the tick-sampled one of that pair in ``min_distance_m``.
     qp_stats : solver statistics, at least ``median_solve_us`` and ``max_violation``; passed
         through into ``qp``.
     inputs : the live supervisor's input counts (dropped MAVLink data, rejected UGV states,
@@ -158,6 +161,8 @@ def summarize(
       the smallest centre distance over all pairs and logged ticks, and where it happened;
     - ``landed``, ``landing_time_s``, ``touchdown_error_m``: per UAV id;
     - ``max_landing_dip_m``: per UAV id, see :func:`landing_dips`;
+    - ``min_distance_m``: per pair ``"i-j"``, the smallest centre distance (m): the caller's
+      ``pair_min_distance_m`` where given, else over the logged ticks;
     - ``min_h_s_m2``: per pair ``"i-j"``, the smallest collision barrier value with the
       config's ``radius_m`` (m^2);
     - ``qp``: see :func:`qp_health`;
@@ -199,6 +204,8 @@ def summarize(
         "landing_time_s": {str(uid): time for uid, time in zip(ids, touchdown_times)},
         "touchdown_error_m": {str(uid): None if td is None else td[1] for uid, td in zip(ids, landed_at)},
         "max_landing_dip_m": {str(uid): dip for uid, dip in zip(ids, dips)},
+        "min_distance_m": {**{f"{ids[i]}-{ids[j]}": float(distance[:, p].min()) if distance.shape[0] else None
+                              for p, (i, j) in enumerate(pairs)}, **(pair_min_distance_m or {})},
         "min_h_s_m2": {f"{ids[i]}-{ids[j]}": float(h_s[:, p].min()) if h_s.shape[0] else None
                        for p, (i, j) in enumerate(pairs)},
         "qp": qp_health(ticks, qp_stats),
