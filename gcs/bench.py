@@ -16,11 +16,11 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from pathlib import Path
 
 import numpy as np
 
 from gcs.config import ControlConfig
+from gcs.inputs import InputError, int_list, output_file, positive_float, positive_int, word_list
 from gcs.control.filter import SafetyFilter
 from gcs.control.snapshot import Snapshot
 from gcs.scenarios import random_scenario
@@ -180,48 +180,49 @@ def _print_sim(results: dict) -> None:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="target", required=True, metavar="TARGET")
     f = sub.add_parser("filter", help="safety-filter tick time per fleet size")
-    f.add_argument("--uavs", default="3,10", help="comma-separated fleet sizes (default 3,10)")
-    f.add_argument("--orders", default="1,2", help="barrier orders to time (default 1,2)")
-    f.add_argument("--solvers", default="daqp,osqp", help="backends to time (default daqp,osqp)")
-    f.add_argument("--ticks", type=int, default=200, help="ticks timed per configuration")
+    f.add_argument("--uavs", type=int_list(minimum=2), default=[3, 10], metavar="N,N",
+                   help="comma-separated fleet sizes, each at least 2 (default 3,10)")
+    f.add_argument("--orders", type=word_list(("1", "2")), default=["1", "2"], metavar="ORDERS",
+                   help="barrier orders to time (default 1,2)")
+    f.add_argument("--solvers", type=word_list(("daqp", "osqp")), default=["daqp", "osqp"], metavar="SOLVERS",
+                   help="backends to time (default daqp,osqp)")
+    f.add_argument("--ticks", type=positive_int, default=200, help="ticks timed per configuration")
     f.add_argument("--tau-fast-ratio", type=_ratio, default=1.0, metavar="S",
                    help="control.barrier.tau_fast_ratio of the order-2 law, in (0, 1] (default 1; the PX4 configs use 0.28)")
-    f.add_argument("--json", type=Path, metavar="FILE", help="also write the results as JSON")
+    f.add_argument("--json", type=output_file, metavar="FILE", help="also write the results as JSON")
     s = sub.add_parser("sim", help="real-time factor of the MAVLink simulator")
-    s.add_argument("--uavs", default="3,10,50")
-    s.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per size")
-    s.add_argument("--json", type=Path, metavar="FILE")
+    s.add_argument("--uavs", type=int_list(minimum=1), default=[3, 10, 50], metavar="N,N",
+                   help="comma-separated fleet sizes (default 3,10,50)")
+    s.add_argument("--seconds", type=positive_float, default=10.0, help="simulated seconds per size")
+    s.add_argument("--json", type=output_file, metavar="FILE", help="also write the results as JSON")
     v = sub.add_parser("supervisor", help="supervisor tick latency and CPU use at 50 Hz")
-    v.add_argument("--uavs", default="3,10")
-    v.add_argument("--seconds", type=float, default=10.0)
-    v.add_argument("--json", type=Path, metavar="FILE")
+    v.add_argument("--uavs", type=int_list(minimum=2), default=[3, 10], metavar="N,N",
+                   help="comma-separated fleet sizes, each at least 2 (default 3,10)")
+    v.add_argument("--seconds", type=positive_float, default=10.0, help="wall seconds per size")
+    v.add_argument("--json", type=output_file, metavar="FILE", help="also write the results as JSON")
 
 
 def _ratio(text: str) -> float:
-    value = float(text)
-    if not 0.0 < value <= 1.0:
-        raise argparse.ArgumentTypeError(f"tau_fast_ratio must be in (0, 1], got {text}")
+    value = positive_float(text)
+    if value > 1.0:
+        raise InputError(f"tau_fast_ratio must be in (0, 1], got {text}")
     return value
-
-
-def _ints(text: str) -> list[int]:
-    return [int(x) for x in text.split(",") if x.strip()]
 
 
 def run(args: argparse.Namespace) -> int:
     if args.target == "filter":
-        results = bench_filter(_ints(args.uavs), _ints(args.orders), [s.strip() for s in args.solvers.split(",")],
-                               ticks=args.ticks, tau_fast_ratio=args.tau_fast_ratio)
+        results = bench_filter(args.uavs, [int(order) for order in args.orders], args.solvers, ticks=args.ticks,
+                               tau_fast_ratio=args.tau_fast_ratio)
         _print_filter(results)
     elif args.target == "sim":
         from sim_bridge.server import bench_sim
 
-        results = bench_sim(tuple(_ints(args.uavs)), sim_seconds=args.seconds)
+        results = bench_sim(tuple(args.uavs), sim_seconds=args.seconds)
         _print_sim(results)
     else:
         from gcs.supervisor.bench import bench_supervisor
 
-        results = bench_supervisor(_ints(args.uavs), seconds=args.seconds)
+        results = bench_supervisor(args.uavs, seconds=args.seconds)
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

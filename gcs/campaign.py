@@ -30,9 +30,10 @@ from typing import Callable
 import numpy as np
 
 from gcs.config import dump_config, with_overrides
+from gcs.inputs import InputError, non_negative_int, output_file, output_folder, positive_float, positive_int
 from gcs.demo import run_demo
 from gcs.loopback import on_free_ports
-from gcs.scenarios import px4_like_scenario
+from gcs.scenarios import fleet_size, px4_like_scenario
 
 SLOW_PACE = 0.95  # a trial whose simulator ran slower than this times --speed fell behind
 NORMAL = {("wait_link", "stream"), ("stream", "offboard"), ("offboard", "arm"), ("arm", "takeoff"),
@@ -149,21 +150,32 @@ def fell_behind(pace: float | None, speed: float) -> bool:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--trials", type=int, default=10, help="number of random scenarios (seeds 0..N-1)")
-    parser.add_argument("--uavs", type=int, default=3, help="UAV-UGV pairs per scenario")
-    parser.add_argument("--spacing", type=float, default=2.0, help="grid spacing between UGVs (m)")
-    parser.add_argument("--faults", default="loss=0.05,latency=0.05,jitter=0.02",
+    parser.add_argument("--trials", type=positive_int, default=10, help="number of random scenarios (seeds 0..N-1)")
+    parser.add_argument("--uavs", type=fleet_size, default=3, help="UAV-UGV pairs per scenario, at least 2")
+    parser.add_argument("--spacing", type=positive_float, default=2.0, help="grid spacing between UGVs (m)")
+    parser.add_argument("--faults", type=fault_spec, default="loss=0.05,latency=0.05,jitter=0.02",
                         help="the simulator's fault SPEC for every trial (see safeland sim --help)")
-    parser.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
-    parser.add_argument("--jobs", type=int, default=1, help="trials run side by side")
-    parser.add_argument("--timeout", type=float, default=60.0, help="wall seconds per trial")
+    parser.add_argument("--speed", type=positive_float, default=1.0, help="simulated seconds per wall second")
+    parser.add_argument("--jobs", type=positive_int, default=1, help="trials run side by side")
+    parser.add_argument("--timeout", type=positive_float, default=60.0, help="wall seconds per trial")
     parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
                         help="override a field of every trial's config, e.g. --set supervisor.latency_margin=false")
-    parser.add_argument("--out", type=Path, metavar="DIR", help="keep every trial's run folder here")
-    parser.add_argument("--json", type=Path, metavar="FILE", help="write trials and summary as JSON")
-    parser.add_argument("--rerun-behind", type=int, default=1, metavar="N",
+    parser.add_argument("--out", type=output_folder, metavar="DIR", help="keep every trial's run folder here")
+    parser.add_argument("--json", type=output_file, metavar="FILE", help="write trials and summary as JSON")
+    parser.add_argument("--rerun-behind", type=non_negative_int, default=1, metavar="N",
                         help=f"fly a trial again (at most N times) when its simulator ran slower than "
                              f"{SLOW_PACE:g} x --speed (a loaded machine); default 1")
+
+
+def fault_spec(text: str) -> str:
+    """``type=`` of ``--faults``: a SPEC the simulator accepts (checked here, before any trial)."""
+    from sim_bridge.faults import FaultPlan, FaultSpecError
+
+    try:
+        FaultPlan.from_spec(text)
+    except FaultSpecError as error:
+        raise InputError(f"{text!r}: {error}") from None
+    return text
 
 
 def _report(console, record: dict, n_uavs: int, speed: float) -> None:

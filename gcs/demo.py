@@ -3,10 +3,15 @@
 Starts ``safeland sim CONFIG`` and ``safeland supervise CONFIG`` as two separate processes (UAVs
 over MAVLink/UDP, UGVs over Zenoh, both on 127.0.0.1), both ``--speed K`` times faster than
 real time, and shows a live view of the supervisor's run folder: per UAV its phase, distance to
-its pad and ``h_l``, and the smallest separation so far. Exits 0 once every UAV has landed and
-disarmed, non-zero with the reason otherwise. The run folder holds ``flight.tlog``,
-``ugv_states.jsonl``, ``ticks.csv``, ``summary.json``, ``snapshots.jsonl``, ``events.jsonl``
-and the plots; ``safeland replay DIR`` re-runs the law on it.
+its pad and ``h_l``, and the smallest separation so far. CONFIG defaults to the shipped
+``scenario2-px4`` (the paper's scenario 2 with PX4's velocity-loop lag).
+
+Exit status: the supervisor's (``safeland supervise --help``): 0 once every UAV has landed and
+disarmed and no pair came closer than the sum of their radii; 1 with each reason on stderr
+otherwise; 2 on a bad input, or when the simulator did not start (its last words on stderr).
+The run folder holds ``flight.tlog``, ``ugv_states.jsonl``, ``ticks.csv``, ``summary.json``,
+``snapshots.jsonl``, ``events.jsonl`` and the figures; ``safeland replay DIR`` re-runs the law
+on it.
 """
 from __future__ import annotations
 
@@ -25,8 +30,10 @@ from pathlib import Path
 import numpy as np
 
 from gcs.config import dump_config, load_config
+from gcs.inputs import InputError, config_file, existing_file, output_folder, positive_float
+from gcs.report.verdict import separation_failures
 
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "scenario2-px4.yaml"
+DEFAULT_CONFIG = "scenario2-px4"
 SIM_READY_TIMEOUT_S = 15.0
 
 
@@ -91,20 +98,24 @@ class RunFolderView:
         return table
 
 
+class SimulatorDidNotStart(Exception):
+    """The simulator exited or was not ready in time; the message holds its last line."""
+
+
 def _wait_for_ready(process: subprocess.Popen, timeout_s: float) -> None:
-    """Block until the simulator prints its ``ready`` line (or fail with what it printed)."""
+    """Block until the simulator prints its ``ready`` line (or fail with the last line it printed)."""
     deadline = time.monotonic() + timeout_s
-    seen = []
+    seen = ["(nothing)"]
     while time.monotonic() < deadline:
         line = process.stdout.readline()
         if not line:
             if process.poll() is not None:
-                raise RuntimeError("the simulator exited:\n" + "".join(seen))
+                raise SimulatorDidNotStart(f"the simulator exited ({process.returncode}): {seen[-1].strip()}")
             continue
         seen.append(line)
         if line.startswith("ready"):
             return
-    raise RuntimeError(f"the simulator was not ready within {timeout_s:.0f} s:\n" + "".join(seen))
+    raise SimulatorDidNotStart(f"the simulator was not ready within {timeout_s:.0f} s: {seen[-1].strip()}")
 
 
 def _stop(process: subprocess.Popen | None, timeout_s: float = 5.0) -> None:
@@ -140,7 +151,7 @@ def run_demo(config_path: Path, run_dir: Path, speed: float, live: bool, extra: 
                                    + (["--faults", faults] if faults else []),
                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
             _wait_for_ready(sim, SIM_READY_TIMEOUT_S)
-            supervisor = subprocess.Popen(command + ["supervise", str(effective), "--run-dir", str(run_dir), "--speed",
+            supervisor = subprocess.Popen(command + ["supervise", str(effective), "--out", str(run_dir), "--speed",
                                                      str(speed), "--duration", str(timeout_s * speed)],
                                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
             status = _watch(supervisor, view, live, timeout_s, stop or threading.Event())
@@ -152,7 +163,7 @@ def run_demo(config_path: Path, run_dir: Path, speed: float, live: bool, extra: 
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     if not quiet:
-        _report(status, view, summary, run_dir, err)
+        _report(status, view, summary, separation_failures(summary, config), run_dir, err)
     return status
 
 
@@ -182,38 +193,45 @@ def _watch(supervisor: subprocess.Popen, view: RunFolderView, live: bool, timeou
     return supervisor.returncode
 
 
-def _report(status: int, view: RunFolderView, summary: dict, run_dir: Path, stderr: str) -> None:
+def _report(status: int, view: RunFolderView, summary: dict, too_close: list[str], run_dir: Path,
+            stderr: str) -> None:
     if summary:
-        print(f"smallest separation {summary['min_separation_m']:.3f} m; landing times (s) "
+        separation = summary["min_separation_m"]
+        print(f"smallest separation {'-' if separation is None else f'{separation:.3f}'} m; landing times (s) "
               f"{summary['landing_time_s']}; touchdown errors (m) "
               f"{ {k: (None if v is None else round(v, 3)) for k, v in summary['touchdown_error_m'].items()} }")
     if status == 0:
         print(f"all UAVs landed and disarmed. run folder: {run_dir}")
         return
     reasons = [f"UAV {u}: {view.phase[u]} {view.reason[u]}".strip() for u in view.uav_ids if view.phase[u] != "landed"]
-    print(f"demo failed (supervisor exit {status}): " + "; ".join(reasons), file=sys.stderr)
-    if stderr.strip():
+    print(f"safeland demo: FAILED (supervisor exit {status}): " + "; ".join(reasons + too_close), file=sys.stderr)
+    if stderr.strip() and not reasons + too_close:
         print(stderr.strip().splitlines()[-1], file=sys.stderr)
     print(f"run folder: {run_dir}", file=sys.stderr)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("config", type=Path, nargs="?", default=DEFAULT_CONFIG, help="scenario (default: scenario 2)")
-    parser.add_argument("--out", type=Path, metavar="DIR", help="run folder (default: a new runs/demo-<time>)")
-    parser.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
-    parser.add_argument("--timeout", type=float, default=60.0, help="give up after this many wall seconds")
+    parser.add_argument("config", type=config_file, nargs="?", default=DEFAULT_CONFIG,
+                        help=f"scenario: a YAML file or the name of a shipped one (default {DEFAULT_CONFIG})")
+    parser.add_argument("--out", type=output_folder, metavar="DIR", help="run folder (default: a new runs/demo-<time>)")
+    parser.add_argument("--speed", type=positive_float, default=1.0,
+                        help="simulated seconds per wall second (default 1)")
+    parser.add_argument("--timeout", type=positive_float, default=60.0, help="give up after this many wall seconds")
     parser.add_argument("--no-live", action="store_true", help="no live view (for scripts and CI)")
-    parser.add_argument("--signing-key", type=Path, metavar="FILE", help="MAVLink 2 signing key for both processes")
+    parser.add_argument("--signing-key", type=existing_file, metavar="FILE",
+                        help="MAVLink 2 signing key for both processes")
     parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", help="override a config field")
 
 
 def run(args: argparse.Namespace) -> int:
     run_dir = args.out or Path("runs") / f"demo-{datetime.now():%Y%m%d-%H%M%S}"
     if run_dir.exists() and any(run_dir.iterdir()):
-        print(f"safeland demo: {run_dir} already holds a run; choose another --out", file=sys.stderr)
-        return 2
+        raise InputError(f"{run_dir} already holds a run; choose another --out")
     if args.out is None:
         print(f"run folder: {run_dir}")
     extra = list(args.set) + ([f"mavlink.signing.key_file={args.signing_key.resolve()}"] if args.signing_key else [])
-    return run_demo(args.config, run_dir, args.speed, live=not args.no_live and sys.stdout.isatty(),
-                    extra=extra, timeout_s=args.timeout)
+    try:
+        return run_demo(args.config, run_dir, args.speed, live=not args.no_live and sys.stdout.isatty(),
+                        extra=extra, timeout_s=args.timeout)
+    except SimulatorDidNotStart as error:
+        raise InputError(str(error)) from None

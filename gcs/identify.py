@@ -22,12 +22,12 @@ from __future__ import annotations
 import argparse
 import json
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 from scipy.optimize import curve_fit
 
 from gcs.config import Config, load_config
+from gcs.inputs import config_file, output_file, positive_float
 from gcs.control.filter import uav_tau
 
 
@@ -159,10 +159,11 @@ def identify_simulated(config: Config, step_mps: float = 0.5) -> dict[int, list[
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("config", type=Path, help="scenario YAML whose simulated UAVs are identified")
-    parser.add_argument("--step", type=float, default=0.5, help="velocity step (m/s, default 0.5)")
+    parser.add_argument("config", type=config_file,
+                        help="scenario whose UAVs are identified: a YAML file or the name of a shipped one")
+    parser.add_argument("--step", type=positive_float, default=0.5, help="velocity step (m/s, default 0.5)")
     parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", help="override a config field")
-    parser.add_argument("--json", type=Path, metavar="FILE", help="also write the fits as JSON")
+    parser.add_argument("--json", type=output_file, metavar="FILE", help="also write the fits as JSON")
     parser.add_argument("--mavlink", action="store_true",
                         help="fly the UAVs over their MAVLink links (safeland sim or real PX4) instead of the offline model")
 

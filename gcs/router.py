@@ -18,6 +18,7 @@ import threading
 from pathlib import Path
 
 from gcs.config import ConfigError, ZenohConfig, load_config, zenoh_session_config, zenoh_session_settings
+from gcs.inputs import config_file
 
 
 def router_json(cfg: ZenohConfig) -> dict:
@@ -40,7 +41,7 @@ def _router_zenoh(config_path: Path, overrides: list[str]) -> ZenohConfig:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("config", type=Path)
+    parser.add_argument("config", type=config_file, help="scenario: a YAML file or the name of a shipped one")
     parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", help="override a config field")
     parser.add_argument("--print-config", action="store_true", help="print the router's Zenoh config (JSON) and exit")
 

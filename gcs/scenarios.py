@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 
 import numpy as np
 
 from gcs.config import Config, dump_config, parse_config
+from gcs.inputs import InputError, non_negative_int, output_file, positive_float, positive_int
 
 
 def block_derangement(n: int) -> np.ndarray:
@@ -108,18 +108,23 @@ def px4_like_scenario(n: int, seed: int, **kwargs) -> Config:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="kind", required=True, metavar="KIND")
     rnd = sub.add_parser("random", help="N UAV-UGV pairs on a grid, crossing paths, moving UGVs")
-    rnd.add_argument("--uavs", type=int, required=True, metavar="N")
-    rnd.add_argument("--seed", type=int, default=0)
-    rnd.add_argument("--spacing", type=float, default=3.0, help="grid spacing between UGVs (m)")
-    rnd.add_argument("--duration", type=float, default=30.0, help="sim.duration_s of the config (s)")
+    rnd.add_argument("--uavs", type=fleet_size, required=True, metavar="N", help="UAV-UGV pairs, at least 2")
+    rnd.add_argument("--seed", type=non_negative_int, default=0, help="random seed (default 0)")
+    rnd.add_argument("--spacing", type=positive_float, default=3.0, help="grid spacing between UGVs (m)")
+    rnd.add_argument("--duration", type=positive_float, default=30.0, help="sim.duration_s of the config (s)")
     rnd.add_argument("--dynamics", choices=["kinematic", "quadrotor"], default="kinematic")
-    rnd.add_argument("--out", type=Path, metavar="FILE", help="write the YAML here (default: standard output)")
+    rnd.add_argument("--out", type=output_file, metavar="FILE", help="write the YAML here (default: standard output)")
+
+
+def fleet_size(text: str) -> int:
+    """``type=`` of a random fleet's size: an integer of at least 2 (one pair has nothing to avoid)."""
+    value = positive_int(text)
+    if value < 2:
+        raise InputError(f"{text}: a random scenario needs at least 2 UAV-UGV pairs")
+    return value
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.uavs < 2:
-        print("safeland scenario random: --uavs must be at least 2")
-        return 2
     config = random_scenario(args.uavs, args.seed, spacing_m=args.spacing, duration_s=args.duration,
                              dynamics=args.dynamics)
     text = dump_config(config)

@@ -27,6 +27,7 @@ from typing import Callable
 import numpy as np
 
 from gcs.config import Config, ConfigError, SigningKey, SigningKeyError, load_config, parse_config
+from gcs.inputs import InputError, config_file, existing_file, non_negative_int, positive_float
 from sim_bridge.clock import SimClock, parse_speed
 from sim_bridge.faults import FaultPlan, FaultSpecError
 from sim_bridge.flight_stack import AttitudeGains, Px4VelocityGains
@@ -214,22 +215,32 @@ class SimServer:
 # ---------------------------------------------------------------------- command line
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``safeland sim``."""
-    parser.add_argument("config", help="scenario YAML (see configs/)")
+    parser.add_argument("config", type=config_file, help="scenario: a YAML file or the name of a shipped one")
     parser.add_argument("--speed", default="1", type=_speed_arg,
                         help="simulated seconds per wall second (default 1: real time; 0 or 'max': as fast as possible)")
     parser.add_argument("--faults", default="", metavar="SPEC",
                         help="link faults, e.g. loss=0.05,latency=0.05,jitter=0.02,blackout=10-12,ugv_pause=2:5-8,noise=0.02")
     parser.add_argument("--only", choices=("uavs", "ugvs"), help="serve only the UAVs or only the UGVs")
-    parser.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds (default: run until stopped)")
-    parser.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (overrides mavlink.signing.key_file)")
-    parser.add_argument("--gcs-port", type=int, help="second UDP destination of every vehicle (0: none; default sim.gcs_port, 14550)")
+    parser.add_argument("--duration", type=positive_float, metavar="S",
+                        help="stop after S simulated seconds (default: run until stopped)")
+    parser.add_argument("--signing-key", type=existing_file, metavar="FILE",
+                        help="MAVLink 2 signing key (overrides mavlink.signing.key_file)")
+    parser.add_argument("--gcs-port", type=_port_or_zero,
+                        help="second UDP destination of every vehicle (0: none; default sim.gcs_port, 14550)")
 
 
 def _speed_arg(text: str) -> float:
     try:
         return parse_speed(text)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
+    except ValueError:
+        raise InputError(f"{text!r}: a speed is a positive number, 0 or 'max'") from None
+
+
+def _port_or_zero(text: str) -> int:
+    port = non_negative_int(text)
+    if port > 65535:
+        raise InputError(f"{text}: a UDP port is 1-65535 (0: none)")
+    return port
 
 
 def run(args: argparse.Namespace) -> int:
@@ -254,9 +265,9 @@ def run(args: argparse.Namespace) -> int:
         except SigningKeyError as error:
             print(f"safeland sim: {error}", file=sys.stderr)
             return 2
-        except (RuntimeError, OSError) as error:
-            print(f"safeland sim: {error}", file=sys.stderr)
-            return 1
+        except (OSError, RuntimeError) as error:  # a UDP port or the Zenoh endpoint already in use: a bad input
+            print(f"safeland sim: cannot open the endpoints: {error}", file=sys.stderr)
+            return 2
         for v in server.vehicles:
             print(f"UAV sysid {v.sysid}: sending to {', '.join(f'{h}:{p}' for h, p in v.destinations)} "
                   f"from {v.address[0]}:{v.address[1]}", flush=True)

@@ -195,3 +195,54 @@ def test_concurrent_writers_never_interleave_records(tmp_path):
     assert not skipped
     assert kinds == Counter({"HEARTBEAT": per_thread, "SET_POSITION_TARGET_LOCAL_NED": per_thread,
                              "GLOBAL_POSITION_INT": per_thread})
+
+
+@pytest.mark.parametrize("cut", [1, 5, 8, 9, 13])
+def test_a_file_that_starts_inside_a_record_resynchronises_on_the_next(tmp_path, cut):
+    path = tmp_path / "flight.tlog"
+    _write(path, _packets() * 3)
+    path.write_bytes(path.read_bytes()[cut:])
+    skipped = Counter()
+    got = [m.get_type() for _, m in read_tlog(path, skipped)]
+    assert got == ["SET_POSITION_TARGET_LOCAL_NED", "GLOBAL_POSITION_INT"] + ["HEARTBEAT", "SET_POSITION_TARGET_LOCAL_NED",
+                                                                             "GLOBAL_POSITION_INT"] * 2
+    assert skipped == Counter({"BAD_DATA": 1})
+
+
+def test_garbage_between_records_costs_nothing_but_itself(tmp_path):
+    path = tmp_path / "flight.tlog"
+    _write(path, _packets())
+    records = path.read_bytes()
+    noise = bytes(range(256)) * 4 + b"\xfd\xfe" * 50
+    path.write_bytes(noise + records + noise + records)
+    skipped = Counter()
+    assert len(list(read_tlog(path, skipped))) == 6
+    assert skipped == Counter({"BAD_DATA": 2})
+
+
+def test_a_file_of_garbage_yields_nothing(tmp_path):
+    path = tmp_path / "noise.tlog"
+    path.write_bytes(bytes((k * 7919) % 251 for k in range(20_000)))
+    skipped = Counter()
+    assert list(read_tlog(path, skipped)) == []
+    assert skipped == Counter({"BAD_DATA": 1})
+
+
+def test_a_torn_last_record_is_counted(tmp_path):
+    path = tmp_path / "flight.tlog"
+    _write(path, _packets())
+    path.write_bytes(path.read_bytes()[:-4])
+    skipped = Counter()
+    assert len(list(read_tlog(path, skipped))) == 2
+    assert skipped == Counter({"TORN_RECORD": 1})
+
+
+def test_mavproxy_link_bits_in_the_stamp_are_read_as_microseconds(tmp_path):
+    """MAVProxy stores its link number in the stamp's two lowest bits (3: sent by the ground station)."""
+    path = tmp_path / "mavproxy.tlog"
+    packets = _packets()
+    stamp = int(T0 * 1e6)
+    path.write_bytes(b"".join(struct.pack(">Q", (stamp + 1000 * k) & ~3 | 3) + p for k, p in enumerate(packets)))
+    got = list(read_tlog(path))
+    assert [m.get_type() for _, m in got] == ["HEARTBEAT", "SET_POSITION_TARGET_LOCAL_NED", "GLOBAL_POSITION_INT"]
+    assert [t for t, _ in got] == pytest.approx([T0, T0 + 0.001, T0 + 0.002], abs=5e-6)

@@ -133,8 +133,13 @@ class MavlinkUavLink:
         self._heartbeat_due: dict[int, float] = {}  # per UAV, supervisor clock (s); phases set at the first poll
         for k, uav in enumerate(config.uavs):
             url = uav.mavlink.url or default_url(k)
-            connection = mavutil.mavlink_connection(url, source_system=GCS_SYSTEM_ID,
-                                                    source_component=GCS_COMPONENT_ID, dialect="common")
+            try:
+                connection = mavutil.mavlink_connection(url, source_system=GCS_SYSTEM_ID,
+                                                        source_component=GCS_COMPONENT_ID, dialect="common")
+            except OSError as error:  # a port taken, a device missing: say which
+                for opened in self._connections.values():
+                    opened.close()
+                raise OSError(f"UAV {uav.id}: cannot open {url}: {error.strerror or error}") from None
             if signing is not None:  # unsigned or wrongly signed frames then parse as BAD_DATA: dropped
                 connection.setup_signing(signing.secret, sign_outgoing=True, allow_unsigned_callback=None,
                                          initial_timestamp=signing.initial_timestamp())

@@ -41,8 +41,12 @@ class MavlinkUgvSource(UgvInputTally):
         for ugv in config.ugvs:
             sysid = ugv.mavlink.system_id or ROVER_SYSID_BASE + ugv.id
             url = ugv.mavlink.url or f"udpin:0.0.0.0:{14540 + sysid - 1}"
-            self._connections[ugv.id] = (sysid, mavutil.mavlink_connection(
-                url, source_system=GCS_SYSTEM_ID, source_component=GCS_COMPONENT_ID, dialect="common"))
+            try:
+                self._connections[ugv.id] = (sysid, mavutil.mavlink_connection(
+                    url, source_system=GCS_SYSTEM_ID, source_component=GCS_COMPONENT_ID, dialect="common"))
+            except OSError as error:  # a port taken: say which
+                self.close()
+                raise OSError(f"UGV {ugv.id}: cannot open {url}: {error.strerror or error}") from None
 
     def poll(self, now: float) -> None:
         for ugv_id, (sysid, connection) in self._connections.items():

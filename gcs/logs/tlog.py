@@ -9,10 +9,11 @@ header, so a file that was appended to across several runs is still one valid tl
 one unbuffered ``write`` each by default, in batches with ``max_delay_s`` (the live supervisor
 flushes once per tick). A ``kill -9`` loses at most the records not yet written, and a torn
 record can only be the last one of a run.
-:func:`read_tlog` reads every complete record back with pymavlink, skipping (and counting)
-what pymavlink cannot decode. When a later run appends to a file that ends in a torn record,
-the torn record's length swallows the start of the next one: the reader loses at most those two and
-resynchronises on the record after.
+:func:`read_tlog` reads every complete record back, skipping (and counting) what pymavlink
+cannot decode. It finds records by their shape (a plausible stamp, a MAVLink marker, a frame
+that decodes with its checksum), so a file that starts in the middle of a record, holds garbage,
+or was appended to after a torn record loses only the bytes that are not whole records: it
+resynchronises on the next record.
 """
 from __future__ import annotations
 
@@ -109,16 +110,17 @@ class TlogWriter:
 def read_tlog(path: str | Path, skipped: Counter | None = None) -> Iterator[tuple[float, MavlinkMessage]]:
     """Every decodable message of a tlog, in file order, as ``(unix_time_s, msg)``.
 
-    ``msg`` is a pymavlink message (``msg.get_type()``, ``msg.get_srcSystem()``,
-    its fields as attributes); ``unix_time_s`` is the record's stamp, s since the Unix epoch.
-    Messages pymavlink cannot decode (``UNKNOWN_<id>``: ids missing from its dialect, such as
-    the 8, 380, 410 and 411 genuine PX4 sends) and garbage (``BAD_DATA``) are skipped and
-    counted by type in ``skipped`` when given. A torn final record ends the iteration quietly.
+    ``msg`` is a pymavlink message (``msg.get_type()``, ``msg.get_srcSystem()``, its fields as
+    attributes); ``unix_time_s`` is the record's stamp, s since the Unix epoch (MAVProxy keeps
+    its link number in the stamp's two lowest bits: 3 us at most). Counted by kind in
+    ``skipped`` when given, and not yielded:
 
-    The file is read with pymavlink's sequential tlog reader ``mavutil.mavlogfile`` (what
-    ``mavutil.mavlink_connection`` returns for a log opened with ``write``/``append``): the
-    memory-mapped reader that ``mavlink_connection(path)`` picks otherwise (pymavlink 2.4.50)
-    raises ``AttributeError`` while indexing a file whose last record is torn.
+    - ``UNKNOWN_<id>``: whole frames of messages missing from pymavlink's dialect (such as the
+      8, 380, 410 and 411 that genuine PX4 sends); such a frame counts as a record only when a
+      record or the end of the file follows it, since its checksum cannot be checked;
+    - ``BAD_DATA``: each run of bytes that is not a record (garbage, a record torn inside the
+      file, the tail of a record the file starts in), skipped to the next record;
+    - ``TORN_RECORD``: a last record cut short by the end of the file.
 
     Raises
     ------
@@ -130,19 +132,112 @@ def read_tlog(path: str | Path, skipped: Counter | None = None) -> Iterator[tupl
     return _messages(path, Counter() if skipped is None else skipped)
 
 
+PLAUSIBLE_STAMP_US = (946_684_800 * 10**6, 4_102_444_800 * 10**6)
+"""Record stamps from 2000-01-01 to 2100-01-01 (us since the Unix epoch); anything else is not a record."""
+READ_CHUNK = 1 << 20
+_V1_MARKER, _V2_MARKER = 0xFE, 0xFD
+_V1_FIXED, _V2_FIXED = 6 + 2, 10 + 2  # header + checksum bytes
+_SIGNATURE = 13
+_SIGNED_FLAG = 0x01
+
+
+class _Records:
+    """A tlog file read in chunks, with the byte position of the next record to try."""
+
+    def __init__(self, handle):
+        self._handle = handle
+        self.buffer = bytearray()
+        self.pos = 0
+        self._eof = False
+
+    def have(self, n: int) -> bool:
+        """Whether ``n`` bytes from :attr:`pos` are there (reading more as needed)."""
+        while len(self.buffer) - self.pos < n and not self._eof:
+            if self.pos > READ_CHUNK:
+                del self.buffer[: self.pos]
+                self.pos = 0
+            chunk = self._handle.read(READ_CHUNK)
+            self._eof = not chunk
+            self.buffer += chunk
+        return len(self.buffer) - self.pos >= n
+
+    def starts_record(self, offset: int) -> bool:
+        """A plausible record begins ``offset`` bytes after :attr:`pos` (a stamp, then a marker)."""
+        if not self.have(offset + _STAMP.size + 1):
+            return False
+        stamp = _STAMP.unpack_from(self.buffer, self.pos + offset)[0]
+        marker = self.buffer[self.pos + offset + _STAMP.size]
+        return PLAUSIBLE_STAMP_US[0] <= stamp <= PLAUSIBLE_STAMP_US[1] and marker in _MAVLINK_MARKERS
+
+    def frame_length(self) -> int | None:
+        """The length of the frame after the stamp at :attr:`pos`, from its header (None: too short)."""
+        start = self.pos + _STAMP.size
+        if not self.have(_STAMP.size + 3):
+            return None
+        payload = self.buffer[start + 1]
+        if self.buffer[start] == _V1_MARKER:
+            return _V1_FIXED + payload
+        return _V2_FIXED + payload + (_SIGNATURE if self.buffer[start + 2] & _SIGNED_FLAG else 0)
+
+
 def _messages(path: Path, skipped: Counter) -> Iterator[tuple[float, MavlinkMessage]]:
-    connection = mavutil.mavlogfile(str(path))
-    try:
-        while True:
-            msg = connection.recv_match()
-            if msg is None:
-                return
+    mav = mavutil.mavlink.MAVLink(None)
+    in_garbage = False
+    with open(path, "rb") as handle:
+        records = _Records(handle)
+        while records.have(1):
+            message = _record_at(records, mav)
+            if message is None:
+                if _ends_inside_a_record(records):
+                    if not in_garbage:  # garbage up to the end was counted where it began
+                        skipped["TORN_RECORD"] += 1
+                    break
+                if not in_garbage:
+                    skipped["BAD_DATA"] += 1
+                in_garbage = True
+                records.pos += 1
+                continue
+            in_garbage = False
+            stamp_us, msg, length = message
+            records.pos += _STAMP.size + length
             kind = msg.get_type()
-            if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):
+            if kind.startswith("UNKNOWN_"):
                 skipped[kind] += 1
                 continue
-            yield float(msg._timestamp), msg
-    finally:
-        connection.close()
-        if skipped:
-            logger.info("%s: skipped %s", path, dict(skipped))
+            msg._timestamp = stamp_us * 1e-6
+            yield msg._timestamp, msg
+    if skipped:
+        logger.info("%s: skipped %s", path, dict(skipped))
+
+
+def _ends_inside_a_record(records: _Records) -> bool:
+    """The file ends before the record that starts at ``records.pos`` does (or within a stamp)."""
+    if not records.have(_STAMP.size + 1):
+        return True
+    if not records.starts_record(0):
+        return False
+    length = records.frame_length()
+    return length is None or not records.have(_STAMP.size + length)
+
+
+def _record_at(records: _Records, mav) -> tuple[int, MavlinkMessage, int] | None:
+    """``(stamp in us, message, frame length)`` of the whole record at ``records.pos``, or None.
+
+    A known message must pass its checksum; an unknown one (no checksum to check) counts only when
+    the next record, or the end of the file, follows it exactly.
+    """
+    if not records.starts_record(0):
+        return None
+    length = records.frame_length()
+    if length is None or not records.have(_STAMP.size + length):
+        return None
+    start = records.pos + _STAMP.size
+    try:
+        msg = mav.decode(bytearray(records.buffer[start:start + length]))
+    except (mavutil.mavlink.MAVError, struct.error):
+        return None
+    if msg.get_type().startswith("UNKNOWN_"):
+        follows = _STAMP.size + length
+        if records.have(follows + 1) and not records.starts_record(follows):
+            return None
+    return _STAMP.unpack_from(records.buffer, records.pos)[0], msg, length

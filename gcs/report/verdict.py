@@ -18,13 +18,21 @@ FAILED = 1
 
 
 def run_failures(summary: Mapping[str, object], config: Config) -> list[str]:
-    """One line per failure of the run summarized by ``summary`` (empty: the run did its job).
+    """One line per failure of the run summarized by ``summary`` (empty: the run did its job):
+    :func:`landing_failures`, then :func:`separation_failures`."""
+    return landing_failures(summary) + separation_failures(summary, config)
 
-    ``summary["landed"]`` gives who landed; ``summary["min_distance_m"]`` each pair's smallest
-    centre distance (m), against the sum of the config's ``radius_m`` of the two UAVs.
-    """
-    failures = [f"UAV {uav} did not land" for uav, landed in summary.get("landed", {}).items() if not landed]
+
+def landing_failures(summary: Mapping[str, object]) -> list[str]:
+    """One line per UAV that did not land (``summary["landed"]``)."""
+    return [f"UAV {uav} did not land" for uav, landed in summary.get("landed", {}).items() if not landed]
+
+
+def separation_failures(summary: Mapping[str, object], config: Config) -> list[str]:
+    """One line per pair whose smallest centre distance (``summary["min_distance_m"]``, m) fell
+    below the sum of the config's ``radius_m`` of its two UAVs."""
     radius = {u.id: u.radius_m for u in config.uavs}
+    failures = []
     for pair, distance in summary.get("min_distance_m", {}).items():
         i, j = (int(u) for u in pair.split("-"))
         required = radius[i] + radius[j]

@@ -5,13 +5,16 @@ with pymavlink (or MAVSDK with ``supervisor.link: mavsdk``), takes UGV states fr
 (``supervisor.ugv_source``), and runs the control loop at ``control.rate_hz`` on a monotonic
 clock (``supervisor.speed`` times faster to pair with an accelerated ``safeland sim``).
 
-Exit status: 0 once every UAV has landed and disarmed; 1 if any failed (the reason is
-printed); 3 on ``--duration`` elapsed; 130 on Ctrl-C / SIGTERM, after commanding every
-airborne UAV to hold (AUTO.LOITER). Logs are closed on every path.
+Exit status: 0 once every UAV has landed and disarmed and no two UAVs came closer than the
+sum of their radii (as the supervisor measured them); 1 if a UAV failed or a pair came too
+close (each reason on stderr); 2 on a bad input (config, key file, a port already in use,
+a run folder that holds a run); 3 on ``--duration`` elapsed; 130 on Ctrl-C / SIGTERM, after
+commanding every airborne UAV to hold (AUTO.LOITER). Logs are closed on every path.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import sys
@@ -20,8 +23,9 @@ from datetime import datetime
 from pathlib import Path
 from typing import Callable
 
-from gcs.config import Config, load_config
-from gcs.config import SigningKey, SigningKeyError
+from gcs.config import Config, SigningKey, load_config
+from gcs.inputs import InputError, config_file, existing_file, output_folder, positive_float
+from gcs.report.verdict import FAILED, separation_failures
 from gcs.supervisor.garbage import TickGarbage
 from gcs.supervisor.loop import Supervisor
 from gcs.supervisor.mission import Phase
@@ -87,7 +91,10 @@ def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
 
     previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        uavs, ugvs = open_links(config, recorder, clock, signing)
+        try:
+            uavs, ugvs = open_links(config, recorder, clock, signing)
+        except OSError as error:  # a port taken, a device missing: the message names it
+            raise InputError(f"cannot open the vehicle links: {error}") from None
         supervisor = Supervisor(config, uavs, ugvs, recorder=recorder, garbage=garbage)
         period = 1.0 / config.control.rate_hz
         garbage.start()
@@ -126,11 +133,13 @@ def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("config", type=Path, help="scenario YAML (vehicles, links, law)")
-    parser.add_argument("--run-dir", type=Path, metavar="DIR", help="where the logs go (default runs/supervise-<time>)")
-    parser.add_argument("--duration", type=float, metavar="S", help="give up after S seconds (supervisor clock)")
-    parser.add_argument("--speed", type=float, help="override supervisor.speed (clock rate vs wall clock)")
-    parser.add_argument("--signing-key", type=Path, metavar="FILE", help="MAVLink 2 signing key (32 bytes)")
+    parser.add_argument("config", type=config_file,
+                        help="scenario: a YAML file (vehicles, links, law) or the name of a shipped one")
+    parser.add_argument("--out", "--run-dir", dest="out", type=output_folder, metavar="DIR",
+                        help="run folder for the logs (default runs/supervise-<time>; --run-dir is the old name)")
+    parser.add_argument("--duration", type=positive_float, metavar="S", help="give up after S seconds (supervisor clock)")
+    parser.add_argument("--speed", type=positive_float, help="override supervisor.speed (clock rate vs wall clock)")
+    parser.add_argument("--signing-key", type=existing_file, metavar="FILE", help="MAVLink 2 signing key (32 bytes)")
     parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", help="override a config field")
 
 
@@ -138,19 +147,19 @@ def run(args: argparse.Namespace) -> int:
     overrides = list(args.set) + ([f"supervisor.speed={args.speed}"] if args.speed else []) + (
         [f"mavlink.signing.key_file={args.signing_key}"] if args.signing_key else [])
     config = load_config(args.config, overrides)
-    run_dir = args.run_dir or Path("runs") / f"supervise-{datetime.now():%Y%m%d-%H%M%S}"
+    run_dir = args.out or Path("runs") / f"supervise-{datetime.now():%Y%m%d-%H%M%S}"
     if run_dir.exists() and any(run_dir.iterdir()):
-        print(f"safeland supervise: {run_dir} already holds a run; choose another --run-dir", file=sys.stderr)
-        return 2
-    try:
-        SigningKey.load(config.mavlink.signing.key_file) if config.mavlink.signing.key_file else None
-    except SigningKeyError as error:
-        print(f"safeland supervise: {error}", file=sys.stderr)
-        return 2
+        raise InputError(f"{run_dir} already holds a run; choose another --out")
+    if config.mavlink.signing.key_file:
+        SigningKey.load(config.mavlink.signing.key_file)  # a bad key stops here, before any link opens
     status, supervisor = supervise(config, run_dir, duration_s=args.duration)
     if supervisor is not None:
         for uav_id, mission in zip(supervisor.uav_ids, supervisor.missions):
             line = f"UAV {uav_id}: {mission.phase.value}" + (f" ({mission.reason})" if mission.phase is Phase.FAILED else "")
             print(line, file=sys.stderr if mission.phase is Phase.FAILED else sys.stdout)
+    summary_path = run_dir / "summary.json"
+    too_close = separation_failures(json.loads(summary_path.read_text()), config) if summary_path.is_file() else []
+    for failure in too_close:
+        print(f"safeland supervise: FAILED: {failure}", file=sys.stderr)
     print(f"run folder: {run_dir}")
-    return status
+    return FAILED if status == 0 and too_close else status
