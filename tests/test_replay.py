@@ -16,7 +16,7 @@ from gcs.cli import main  # noqa: E402
 from gcs.config import dump_config, load_config  # noqa: E402
 from gcs.control.filter import SafetyFilter  # noqa: E402
 from gcs.control.snapshot import Snapshot  # noqa: E402
-from gcs.logs.replay import rebuild_from_tlog  # noqa: E402
+from gcs.logs.audit import audit_report, read_log, separations  # noqa: E402
 from gcs.logs.snapshots import SnapshotLog, read_snapshot_header, read_snapshots  # noqa: E402
 from gcs.logs.ticks import TicksWriter  # noqa: E402
 from gcs.logs.tlog import TlogWriter  # noqa: E402
@@ -197,17 +197,9 @@ def test_replay_redraws_the_plots_without_a_summary(tmp_path, config, states):
     assert not (run / "replay.json").exists()
     assert report["plot_summary"].startswith("recomputed")
     names = sorted(Path(p).name for p in report["plots"])
-    assert names == ["barriers.png", "landing_barrier_error_frame.png", "positions.png", "trajectories_3d.png"]
+    assert names == sorted(f"{name}.png" for name in ("positions", "separation", "landing_barrier", "commands",
+                                                       "status", "trajectories", "landing_barrier_error_frame"))
     assert all((out / n).stat().st_size > 1000 for n in names)
-
-
-def test_replay_summarises_a_flight_tlog_in_the_run_folder(tmp_path, config, states):
-    run = tmp_path / "run"
-    _write_run(run, config, states)
-    _write_tlog(run / "flight.tlog", config, with_ugvs=False)
-    code, report = _replay(run, "--no-plots")
-    assert code == 0
-    assert report["tlog"]["ugv_source"] is None and report["tlog"]["uavs"]["1"]["setpoints"] == 4
 
 
 def test_replay_without_the_snapshot_log_exits_2_naming_it(tmp_path, config, states, capsys):
@@ -216,7 +208,7 @@ def test_replay_without_the_snapshot_log_exits_2_naming_it(tmp_path, config, sta
     (run / "snapshots.jsonl").unlink()
     code, report = _replay(run)
     assert code == 2 and report == {}
-    assert "snapshots.jsonl: missing" in capsys.readouterr().err
+    assert "not a SafeLand run folder (no snapshots.jsonl" in capsys.readouterr().err
 
 
 def test_replay_without_a_config_exits_2_naming_it(tmp_path, config, states, capsys):
@@ -251,9 +243,11 @@ def test_replay_of_a_missing_path_exits_2(tmp_path, capsys):
     assert "nowhere: no such run folder or tlog file" in capsys.readouterr().err
 
 
-# ---------------------------------------------------------------------- tlog alone
+# ---------------------------------------------------------------------- a tlog, synthetic
 UAV_ENU = {1: (1.0, 2.0, 3.0), 2: (-4.0, 0.5, 1.25), 3: (10.0, -20.0, 0.5)}
 UGV_ENU = {1: (-2.0, 2.0, 0.1), 3: (2.0, -2.0, 0.1)}
+MAV_TYPE_QUADROTOR, MAV_TYPE_GROUND_ROVER, MAV_TYPE_GCS = 2, 10, 6
+MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_INVALID = 12, 8
 
 
 def _gpi(mav, config, enu, vel_enu, boot_ms):
@@ -266,16 +260,19 @@ def _gpi(mav, config, enu, vel_enu, boot_ms):
 
 
 def _write_tlog(path: Path, config, with_ugvs: bool) -> None:
-    """Per UAV 3 GLOBAL_POSITION_INT and 4 velocity setpoints from the GCS (one ignores velocity)."""
+    """Per UAV a PX4 HEARTBEAT (OFFBOARD, armed), 3 GLOBAL_POSITION_INT and 4 setpoints from the
+    GCS (one ignores velocity); the GCS's own HEARTBEAT; per UGV a rover HEARTBEAT and 3 positions."""
     gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     with TlogWriter(path) as writer:
         def put(mav, msg, t):
             msg.pack(mav)
             writer.write(msg.get_msgbuf(), t)
 
+        put(gcs, gcs.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 4), T0 - 0.5)
         for k in range(3):
             for uav, enu in UAV_ENU.items():
                 mav = mavlink.MAVLink(None, srcSystem=uav, srcComponent=1)
+                put(mav, mav.heartbeat_encode(MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, 145, 0x00060000, 4), T0 + 0.1 * k)
                 put(mav, _gpi(mav, config, enu, (0.5, -0.25, 0.1 * uav), 100 * k), T0 + 0.1 * k)
                 speed = 0.5 * uav
                 # ENU (speed, 0, speed/2) as NED (0, speed, -speed/2), velocity only
@@ -284,59 +281,69 @@ def _write_tlog(path: Path, config, with_ugvs: bool) -> None:
             if with_ugvs:
                 for ugv, enu in UGV_ENU.items():
                     mav = mavlink.MAVLink(None, srcSystem=100 + ugv, srcComponent=1)
+                    put(mav, mav.heartbeat_encode(MAV_TYPE_GROUND_ROVER, MAV_AUTOPILOT_PX4, 1, 0, 3), T0 + 0.1 * k)
                     put(mav, _gpi(mav, config, enu, (0.2, 0.0, 0.0), 100 * k), T0 + 0.1 * k + 0.02)
         for uav in UAV_ENU:
             put(gcs, gcs.set_position_target_local_ned_encode(0, uav, 1, 1, 3527 | 8 | 16 | 32, 1, 2, 3, 9, 9, 9,
                                                               0, 0, 0, 0, 0), T0 + 1.0)
 
 
-def test_tlog_rebuild_converts_positions_and_setpoints_to_enu(tmp_path, config):
+def _origin(config):
+    return config.origin.lat_deg, config.origin.lon_deg, config.origin.alt_m
+
+
+def test_audit_converts_positions_and_setpoints_to_world_enu(tmp_path, config):
     path = tmp_path / "flight.tlog"
     _write_tlog(path, config, with_ugvs=True)
-    rebuilt = rebuild_from_tlog(path, config)
+    audit = read_log(path, _origin(config))
+    assert sorted(audit.vehicles) == [1, 2, 3, 101, 103] and audit.other_systems == {255: 13}
     for uav, enu in UAV_ENU.items():
-        stream = rebuilt.uav_positions[uav]
-        assert stream.system_id == uav and stream.t.shape == (3,)
-        np.testing.assert_allclose(stream.position, np.tile(enu, (3, 1)), atol=0.02)  # 1e-7 deg is ~1 cm
-        np.testing.assert_allclose(stream.velocity, np.tile((0.5, -0.25, 0.1 * uav), (3, 1)), atol=1e-12)
-        sent = rebuilt.uav_setpoints[uav]
-        assert sent.count == 4 and sent.t.shape == (3,)
-        np.testing.assert_allclose(sent.velocity, np.tile((0.5 * uav, 0.0, 0.25 * uav), (3, 1)), atol=1e-6)
-    assert sorted(rebuilt.ugv_positions) == [1, 3]
-    np.testing.assert_allclose(rebuilt.ugv_positions[3].position[0], UGV_ENU[3], atol=0.02)
-    assert rebuilt.ugv_positions[3].system_id == 103
+        vehicle = audit.vehicles[uav]
+        np.testing.assert_allclose(vehicle.track.position, np.tile(enu, (3, 1)), atol=0.02)  # 1e-7 deg is ~1 cm
+        np.testing.assert_allclose(vehicle.track.velocity, np.tile((0.5, -0.25, 0.1 * uav), (3, 1)), atol=1e-12)
+        assert vehicle.setpoints == 4 and len(vehicle.velocity_setpoints) == 3
+        np.testing.assert_allclose([s[1:] for s in vehicle.velocity_setpoints], np.tile((0.5 * uav, 0.0, 0.25 * uav),
+                                                                                        (3, 1)), atol=1e-6)
+        assert vehicle.heartbeats[0][1:] == ("OFFBOARD", True)
+    np.testing.assert_allclose(audit.vehicles[103].track.position[0], UGV_ENU[3], atol=0.02)
+    assert audit.aircraft() == [1, 2, 3], "rovers are not among the aircraft"
 
 
-def test_replay_of_a_tlog_alone_reports_setpoints_and_no_ugv_source(tmp_path, config):
-    path = tmp_path / "flight.tlog"
-    _write_tlog(path, config, with_ugvs=False)
-    cfg = tmp_path / "scenario.yaml"
-    cfg.write_text(dump_config(config))
-    assert main(["replay", str(path), "--config", str(cfg)]) == 0
-    report = json.loads((tmp_path / "replay.json").read_text())
-    assert report["source"] == "tlog"
-    assert report["ugv_source"] is None and report["ugvs"] == {}
-    for uav in UAV_ENU:
-        entry = report["uavs"][str(uav)]
-        assert (entry["system_id"], entry["position_samples"], entry["setpoints"], entry["velocity_setpoints"]) == \
-            (uav, 3, 4, 3)
-        assert entry["max_commanded_speed_mps"] == pytest.approx(0.5 * uav * np.sqrt(1.25), rel=1e-6)
-    assert "not compared" in report["not_rebuilt"]
-
-
-def test_replay_of_a_tlog_with_rover_positions_names_the_source(tmp_path, config):
+def test_audit_separations_name_the_closest_pair(tmp_path, config):
     path = tmp_path / "flight.tlog"
     _write_tlog(path, config, with_ugvs=True)
-    (tmp_path / "config.yaml").write_text(dump_config(config))
-    assert main(["replay", str(path)]) == 0
-    report = json.loads((tmp_path / "replay.json").read_text())
-    assert report["ugv_source"] == "tlog"
-    assert report["ugvs"] == {"1": {"system_id": 101, "position_samples": 3},
-                              "3": {"system_id": 103, "position_samples": 3}}
+    audit = read_log(path, _origin(config))
+    report = audit_report(audit, separations(audit), 0.5)["separation"]
+    assert report["aircraft"] == [1, 2, 3]
+    expected = np.linalg.norm(np.subtract(UAV_ENU[1], UAV_ENU[2]))
+    assert report["closest"]["pair"] == [1, 2] and report["closest"]["min_m"] == pytest.approx(expected, abs=0.03)
+    assert report["pairs"]["1-3"]["below_required"] is False
 
 
-def test_replay_of_a_tlog_without_a_config_exits_2(tmp_path, config, capsys):
+def test_replay_of_a_tlog_alone_needs_no_config(tmp_path, config, capsys):
     path = tmp_path / "flight.tlog"
     _write_tlog(path, config, with_ugvs=False)
-    assert main(["replay", str(path)]) == 2
-    assert "config.yaml: missing" in capsys.readouterr().err
+    assert main(["replay", str(path), "--origin", ",".join(map(str, _origin(config)))]) == 0
+    out = tmp_path / "flight-replay"
+    report = json.loads((out / "replay.json").read_text())
+    assert report["source"] == "tlog" and report["origin"]["from"] == "--origin"
+    assert sorted(report["vehicles"]) == ["1", "2", "3"]
+    for uav in UAV_ENU:
+        entry = report["vehicles"][str(uav)]
+        assert (entry["type"], entry["autopilot"], entry["positions"]) == ("QUADROTOR", "PX4", 3)
+        assert (entry["setpoints"]["count"], entry["setpoints"]["velocity"]) == (4, 3)
+        assert entry["setpoints"]["from_systems"] == {"255": 4}
+        assert entry["setpoints"]["max_speed_mps"] == pytest.approx(0.5 * uav * np.sqrt(1.25), rel=1e-6)
+    assert sorted(p.name for p in out.glob("log_*.png")) == ["log_modes.png", "log_separation.png",
+                                                             "log_trajectories.png"]
+    assert "closest systems 1-2" in capsys.readouterr().out
+
+
+def test_replay_of_a_run_folder_audits_its_flight_tlog(tmp_path, config, states):
+    run = tmp_path / "run"
+    _write_run(run, config, states)
+    _write_tlog(run / "flight.tlog", config, with_ugvs=False)
+    code, report = _replay(run, "--no-plots")
+    assert code == 0
+    assert report["tlog"]["origin"]["from"] == "the run's config"
+    assert report["tlog"]["vehicles"]["1"]["setpoints"]["count"] == 4

@@ -109,6 +109,22 @@ class _TickRows(NamedTuple):
     pairs: PairRows
 
 
+class RowMargins(NamedTuple):
+    """How far a command meets the rows of one snapshot (see :meth:`SafetyFilter.row_margins`).
+
+    landing : (N,) ``a_k . u_k - lb_k`` of each UAV's landing row, ``inf`` where the row is off.
+    pair_i, pair_j : (P,) the UAV indices of each pair row.
+    pair : (P,) ``c_i . u_i + c_j . u_j - lb`` of each pair row.
+    box : (N,) ``sigma - max |u_k|``, m/s. Negative: the row or the box is broken.
+    """
+
+    landing: np.ndarray
+    pair_i: np.ndarray
+    pair_j: np.ndarray
+    pair: np.ndarray
+    box: np.ndarray
+
+
 class _Solution(NamedTuple):
     """A tick's commands with their statuses and check results, and the kept pair rows."""
 
@@ -170,6 +186,20 @@ class SafetyFilter:
             solution = self._solve_pruned(rows, snap.controlled)
         return self._command(solution, rows.nominal, rows.landing.h, rows.zone, rows.pairs.h[solution.kept],
                              solve_before)
+
+    def row_margins(self, snap: Snapshot, velocity: np.ndarray) -> RowMargins:
+        """How far the command ``velocity`` ((N, 3) world ENU, m/s) meets each row the filter imposes
+        on ``snap``, without solving: for a command the filter did not choose (``safeland replay
+        --shadow``). The rows are the numpy reference rows (``gcs.control.rows``); for a fleet
+        solved in pieces only the pair rows that can bind inside the box are there.
+        """
+        rows = self._tick_rows(snap)
+        pairs = rows.pairs
+        landing = np.where(rows.landing_on, np.einsum("ij,ij->i", rows.landing.a, velocity) - rows.landing.lb, np.inf)
+        pair = (np.einsum("ij,ij->i", pairs.ci, velocity[pairs.i]) + np.einsum("ij,ij->i", pairs.cj, velocity[pairs.j])
+                - pairs.lb)
+        return RowMargins(landing=landing, pair_i=pairs.i, pair_j=pairs.j, pair=pair,
+                          box=self.gains.sigma - np.abs(velocity).max(axis=1, initial=0.0))
 
     def _step_small(self, fleet: _MaskedFleet, tick: SmallFleetTick, solve_before: float) -> Command:
         """:meth:`step` for a one-QP fleet from the QP :class:`SmallFleetLaw` built."""

@@ -1,30 +1,36 @@
-"""``safeland replay``: re-run the safety filter on a logged run and compare the setpoints.
+"""``safeland replay``: re-run the law on a run folder, or audit any MAVLink log.
 
 Two inputs:
 
 ``safeland replay RUN_DIR``
-    A run folder with ``config.yaml`` (the exact config the run used; ``--config`` replaces
-    it), ``snapshots.jsonl`` (what the law saw and what was sent) and ``ticks.csv``. Every
-    logged snapshot goes through ``SafetyFilter.from_config(config).step`` again, in order,
-    and the result is compared with the velocity setpoint that was sent. The law is a pure
-    function of the snapshot, so the difference should be float rounding (0 or ~1e-15 m/s);
-    anything larger means the setpoint sent was not the law's answer to that snapshot (a
-    different config or code, or the supervisor overrode the command). ``replay.json`` gets
-    ``ticks``, ``max_setpoint_diff`` (m/s, over every tick, UAV and axis), its per-UAV values,
-    where it happened and ``status_mismatches`` (ticks x UAVs whose status differs). The plots
-    are redrawn from ``ticks.csv`` (with the run's ``summary.json``, or one recomputed without
-    touchdowns). A ``flight.tlog`` in the folder is summarised as below.
+    A run folder of ``safeland simulate``, ``supervise`` or ``demo``: ``config.yaml`` (the exact
+    config the run used; ``--config`` replaces it), ``snapshots.jsonl`` (what the law saw and what
+    was sent) and ``ticks.csv``. Every logged snapshot goes through
+    ``SafetyFilter.from_config(config).step`` again, in order, and the result is compared with the
+    velocity setpoint that was sent. The law is a pure function of the snapshot, so the difference
+    should be float rounding (0 or ~1e-15 m/s); anything larger means the setpoint sent was not
+    the law's answer to that snapshot (a different config or code, or the supervisor overrode the
+    command). ``replay.json`` gets ``ticks``, ``max_setpoint_diff`` (m/s, over every tick, UAV and
+    axis), its per-UAV values, where it happened and ``status_mismatches`` (ticks x UAVs whose
+    status differs). The figures are redrawn from ``ticks.csv`` (with the run's ``summary.json``,
+    or one recomputed without touchdowns). A ``flight.tlog`` in the folder is audited as below,
+    under ``tlog`` (its figures named ``log_*``).
 
 ``safeland replay FILE.tlog``
-    A MAVLink log alone (``--config``, or the ``config.yaml`` beside it, gives the system ids
-    and the geodetic origin). Rebuilt, per UAV: its GLOBAL_POSITION_INT stream in world ENU and
-    the SET_POSITION_TARGET_LOCAL_NED setpoints sent to it; per UGV (rover system ``100 + id``
-    unless configured): its GLOBAL_POSITION_INT stream, if the log holds one. Not rebuilt: the
-    snapshots the law saw (radii, flags, pad extrapolation) are not in a tlog, so nothing is
-    compared with the law. ``replay.json`` lists the counts and the largest commanded speed;
-    ``ugv_source`` is ``null`` when the log holds no UGV positions.
+    Any MAVLink log in MAVProxy's tlog format (written by SafeLand, MAVProxy, QGroundControl or
+    any client), no SafeLand config needed (:mod:`gcs.logs.audit`): the vehicles from their
+    HEARTBEATs, their trajectories in one world ENU frame (origin ``--origin LAT,LON,ALT``, else
+    the first HOME_POSITION, else the first position), their mode, arming and landed state over
+    time, the smallest separation of every pair of aircraft with when and who, the setpoints sent
+    to each. ``--radius R`` (default 0.25 m) sets the distance a pair must keep, ``2R``. With
+    ``--shadow CONFIG`` the law of CONFIG runs on the logged states (:mod:`gcs.logs.shadow`):
+    where the logged commands broke a row and what SafeLand would have commanded; the config's
+    origin and radii are then used. ``replay.json`` and the figures go to ``--out`` (default: a
+    folder ``<name>-replay`` beside the log).
 
-Exit status 0 on success, 2 on a missing file or a bad config (the message names the file).
+Exit status 0 when the replay or the audit is written, 2 on a missing, unreadable or foreign
+input (a folder that is no run folder, a file that holds no MAVLink record), a bad config, or
+a config that does not fit the log (the message names the file).
 """
 from __future__ import annotations
 
@@ -32,22 +38,22 @@ import argparse
 import json
 import logging
 import os
-import sys
-from collections import Counter
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pymap3d
 
 from gcs.config import Config, ConfigError, load_config
 from gcs.control.filter import SafetyFilter
 from gcs.control.snapshot import Snapshot
+from gcs.inputs import InputError, config_file, output_folder, positive_float
+from gcs.logs.audit import audit_report, read_log, separations
+from gcs.logs.shadow import run_shadow, shadow_report
 from gcs.logs.snapshots import read_snapshot_header, read_snapshots
 from gcs.logs.ticks import read_ticks
-from gcs.logs.tlog import read_tlog
-from gcs.report.plots import plot_run
+from gcs.report.audit_figures import plot_audit
+from gcs.report.plots import FIGURE_FORMATS, plot_run
 from gcs.report.summary import json_safe, summarize
 
 logger = logging.getLogger(__name__)
@@ -58,16 +64,8 @@ TICKS_FILE = "ticks.csv"
 SUMMARY_FILE = "summary.json"
 TLOG_FILE = "flight.tlog"
 REPLAY_FILE = "replay.json"
-
-ROVER_SYSID_BASE = 100
-"""A UGV's MAVLink system id is ``100 + id`` unless ``ugvs[k].mavlink.system_id`` says otherwise."""
-MAV_FRAME_LOCAL_NED = 1
-VELOCITY_IGNORE_BITS = 8 | 16 | 32
-"""SET_POSITION_TARGET_LOCAL_NED type_mask bits that mark vx, vy, vz as ignored."""
-
-
-class ReplayInputError(Exception):
-    """A missing or unreadable input file; the message names it."""
+DEFAULT_RADIUS_M = 0.25
+"""An aircraft's safety radius in a log audit without a config: SafeLand's default ``radius_m``."""
 
 
 # ---------------------------------------------------------------------- run folder
@@ -162,12 +160,13 @@ def replay_setpoints(config: Config, uav_ids: list[int], records: Iterable[tuple
     )
 
 
-def replay_run(run_dir: Path, config: Config, out_dir: Path | None = None, plots: bool = True) -> dict[str, object]:
+def replay_run(run_dir: Path, config: Config, out_dir: Path | None = None, plots: bool = True,
+               figure_format: str = "png") -> dict[str, object]:
     """Replay a run folder (see the module docstring); write and return ``replay.json``'s content.
 
     Raises
     ------
-    ReplayInputError : a needed file is missing or malformed.
+    InputError : a needed file is missing or malformed.
     ConfigError : the config does not fit the log.
     """
     out = run_dir if out_dir is None else out_dir
@@ -179,184 +178,74 @@ def replay_run(run_dir: Path, config: Config, out_dir: Path | None = None, plots
     try:
         header = read_snapshot_header(snapshots_path)
     except ValueError as error:
-        raise ReplayInputError(str(error)) from None
+        raise InputError(str(error)) from None
     result = replay_setpoints(config, header.uav_ids, _reader_errors_as_input(read_snapshots(snapshots_path)),
                               str(snapshots_path))
     report: dict[str, object] = {"source": "run_dir", "run_dir": str(run_dir), **result.as_json()}
     if plots:
-        report.update(_redraw_plots(run_dir, ticks_path, config, out))
+        report.update(_redraw_plots(run_dir, ticks_path, config, out, figure_format))
     tlog_path = run_dir / TLOG_FILE
     if tlog_path.is_file():
-        report["tlog"] = tlog_report(rebuild_from_tlog(tlog_path, config), tlog_path)
+        radius = max(u.radius_m for u in config.uavs)
+        report["tlog"] = audit_log(tlog_path, out, _origin_of(config), "the run's config", 2.0 * radius,
+                                   plots=plots, figure_format=figure_format)
     _write_json(out / REPLAY_FILE, report)
     return report
 
 
 def _reader_errors_as_input(records: Iterator[tuple[Snapshot, np.ndarray, list[str]]]
                             ) -> Iterator[tuple[Snapshot, np.ndarray, list[str]]]:
-    """``records`` with the reader's ``ValueError`` (malformed line, names it) as :class:`ReplayInputError`."""
+    """``records`` with the reader's ``ValueError`` (malformed line, names it) as :class:`InputError`."""
     try:
         yield from records
     except ValueError as error:
-        raise ReplayInputError(str(error)) from None
+        raise InputError(str(error)) from None
 
 
-def _redraw_plots(run_dir: Path, ticks_path: Path, config: Config, out: Path) -> dict[str, object]:
+def _redraw_plots(run_dir: Path, ticks_path: Path, config: Config, out: Path, figure_format: str) -> dict[str, object]:
     try:
         table = read_ticks(ticks_path)
     except ValueError as error:
-        raise ReplayInputError(str(error)) from None
+        raise InputError(str(error)) from None
     summary_path = run_dir / SUMMARY_FILE
     if summary_path.is_file():
         try:
             summary = json.loads(summary_path.read_text(encoding="utf-8"))
         except json.JSONDecodeError as error:
-            raise ReplayInputError(f"{summary_path}: not valid JSON: {error}") from None
+            raise InputError(f"{summary_path}: not valid JSON: {error}") from None
         source = str(summary_path)
     else:
         summary = summarize(table, config, {})
         source = "recomputed from ticks.csv without touchdowns"
-    paths = plot_run(table, config, summary, out)
+    paths = plot_run(table, config, summary, out, figure_format=figure_format)
     return {"plots": [str(p) for p in paths], "plot_summary": source}
 
 
-# ---------------------------------------------------------------------- tlog
-@dataclass(frozen=True)
-class PositionStream:
-    """One vehicle's GLOBAL_POSITION_INT messages (K of them) in world ENU.
-
-    t : (K,) record time stamps, s since the Unix epoch. position : (K, 3) m, from lat, lon and
-    ``alt`` (AMSL, not ``relative_alt``) around the config's origin. velocity : (K, 3) m/s.
-    """
-
-    system_id: int
-    t: np.ndarray
-    position: np.ndarray
-    velocity: np.ndarray
-
-
-@dataclass(frozen=True)
-class SetpointStream:
-    """The SET_POSITION_TARGET_LOCAL_NED messages addressed to one UAV.
-
-    count : all of them. t : (V,) Unix s, velocity : (V, 3) world ENU m/s, of the V that command
-    a velocity in MAV_FRAME_LOCAL_NED (velocity bits not ignored).
-    """
-
-    system_id: int
-    count: int
-    t: np.ndarray
-    velocity: np.ndarray
+# ---------------------------------------------------------------------- any MAVLink log
+def audit_log(path: Path, out: Path, origin: tuple[float, float, float] | None, origin_source: str,
+              required_m: float, shadow_config: Config | None = None, plots: bool = True,
+              figure_format: str = "png") -> dict[str, object]:
+    """Audit the tlog ``path`` (:mod:`gcs.logs.audit`), run the shadow law of ``shadow_config`` on it
+    when given (:mod:`gcs.logs.shadow`), draw the figures into ``out``; returns the report."""
+    audit = read_log(path, origin, origin_source)
+    separation = separations(audit)
+    report = audit_report(audit, separation, required_m)
+    shadow = None
+    if shadow_config is not None:
+        shadow = run_shadow(audit, shadow_config)
+        report["shadow"] = {"config": shadow_config.name, **shadow_report(shadow)}
+    if plots:
+        report["plots"] = [str(p) for p in plot_audit(audit, separation, required_m, out, shadow, figure_format)]
+    return report
 
 
-@dataclass(frozen=True)
-class TlogRebuild:
-    """What a tlog alone tells about a run: per UAV id and per UGV id, nothing invented."""
-
-    uav_positions: dict[int, PositionStream]
-    uav_setpoints: dict[int, SetpointStream]
-    ugv_positions: dict[int, PositionStream]
-    skipped: dict[str, int] = field(default_factory=dict)
+def _origin_of(config: Config) -> tuple[float, float, float]:
+    return config.origin.lat_deg, config.origin.lon_deg, config.origin.alt_m
 
 
-@dataclass
-class _Collect:
-    t: list[float] = field(default_factory=list)
-    rows: list[tuple[float, ...]] = field(default_factory=list)
-    count: int = 0
-
-
-def uav_system_ids(config: Config) -> dict[int, int]:
-    """MAVLink system id per UAV id: ``uavs[k].mavlink.system_id``, else the UAV id."""
-    return {u.id: u.mavlink.system_id or u.id for u in config.uavs}
-
-
-def ugv_system_ids(config: Config) -> dict[int, int]:
-    """MAVLink system id per UGV id: ``ugvs[k].mavlink.system_id``, else ``100 + id``."""
-    return {g.id: g.mavlink.system_id or ROVER_SYSID_BASE + g.id for g in config.ugvs}
-
-
-def rebuild_from_tlog(path: Path, config: Config) -> TlogRebuild:
-    """Rebuild per-vehicle positions and the UAV setpoints from a tlog (see :class:`TlogRebuild`).
-
-    Raises
-    ------
-    ReplayInputError : when ``path`` is not a file.
-    """
-    uav_sysid = uav_system_ids(config)
-    ugv_sysid = ugv_system_ids(config)
-    positions: dict[int, _Collect] = {s: _Collect() for s in (*uav_sysid.values(), *ugv_sysid.values())}
-    setpoints: dict[int, _Collect] = {s: _Collect() for s in uav_sysid.values()}
-    skipped: Counter = Counter()
-    try:
-        messages = read_tlog(path, skipped)
-    except FileNotFoundError as error:
-        raise ReplayInputError(str(error)) from None
-    for t, msg in messages:
-        kind = msg.get_type()
-        if kind == "GLOBAL_POSITION_INT" and msg.get_srcSystem() in positions:
-            stream = positions[msg.get_srcSystem()]
-            stream.t.append(t)
-            stream.rows.append((msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, msg.vy * 1e-2, msg.vx * 1e-2,
-                                -msg.vz * 1e-2))
-        elif kind == "SET_POSITION_TARGET_LOCAL_NED" and msg.target_system in setpoints:
-            stream = setpoints[msg.target_system]
-            stream.count += 1
-            if msg.coordinate_frame == MAV_FRAME_LOCAL_NED and not msg.type_mask & VELOCITY_IGNORE_BITS:
-                stream.t.append(t)
-                stream.rows.append((msg.vy, msg.vx, -msg.vz))
-    origin = config.origin
-    enu = {s: _to_enu(s, c, (origin.lat_deg, origin.lon_deg, origin.alt_m)) for s, c in positions.items()}
-    return TlogRebuild(
-        uav_positions={u: enu[s] for u, s in uav_sysid.items()},
-        uav_setpoints={u: SetpointStream(system_id=s, count=setpoints[s].count, t=np.array(setpoints[s].t),
-                                         velocity=np.array(setpoints[s].rows, dtype=float).reshape(-1, 3))
-                       for u, s in uav_sysid.items()},
-        ugv_positions={g: enu[s] for g, s in ugv_sysid.items() if enu[s].t.size},
-        skipped=dict(skipped),
-    )
-
-
-def _to_enu(system_id: int, collected: _Collect, origin: tuple[float, float, float]) -> PositionStream:
-    rows = np.array(collected.rows, dtype=float).reshape(-1, 6)
-    e, n, u = pymap3d.geodetic2enu(rows[:, 0], rows[:, 1], rows[:, 2], *origin)
-    return PositionStream(system_id=system_id, t=np.array(collected.t), position=np.column_stack((e, n, u)),
-                          velocity=rows[:, 3:6])
-
-
-def tlog_report(rebuild: TlogRebuild, path: Path) -> dict[str, object]:
-    """The JSON summary of a :class:`TlogRebuild` (counts, times, largest commanded speed)."""
-    uavs: dict[str, object] = {}
-    for uav, stream in rebuild.uav_positions.items():
-        sent = rebuild.uav_setpoints[uav]
-        speed = np.linalg.norm(sent.velocity, axis=1)
-        uavs[str(uav)] = {
-            "system_id": stream.system_id,
-            "position_samples": int(stream.t.size),
-            "first_unix_s": float(stream.t[0]) if stream.t.size else None,
-            "last_unix_s": float(stream.t[-1]) if stream.t.size else None,
-            "setpoints": sent.count,
-            "velocity_setpoints": int(sent.t.size),
-            "max_commanded_speed_mps": float(speed.max()) if speed.size else None,
-        }
-    return {
-        "tlog": str(path),
-        "rebuilt": "per UAV: GLOBAL_POSITION_INT (world ENU from lat, lon, alt AMSL) and the "
-                   "SET_POSITION_TARGET_LOCAL_NED setpoints addressed to it; per UGV: GLOBAL_POSITION_INT if logged",
-        "not_rebuilt": "the snapshots the law saw and its statuses are not in a tlog: setpoints are not "
-                       "compared with the law",
-        "uavs": uavs,
-        "ugv_source": "tlog" if rebuild.ugv_positions else None,
-        "ugvs": {str(g): {"system_id": s.system_id, "position_samples": int(s.t.size)}
-                 for g, s in rebuild.ugv_positions.items()},
-        "skipped_messages": rebuild.skipped,
-    }
-
-
-# ---------------------------------------------------------------------- output
 def _required(path: Path, what: str) -> Path:
     if not path.is_file():
-        raise ReplayInputError(f"{path}: missing ({what})")
+        raise InputError(f"{path}: missing ({what})")
     return path
 
 
@@ -369,43 +258,91 @@ def _write_json(path: Path, report: dict[str, object]) -> None:
 
 
 # ---------------------------------------------------------------------- command line
+def origin_argument(text: str) -> tuple[float, float, float]:
+    """``type=`` of ``--origin``: ``LAT,LON,ALT`` in degrees and metres AMSL."""
+    words = text.split(",")
+    try:
+        lat, lon, alt = (float(w) for w in words)
+    except ValueError:
+        raise InputError(f"{text!r}: expected LAT,LON,ALT (degrees, degrees, metres), e.g. 47.397742,8.545594,488")
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and np.isfinite(alt)):
+        raise InputError(f"{text!r}: latitude within +-90, longitude within +-180, a finite altitude")
+    return lat, lon, alt
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("source", type=Path, metavar="RUN_DIR|TLOG",
-                        help=f"a run folder ({CONFIG_FILE}, {SNAPSHOTS_FILE}, {TICKS_FILE}) or a .tlog file")
-    parser.add_argument("--config", type=Path, metavar="FILE",
-                        help=f"config to replay with (default: the {CONFIG_FILE} of the run folder or beside the tlog)")
-    parser.add_argument("--out", type=Path, metavar="DIR",
-                        help=f"where {REPLAY_FILE} and the plots go (default: the run folder or the tlog's folder)")
-    parser.add_argument("--no-plots", action="store_true", help="do not redraw the plots (ticks.csv is then not needed)")
+                        help=f"a run folder ({CONFIG_FILE}, {SNAPSHOTS_FILE}, {TICKS_FILE}) or any MAVLink .tlog")
+    parser.add_argument("--config", type=config_file, metavar="FILE",
+                        help=f"run folder: the config to replay with (default: its {CONFIG_FILE})")
+    parser.add_argument("--shadow", type=config_file, metavar="CONFIG",
+                        help="tlog: run this config's law on the logged states (its UAVs matched by MAVLink system id)")
+    parser.add_argument("--origin", type=origin_argument, metavar="LAT,LON,ALT",
+                        help="tlog: the world frame's origin (default: the shadow config's, else the log's first "
+                             "HOME_POSITION)")
+    parser.add_argument("--radius", type=positive_float, default=DEFAULT_RADIUS_M, metavar="M",
+                        help=f"tlog: each aircraft's safety radius; pairs must keep 2 x M (default {DEFAULT_RADIUS_M}; "
+                             "with --shadow the config's radii)")
+    parser.add_argument("--out", type=output_folder, metavar="DIR",
+                        help=f"where {REPLAY_FILE} and the figures go (default: the run folder, or <name>-replay "
+                             "beside the tlog)")
+    parser.add_argument("--no-plots", action="store_true", help="no figures (a run folder's ticks.csv is then not needed)")
+    parser.add_argument("--format", choices=FIGURE_FORMATS, default="png", help="figure file format (default png)")
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        return _run(args)
-    except ReplayInputError as error:
-        print(f"safeland replay: {error}", file=sys.stderr)
-        return 2
-
-
-def _run(args: argparse.Namespace) -> int:
     source: Path = args.source
     if source.is_dir():
-        config = load_config(args.config or _required(source / CONFIG_FILE, "the run's config; or give --config"))
-        report = replay_run(source, config, args.out, plots=not args.no_plots)
-        out = args.out or source
-        print(f"safeland replay: {report['ticks']} ticks, max setpoint diff {_diff_text(report['max_setpoint_diff'])}"
-              f" m/s, {report['status_mismatches']} status mismatches -> {out / REPLAY_FILE}")
-        return 0
+        return _replay_folder(args, source)
     if source.is_file():
-        config = load_config(args.config or _required(source.parent / CONFIG_FILE, "the config; or give --config"))
-        out = args.out or source.parent
-        out.mkdir(parents=True, exist_ok=True)
-        report = {"source": "tlog", **tlog_report(rebuild_from_tlog(source, config), source)}
-        _write_json(out / REPLAY_FILE, report)
-        setpoints = ", ".join(f"UAV {u}: {v['setpoints']}" for u, v in report["uavs"].items())
-        print(f"safeland replay: tlog only, setpoints {setpoints}; UGV source {report['ugv_source']} -> {out / REPLAY_FILE}")
-        return 0
-    raise ReplayInputError(f"{source}: no such run folder or tlog file")
+        return _audit_file(args, source)
+    raise InputError(f"{source}: no such run folder or tlog file")
+
+
+def _replay_folder(args: argparse.Namespace, source: Path) -> int:
+    if not (source / SNAPSHOTS_FILE).is_file():
+        raise InputError(f"{source}: not a SafeLand run folder (no {SNAPSHOTS_FILE}, the law's inputs at every tick); "
+                         "a MAVLink log is replayed as a file")
+    if args.shadow is not None or args.origin is not None:
+        raise InputError("--shadow and --origin are for a tlog; a run folder is replayed with its own config")
+    config = load_config(args.config or _required(source / CONFIG_FILE, "the run's config; or give --config"))
+    report = replay_run(source, config, args.out, plots=not args.no_plots, figure_format=args.format)
+    out = args.out or source
+    print(f"safeland replay: {report['ticks']} ticks, max setpoint diff {_diff_text(report['max_setpoint_diff'])}"
+          f" m/s, {report['status_mismatches']} status mismatches -> {out / REPLAY_FILE}")
+    return 0
+
+
+def _audit_file(args: argparse.Namespace, source: Path) -> int:
+    if args.config is not None:
+        raise InputError("--config is for a run folder; a tlog takes --shadow CONFIG")
+    shadow = load_config(args.shadow) if args.shadow is not None else None
+    origin, origin_source = (args.origin, "--origin") if args.origin is not None else (
+        (_origin_of(shadow), "the shadow config") if shadow is not None else (None, ""))
+    required = 2.0 * (max(u.radius_m for u in shadow.uavs) if shadow is not None else args.radius)
+    out = args.out or source.with_name(f"{source.stem}-replay")
+    out.mkdir(parents=True, exist_ok=True)
+    report = {"source": "tlog", **audit_log(source, out, origin, origin_source, required, shadow, not args.no_plots,
+                                            args.format)}
+    _write_json(out / REPLAY_FILE, report)
+    print(_audit_line(report) + f" -> {out / REPLAY_FILE}")
+    return 0
+
+
+def _audit_line(report: dict) -> str:
+    """One line about an audit: its vehicles, the closest pair, the shadow's broken rows."""
+    vehicles = ", ".join(f"{sid} ({v['type'].lower()}, {v['positions']} positions, {v['setpoints']['count']} setpoints)"
+                         for sid, v in report["vehicles"].items())
+    closest = report["separation"]["closest"]
+    line = f"safeland replay: {report['duration_s']:.1f} s, vehicles {vehicles}"
+    if closest is not None:
+        side = "BELOW" if closest["below_required"] else "above"
+        line += (f"; closest systems {closest['pair'][0]}-{closest['pair'][1]} {closest['min_m']:.3f} m at "
+                 f"{closest['t_s']:.1f} s ({side} {report['separation']['required_m']:.2f} m)")
+    if "shadow" in report:
+        broken = {u: v["ticks_breaking_a_row"] for u, v in report["shadow"]["uavs"].items()}
+        line += f"; shadow law: ticks whose logged command broke a row, per UAV {broken}"
+    return line
 
 
 def _diff_text(diff: float | None) -> str:

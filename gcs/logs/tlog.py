@@ -26,6 +26,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from types import TracebackType
 
+from gcs.links.base import px4_mode_name
 from gcs.logs.batched import BatchedFile
 
 os.environ["MAVLINK20"] = "1"
@@ -35,6 +36,21 @@ logger = logging.getLogger(__name__)
 
 MavlinkMessage = mavutil.mavlink.MAVLink_message
 """A decoded message of pymavlink's current dialect (fields as attributes)."""
+MAV_AUTOPILOT_PX4 = 12
+
+
+def mode_name(heartbeat: MavlinkMessage) -> str:
+    """The flight mode of a HEARTBEAT: PX4's names for PX4 (``OFFBOARD``, ``AUTO.LAND``), pymavlink's otherwise."""
+    if heartbeat.autopilot == MAV_AUTOPILOT_PX4:
+        return px4_mode_name(heartbeat.custom_mode)
+    return mavutil.mode_string_v10(heartbeat)
+
+
+def enum_name(enum: str, value: int) -> str:
+    """The name of ``value`` in the MAVLink enum ``enum`` without its prefix (``enum_name("MAV_TYPE", 2)``
+    is ``"QUADROTOR"``); the number as text when the dialect does not know it."""
+    entry = mavutil.mavlink.enums.get(enum, {}).get(value)
+    return entry.name.removeprefix(enum + "_") if entry is not None else str(value)
 
 _STAMP = struct.Struct(">Q")
 _MAVLINK_MARKERS = (0xFE, 0xFD)

@@ -17,6 +17,11 @@ LAW_STATUS_COLOURS = {"ok": "#4daf4a", "idle": "#d9d9d9", "landing_relaxed": "#f
                       "collisions_relaxed": "#e41a1c", "braking": "#000000"}
 PHASE_COLOURS = {"under the law": "#377eb8", "touchdown zone": "#984ea3", "landed": "#a6a6a6"}
 ARMING_COLOURS = {"armed": "#e41a1c", "disarmed": "#d9d9d9"}
+LANDED_STATE_COLOURS = {"ON_GROUND": "#b3de69", "IN_AIR": "#80b1d3", "TAKEOFF": "#bebada", "LANDING": "#fb8072",
+                        "UNDEFINED": "#eeeeee", "unknown": "#f7f7f7"}
+PX4_MODE_COLOURS = {"OFFBOARD": "#1f78b4", "AUTO.LOITER": "#a6cee3", "AUTO.TAKEOFF": "#33a02c",
+                    "AUTO.LAND": "#fdbf6f", "AUTO.RTL": "#cab2d6", "AUTO.MISSION": "#6a3d9a", "POSCTL": "#b15928",
+                    "ALTCTL": "#ffff99", "MANUAL": "#fb9a99", "no heartbeat": "#f7f7f7"}
 
 
 def runs(states: np.ndarray) -> list[tuple[int, int, str]]:

@@ -7,9 +7,9 @@ writes into the given folder:
 - ``px4-two-crossing.tlog``: two genuine PX4 SITL instances (SIH quadrotors, 4 m apart east to
   west), flown at once by this script as a pymavlink client over their offboard links, every
   packet received and sent logged with :class:`gcs.logs.tlog.TlogWriter`: velocity setpoints at
-  10 Hz, OFFBOARD, arm, climb at 1 m/s (the second vehicle 1 s longer), fly towards each other
-  at 1 m/s for 5 s (they pass each other, apart in height), hold, MAV_CMD_NAV_LAND, until PX4
-  disarms them. The streams are slowed with SET_MESSAGE_INTERVAL (GLOBAL_POSITION_INT 10 Hz,
+  10 Hz, OFFBOARD, arm, climb at 1 m/s (the second vehicle 0.3 s longer), fly towards each
+  other at 1 m/s for 5.5 s (past each other, a little apart in height), hold,
+  MAV_CMD_NAV_LAND, until PX4 disarms them. The streams are slowed with SET_MESSAGE_INTERVAL (GLOBAL_POSITION_INT 10 Hz,
   LOCAL_POSITION_NED 5 Hz, most others 2 Hz) so the log stays small.
 - ``px4-two-crossing.truth.csv``: SIH's ground truth of both vehicles at 10 Hz
   (``system_id, unix_s, x, y, z``: world ENU metres about the first vehicle's home).
@@ -158,9 +158,9 @@ def record_crossing(out: Path, work: Path) -> None:
         _fly(links, [
             (1.0, [(0.0, 0.0, 0.0)] * 2),            # PX4 spools up
             (6.0, [(0.0, 0.0, 1.0), (0.0, 0.0, 1.0)]),  # and ramps its climb over MPC_TKO_RAMP_T
-            (1.0, [(0.0, 0.0, 0.0), (0.0, 0.0, 1.0)]),
+            (0.3, [(0.0, 0.0, 0.0), (0.0, 0.0, 1.0)]),
             (2.5, [(0.0, 0.0, 0.0)] * 2),
-            (5.0, [(1.0, 0.0, 0.0), (-1.0, 0.0, 0.0)]),  # towards each other
+            (5.5, [(1.0, 0.0, 0.0), (-1.0, 0.0, 0.0)]),  # towards each other, past each other
             (2.5, [(0.0, 0.0, 0.0)] * 2),
         ])
         for link in links:
