@@ -18,7 +18,7 @@ writes into the given folder:
   MAVProxy itself, link bits in the stamps): arm, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_LAND, sent
   through MAVProxy.
 
-Instances are started through :class:`~tests.support.px4_sitl.Px4Fleet` (it locks instance
+Instances are started through :class:`~support.px4_sitl.Px4Fleet` (it locks instance
 numbers machine-wide and stops them by pid).
 """
 from __future__ import annotations
@@ -37,10 +37,11 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 from pymavlink import mavutil
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from gcs.logs.tlog import TlogWriter  # noqa: E402
 from gcs.loopback import free_port  # noqa: E402
-from tests.support.px4_sitl import Px4Fleet, east_of  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/, as pytest puts it
+from support.px4_sitl import Px4Fleet, east_of  # noqa: E402
 
 ORIGIN = (47.397742, 8.545594, 488.0)
 SETPOINT_HZ = 10.0
