@@ -185,7 +185,7 @@ def _vehicles(path: Path) -> tuple[dict[int, VehicleLog], int]:
                                                        autopilot=msg.autopilot)
     if count == 0:
         raise InputError(f"{path}: not a MAVLink log: no complete record in it"
-                         + (f" (skipped: {dict(skipped)})" if skipped else ""))
+                         + (" (skipped: " + ", ".join(f"{kind} {n}" for kind, n in skipped.items()) + ")" if skipped else ""))
     return vehicles, count
 
 

@@ -340,8 +340,8 @@ def _audit_line(report: dict) -> str:
         line += (f"; closest systems {closest['pair'][0]}-{closest['pair'][1]} {closest['min_m']:.3f} m at "
                  f"{closest['t_s']:.1f} s ({side} {report['separation']['required_m']:.2f} m)")
     if "shadow" in report:
-        broken = {u: v["ticks_breaking_a_row"] for u, v in report["shadow"]["uavs"].items()}
-        line += f"; shadow law: ticks whose logged command broke a row, per UAV {broken}"
+        broken = ", ".join(f"UAV {u} {v['ticks_breaking_a_row']}" for u, v in report["shadow"]["uavs"].items())
+        line += f"; shadow law: ticks whose logged command broke a row: {broken}"
     return line
 
 

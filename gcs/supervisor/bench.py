@@ -29,10 +29,6 @@ What is measured, per tick (milliseconds), from :class:`~gcs.supervisor.loop.Sup
   records of the tick, and the tick's garbage collection (:mod:`gcs.supervisor.garbage`, as in
   ``safeland supervise``). Not latency, but CPU.
 
-Until issue 5 the recorder's rows ran before the setpoints and were part of ``processing``, and
-the target was stated on ``processing``; they now run after the setpoints, and the target is on
-``in_to_out``, which also counts the polls (a stricter measure than before).
-
 CPU: ``time.process_time()`` delta over wall delta of the loop, in % of one core; it counts every
 thread of this process (Zenoh's, MAVSDK's) and not the simulator, whose CPU is reported apart
 (``resource.getrusage(RUSAGE_CHILDREN)``). Statistics are given over the ticks with the law on
