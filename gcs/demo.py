@@ -197,17 +197,28 @@ def _report(status: int, view: RunFolderView, summary: dict, too_close: list[str
             stderr: str) -> None:
     if summary:
         separation = summary["min_separation_m"]
-        print(f"smallest separation {'-' if separation is None else f'{separation:.3f}'} m; landing times (s) "
-              f"{summary['landing_time_s']}; touchdown errors (m) "
-              f"{ {k: (None if v is None else round(v, 3)) for k, v in summary['touchdown_error_m'].items()} }")
+        print(f"smallest separation {_number(separation, 3)} m; landing times (s) "
+              f"{_per_uav(summary['landing_time_s'], 2)}; touchdown errors (m) "
+              f"{_per_uav(summary['touchdown_error_m'], 3)}")
     if status == 0:
         print(f"all UAVs landed and disarmed. run folder: {run_dir}")
         return
-    reasons = [f"UAV {u}: {view.phase[u]} {view.reason[u]}".strip() for u in view.uav_ids if view.phase[u] != "landed"]
+    reasons = [f"UAV {u} {view.phase[u]}" + (f": {view.reason[u]}" if view.reason[u] else "")
+               for u in view.uav_ids if view.phase[u] != "landed"]
     print(f"safeland demo: FAILED (supervisor exit {status}): " + "; ".join(reasons + too_close), file=sys.stderr)
     if stderr.strip() and not reasons + too_close:
         print(stderr.strip().splitlines()[-1], file=sys.stderr)
     print(f"run folder: {run_dir}", file=sys.stderr)
+
+
+def _number(value: float | None, decimals: int) -> str:
+    """``value`` with ``decimals`` decimals, ``-`` when there is none (a UAV that did not land)."""
+    return "-" if value is None else f"{value:.{decimals}f}"
+
+
+def _per_uav(values: dict[str, float | None], decimals: int) -> str:
+    """``UAV 1 5.84, UAV 2 -`` from a summary's per-UAV mapping."""
+    return ", ".join(f"UAV {uav} {_number(value, decimals)}" for uav, value in values.items())
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
