@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 
 import numpy as np
@@ -203,8 +204,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _ratio(text: str) -> float:
-    value = positive_float(text)
-    if value > 1.0:
+    """A ``tau_fast_ratio`` from the command line: a number in (0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value <= 1.0:  # NaN too
         raise InputError(f"tau_fast_ratio must be in (0, 1], got {text}")
     return value
 

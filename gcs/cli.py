@@ -18,7 +18,7 @@ import sys
 
 from gcs import __version__
 from gcs.config import ConfigError, SigningKeyError
-from gcs.inputs import InputError
+from gcs.inputs import BAD_INPUT, InputError
 
 log = logging.getLogger(__name__)
 
@@ -37,7 +37,6 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "router": ("gcs.router", "a Zenoh router that authenticates every session and guards the UGV key space"),
 }
 
-BAD_INPUT = 2
 BUG = 1
 INTERRUPTED = 130
 

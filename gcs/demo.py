@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from gcs.config import dump_config, load_config
-from gcs.inputs import InputError, config_file, existing_file, output_folder, positive_float
+from gcs.inputs import BAD_INPUT, InputError, config_file, existing_file, output_folder, positive_float
 from gcs.report.verdict import separation_failures
 
 DEFAULT_CONFIG = "scenario2-px4"
@@ -205,9 +205,9 @@ def _report(status: int, view: RunFolderView, summary: dict, too_close: list[str
         return
     reasons = [f"UAV {u} {view.phase[u]}" + (f": {view.reason[u]}" if view.reason[u] else "")
                for u in view.uav_ids if view.phase[u] != "landed"]
+    if status == BAD_INPUT or not reasons + too_close:
+        reasons = stderr.strip().splitlines()[-1:]  # the supervisor's own line says what stopped it
     print(f"safeland demo: FAILED (supervisor exit {status}): " + "; ".join(reasons + too_close), file=sys.stderr)
-    if stderr.strip() and not reasons + too_close:
-        print(stderr.strip().splitlines()[-1], file=sys.stderr)
     print(f"run folder: {run_dir}", file=sys.stderr)
 
 

@@ -18,6 +18,8 @@ import os
 from importlib import resources
 from pathlib import Path
 
+BAD_INPUT = 2
+"""Exit status of a command given an input it cannot use."""
 BUNDLED_CONFIGS_PACKAGE = "configs"
 CONFIG_SUFFIXES = (".yaml", ".yml")
 

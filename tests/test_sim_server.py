@@ -65,7 +65,8 @@ def test_zenoh_port_in_use_is_a_clean_error(tmp_path):
         taken.listen()
         config = write_config(tmp_path, scenario(1, [free_port()], zenoh_port=taken.getsockname()[1]))
         out = subprocess.run([SAFELAND, "sim", str(config), "--gcs-port", "0"], capture_output=True, text=True, timeout=20)
-    assert out.returncode == 1 and "zenoh" in out.stderr and "Traceback" not in out.stderr
+    assert out.returncode == 2 and "zenoh" in out.stderr and "Address already in use" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
 
 
 def test_only_ugvs_serves_no_uav(tmp_path):
