@@ -148,7 +148,7 @@ def fly(work: Path, fleet: Px4Fleet, config: dict, timeout_s: float = 240.0, on_
     try:
         ugvs = start_sim(path, work / "ugvs.out", work / "ugvs.err", 1.0, "--only", "ugvs")
         with open(work / "supervise.out", "w") as out, open(work / "supervise.err", "w") as err:
-            supervisor = subprocess.Popen(CLI + ["-v", "supervise", str(path), "--run-dir", str(run_dir)],
+            supervisor = subprocess.Popen(CLI + ["-v", "supervise", str(path), "--out", str(run_dir)],
                                           stdout=out, stderr=err)
         if on_start is not None:
             on_start(supervisor)
