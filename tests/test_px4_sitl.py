@@ -5,10 +5,15 @@ Three vehicles boot 4 m apart east-west on flat ground; UAV 1 and UAV 3 swap end
 column while UAV 2 takes off and lands back where it stood. Skipped only when genuine PX4 is not
 on the machine (``shared/px4-sitl`` beside the repository, or ``SAFELAND_PX4_SITL``).
 """
+import json
+import threading
+import time
+
 import pytest
 
-from support.px4_flight import Verdict, fly, homes, px4_scenario, write_verdict
-from support.px4_sitl import Px4Fleet, px4_sitl_dir
+from support.px4_flight import ORIGIN, Verdict, fly, homes, px4_scenario, write_verdict
+from support.px4_sitl import OFFBOARD_REMOTE_PORT_BASE, Px4Fleet, px4_sitl_dir
+from support.udp_relay import CuttableRelay
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(px4_sitl_dir() is None, reason="genuine PX4 SITL not found "
                                                    "(shared/px4-sitl beside the repository, or SAFELAND_PX4_SITL)")]
@@ -21,11 +26,31 @@ SEPARATION_M = 0.5
 CLEARANCE_FLOOR_M = 0.2
 
 
-def _fly(tmp_path, config):
-    with Px4Fleet(homes(HOMES_EAST_M), tmp_path / "px4", origin=(47.397742, 8.545594, 488.0)) as fleet:
-        flight = fly(tmp_path, fleet, config)
-    verdict = Verdict.of(flight)
-    write_verdict(tmp_path, flight, verdict)
+#: PX4's custom_mode of AUTO.LOITER (Hold): main mode 4 (AUTO), sub mode 3 (LOITER)
+PX4_HOLD = (3 << 24) | (4 << 16)
+#: pads moving north (m/s, world ENU)
+PAD_VELOCITY = (0.0, 0.3, 0.0)
+
+
+def _fly(tmp_path, config, relay_uav: int | None = None, **fly_options):
+    """Fly ``config`` on three fresh PX4 instances; ``relay_uav``: that UAV's link goes through a
+    :class:`CuttableRelay`, handed to ``on_start(supervisor, run_dir, relay)``."""
+    with Px4Fleet(homes(HOMES_EAST_M), tmp_path / "px4", origin=ORIGIN) as fleet:
+        if relay_uav is None:
+            flight = fly(tmp_path, fleet, config, **fly_options)
+        else:
+            relay = CuttableRelay(OFFBOARD_REMOTE_PORT_BASE + fleet.instances[relay_uav - 1].index)
+            on_start = fly_options.pop("on_start")
+            try:
+                flight = fly(tmp_path, fleet, config, urls={relay_uav: relay.url},
+                             on_start=lambda supervisor, run_dir: on_start(supervisor, run_dir, relay), **fly_options)
+            finally:
+                relay.close()
+    try:
+        verdict = Verdict.of(flight)
+        write_verdict(tmp_path, flight, verdict)
+    finally:
+        flight.pads.close()
     print(verdict.line())
     return flight, verdict
 
@@ -43,3 +68,57 @@ def _assert_landed_safely(flight, verdict, touchdown_m):
 def test_three_gps_vehicles_swap_ends_and_land_on_static_pads(tmp_path):
     flight, verdict = _fly(tmp_path, px4_scenario(HOMES_EAST_M, SWAP_PADS_EAST_M))
     _assert_landed_safely(flight, verdict, GPS_TOUCHDOWN_M)
+
+
+def test_three_gps_vehicles_swap_ends_and_land_on_pads_moving_at_0_3_mps(tmp_path):
+    flight, verdict = _fly(tmp_path, px4_scenario(HOMES_EAST_M, SWAP_PADS_EAST_M, pad_velocity=PAD_VELOCITY))
+    _assert_landed_safely(flight, verdict, GPS_TOUCHDOWN_M)
+
+
+def test_three_gps_vehicles_land_through_the_mavsdk_backend(tmp_path):
+    flight, verdict = _fly(tmp_path, px4_scenario(HOMES_EAST_M, SWAP_PADS_EAST_M, link="mavsdk"))
+    _assert_landed_safely(flight, verdict, GPS_TOUCHDOWN_M)
+
+
+def _when_landing_starts(run_dir, uav: int, timeout_s: float) -> bool:
+    """Wait until the supervisor's events say ``uav`` entered its landing phase."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        path = run_dir / "events.jsonl"
+        if path.exists():
+            for line in path.read_text().splitlines():
+                try:
+                    event = json.loads(line)
+                except ValueError:
+                    continue
+                if event.get("uav") == uav and event.get("to") == "landing":
+                    return True
+        time.sleep(0.1)
+    return False
+
+
+def test_a_vehicle_whose_link_is_lost_is_held_by_px4_and_avoided_as_a_stale_obstacle(tmp_path):
+    """UAV 2's link is cut 1.5 s into its landing (it hovers over its pad, slow): PX4's offboard-loss
+    failsafe holds it (COM_OBL_RC_ACT 5, set by the supervisor), the supervisor keeps it in the law
+    as a stale obstacle, UAVs 1 and 3 swap past it and land; UAV 2 is reported failed."""
+    lost = 2
+    cut_at = []
+
+    def cut_during_landing(_supervisor, run_dir, relay):
+        def watch():
+            if _when_landing_starts(run_dir, lost, 60.0):
+                time.sleep(1.5)
+                relay.cut()
+                cut_at.append(time.monotonic())
+        threading.Thread(target=watch, daemon=True).start()
+
+    flight, verdict = _fly(tmp_path, px4_scenario(HOMES_EAST_M, SWAP_PADS_EAST_M), relay_uav=lost,
+                           on_start=cut_during_landing)
+    assert cut_at, "UAV 2 never started landing: the link was not cut"
+    assert flight.phases == {1: "landed", 2: "failed", 3: "landed"}, flight.stderr
+    assert flight.status == 1
+    held = [t for t, armed, mode in flight.modes[lost] if t > cut_at[0] and armed and mode == PX4_HOLD]
+    assert held and held[0] - cut_at[0] < 3.0, "PX4 did not take the lost vehicle into Hold within 3 s"
+    assert verdict.min_separation_m >= SEPARATION_M, verdict.line()
+    assert max(verdict.touchdown_error_m[i] for i in (1, 3)) <= GPS_TOUCHDOWN_M, verdict.line()
+    assert min(verdict.lowest_far_from_pad_m[i] for i in (1, 3)) >= CLEARANCE_FLOOR_M, verdict.line()

@@ -24,6 +24,8 @@ tick:
      the radii until no command is feasible: such a link is the stale-telemetry failsafe's job;
    - the nominal command tracks a point ``approach_height_m`` above each UAV's pad until the UAV is
      in its touchdown zone, then the pad itself;
+   - a UAV that has come to rest in its final descent (:mod:`gcs.supervisor.contact`) tracks its
+     pad's motion from where it rests instead of the pad's centre;
    - a UAV whose UGV state is stale, or whose UGV's liveliness token is gone, stops descending:
      its landing row is dropped and it tracks a point ``hold_height_m`` above the pad's last
      known position until fresh state returns;
@@ -56,6 +58,7 @@ from gcs.config import Config
 from gcs.control.filter import SafetyFilter
 from gcs.control.snapshot import Command, Snapshot
 from gcs.links.base import CMD_DO_SET_MODE, SEVERITY_WARNING, UavLink, UgvSource
+from gcs.supervisor.contact import GroundContact
 from gcs.supervisor.garbage import TickGarbage
 from gcs.supervisor.mission import AIRBORNE_PHASES, HOLD_MODE_PARAMS, STREAMING_PHASES, Mission, PadView, Phase
 from gcs.supervisor.stale import stale_reach
@@ -131,6 +134,7 @@ class Supervisor:
         self._statustexts_seen = [0.0] * len(self.uav_ids)
         self.switch_on_time: float | None = None
         self.in_touchdown = np.zeros(len(self.uav_ids), dtype=bool)
+        self.contact = GroundContact(len(self.uav_ids))
         self._was_fresh = np.zeros(len(self.uav_ids), dtype=bool)
         self._started_at: float | None = None
         self.stats = SupervisorStats()
@@ -250,7 +254,9 @@ class Supervisor:
         reach = np.array([stale_reach(s, self._last_setpoint[k]) for k, s in enumerate(states)])
         grown = np.where(fresh, self._latency_margin(states, measured), np.minimum(sigma * age, reach))
         radius = self.radius + self.uncertainty + grown
+        resting = self.contact.update(now, self.in_touchdown & flying & fresh, velocity[:, 2] - pad_velocity[:, 2])
         approach = np.where(self.in_touchdown[:, None], pad_position, pad_position + self._approach_offset)
+        approach[resting, :2] = position[resting, :2]
         target_position = np.where(pad_fresh[:, None], approach, pad_position + self._hold_offset)
         target_velocity = np.where(pad_fresh[:, None], pad_velocity, 0.0)
         return Snapshot(

@@ -117,6 +117,8 @@ class Flight:
     config: dict
     truth: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]
     """per UAV id: ``(t, position, velocity)`` of its true track (monotonic s, world ENU m, m/s)"""
+    modes: dict[int, list[tuple[float, bool, int]]]
+    """per UAV id: PX4's HEARTBEATs on the truth link, ``(monotonic s, armed, custom_mode)``"""
     pads: PadRecorder
     stderr: str
     phases: dict[int, str] = field(default_factory=dict)
@@ -130,14 +132,16 @@ class Flight:
         return json.loads(path.read_text()) if path.exists() else {}
 
 
-def fly(work: Path, fleet: Px4Fleet, config: dict, timeout_s: float = 240.0, on_start=None) -> Flight:
+def fly(work: Path, fleet: Px4Fleet, config: dict, timeout_s: float = 240.0, on_start=None,
+        urls: dict[int, str] | None = None) -> Flight:
     """Fly ``config`` (from :func:`px4_scenario`) on ``fleet``; see the module docstring.
 
-    ``on_start(supervisor_process)`` runs once the supervisor has started (a test's fault).
+    ``on_start(supervisor_process, run_dir)`` runs once the supervisor has started (a test's
+    fault); ``urls`` replaces the connection string of the UAVs it names (a relay in between).
     """
     data = json.loads(json.dumps(config))
     for uav, instance in zip(data["uavs"], fleet.instances):
-        uav["mavlink"] = {"system_id": instance.system_id, "url": instance.url}
+        uav["mavlink"] = {"system_id": instance.system_id, "url": (urls or {}).get(uav["id"], instance.url)}
     data["zenoh"] = {"listen": [f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"], "publish_hz": 20.0}
     parsed = parse_config(data, "<px4 flight>")
     path = work / "flight.yaml"
@@ -151,7 +155,7 @@ def fly(work: Path, fleet: Px4Fleet, config: dict, timeout_s: float = 240.0, on_
             supervisor = subprocess.Popen(CLI + ["-v", "supervise", str(path), "--out", str(run_dir)],
                                           stdout=out, stderr=err)
         if on_start is not None:
-            on_start(supervisor)
+            on_start(supervisor, run_dir)
         try:
             status = supervisor.wait(timeout_s)
         except subprocess.TimeoutExpired:
@@ -167,7 +171,9 @@ def fly(work: Path, fleet: Px4Fleet, config: dict, timeout_s: float = 240.0, on_
                 phases[int(uav)] = rest.strip().split(" ")[0]
     truth_by_system = fleet.truth_arrays()
     truth = {uav["id"]: truth_by_system[instance.system_id] for uav, instance in zip(data["uavs"], fleet.instances)}
-    return Flight(status=status, run_dir=run_dir, config=data, truth=truth, pads=pads,
+    modes = {uav["id"]: list(fleet.truth.tracks[instance.system_id].modes)
+             for uav, instance in zip(data["uavs"], fleet.instances)}
+    return Flight(status=status, run_dir=run_dir, config=data, truth=truth, modes=modes, pads=pads,
                   stderr=tail(work / "supervise.err", 6000), phases=phases)
 
 
@@ -180,8 +186,10 @@ class Verdict:
     """the pair (UAV ids) and the monotonic time of the smallest separation"""
     took_off: dict[int, bool]
     touchdown_error_m: dict[int, float]
+    """per UAV: its true distance from its pad's centre at its first ground contact after take-off"""
     lowest_far_from_pad_m: dict[int, float]
-    """per UAV: its lowest true height above the ground while farther than ``far_m`` from its pad, after take-off"""
+    """per UAV: its lowest true height above the ground while farther than ``far_m`` from its pad,
+    between take-off and its first ground contact"""
 
     @classmethod
     def of(cls, flight: Flight, far_m: float = 1.5) -> "Verdict":
@@ -206,14 +214,13 @@ class Verdict:
             if not up.size:
                 continue
             pad = np.array([flight.pads.position_at(i, t) for t in grid])
-            far = np.hypot(*(position[i][:, :2] - pad[:, :2]).T) > far_m
-            after = np.arange(grid.size) >= up[0]
-            lowest[i] = float(z[far & after].min()) if np.any(far & after) else math.inf
-            airborne_after = np.flatnonzero(z > ON_GROUND_M)
-            last_up = airborne_after[-1]
-            if last_up + 1 < grid.size:  # it came down and stayed down
-                k = last_up + 1
-                touchdown[i] = float(np.hypot(*(position[i][k, :2] - pad[k, :2])))
+            down = np.flatnonzero((np.arange(grid.size) > up[0]) & (z < ON_GROUND_M))
+            end = down[0] if down.size else grid.size
+            if down.size:  # its first ground contact after take-off (SIH's ground does not move with a pad)
+                touchdown[i] = float(np.hypot(*(position[i][end, :2] - pad[end, :2])))
+            flying = np.arange(up[0], end)
+            far = np.hypot(*(position[i][flying, :2] - pad[flying, :2]).T) > far_m
+            lowest[i] = float(z[flying][far].min()) if np.any(far) else math.inf
         return cls(min_separation_m=best[0], closest=best[1], took_off=took_off, touchdown_error_m=touchdown,
                    lowest_far_from_pad_m=lowest)
 

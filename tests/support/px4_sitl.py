@@ -82,6 +82,13 @@ class TruthTrack:
     t: list[float] = field(default_factory=list)
     position: list[tuple[float, float, float]] = field(default_factory=list)
     velocity: list[tuple[float, float, float]] = field(default_factory=list)
+    modes: list[tuple[float, bool, int]] = field(default_factory=list)
+    """every HEARTBEAT of the autopilot on the truth link: (receive time, armed, PX4 custom_mode)"""
+
+    def mode_at(self, t: float) -> tuple[bool, int] | None:
+        """``(armed, custom_mode)`` of the last HEARTBEAT received at or before ``t``, if any."""
+        before = [(armed, mode) for when, armed, mode in list(self.modes) if when <= t]
+        return before[-1] if before else None
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(t (n,), position (n, 3), velocity (n, 3))`` as arrays (a copy)."""
@@ -225,6 +232,9 @@ class TruthRecorder:
                     continue
                 now = time.monotonic()
                 for msg in self._parsers[inst.system_id].parse_buffer(data) or []:
+                    if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HEARTBEAT and msg.get_srcComponent() == 1:
+                        self.tracks[inst.system_id].modes.append(
+                            (now, bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED), int(msg.custom_mode)))
                     if msg.get_msgId() != MSG_ID_HIL_STATE_QUATERNION:
                         continue
                     e, n, u = pymap3d.geodetic2enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, lat0, lon0, alt0)
