@@ -398,13 +398,14 @@ class PositionUncertaintyConfig(Strict):
     Horizontally ``max(scale * pos_horiz_accuracy, floor[0])``, vertically
     ``max(scale * pos_vert_accuracy, floor[1])`` from PX4's ESTIMATOR_STATUS, combined as the
     length of the two. The floors are per positioning mode: PX4 reports its accuracy as about
-    the median error and under-reports the vertical one, so the floors are the 95th percentile
-    of the errors measured on genuine PX4 (docs/px4.md). A UAV whose uncertainty is above
+    the median error and under-reports the vertical one, so the floors are the largest errors
+    measured on genuine PX4 (docs/px4.md): under GPS 0.7 m horizontally and 1.1 m vertically (the
+    altitude of a vehicle resting on the ground or taking off). A UAV whose uncertainty is above
     ``max_m`` at pre-flight is refused.
     """
 
     scale: PositiveFloat = 2.5
-    gps_floor_m: tuple[NonNegFloat, NonNegFloat] = (0.65, 0.8)
+    gps_floor_m: tuple[NonNegFloat, NonNegFloat] = (0.7, 1.1)
     external_vision_floor_m: tuple[NonNegFloat, NonNegFloat] = (0.06, 0.08)
     max_m: PositiveFloat = 1.5
 

@@ -36,6 +36,9 @@ TRANSIT_CLEARANCE_M = {"gps": 1.5, "external_vision": 1.0}
 #: zone whose exit is wide, as a GPS estimate of a vehicle resting on its pad wanders by half a metre
 #: within seconds; motion capture flies the defaults
 APPROACH_HEIGHT_M = {"gps": 1.0, "external_vision": 0.0}
+#: how far each UAV climbs by its estimate before the law takes it (m): during take-off PX4's GPS
+#: altitude can run 0.8 m ahead of the vehicle
+TAKEOFF_HEIGHT_M = {"gps": 1.5, "external_vision": 1.0}
 TOUCHDOWN = {"gps": {"height_m": 1.15, "exit_radius_m": 1.0, "exit_height_m": 1.5}, "external_vision": {}}
 #: SIH keeps its home in 32-bit floats: the vehicles really boot this far north of it (m)
 SIH_HOME_NORTH_M = 0.13
@@ -61,7 +64,8 @@ def px4_scenario(homes_east_m: list[float], pads_east_m: list[float], pad_veloci
                                     "clearance_m": TRANSIT_CLEARANCE_M[positioning]},
                         "touchdown": TOUCHDOWN[positioning]},
             "sim": {"gcs_port": None},
-            "supervisor": {"approach_height_m": APPROACH_HEIGHT_M[positioning], **supervisor}, "ugvs": ugvs, "uavs": uavs}
+            "supervisor": {"approach_height_m": APPROACH_HEIGHT_M[positioning],
+                           "takeoff_height_m": TAKEOFF_HEIGHT_M[positioning], **supervisor}, "ugvs": ugvs, "uavs": uavs}
 
 
 def homes(homes_east_m: list[float]) -> list[tuple[float, float, float]]:
