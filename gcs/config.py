@@ -110,6 +110,22 @@ class TouchdownConfig(Strict):
         return self
 
 
+class VehicleClassConfig(Strict):
+    """The vehicles the law is kept safe for (order 2; ``docs/lag-class.md``).
+
+    ``tau_max_s`` (s): every UAV's velocity loop is a first-order lag ``v' = (u - v) / tau``, the same
+    ``tau`` on every axis and for every UAV, anywhere in ``[0, tau_max_s]`` (0: a kinematic vehicle).
+    When set, the order-2 rows are built for ``tau_max_s`` and each is also held to the order-1 row on
+    the command (``gcs.control.rows``); the UAVs' ``tau_s`` and ``barrier.tau_fast_ratio`` are then not
+    used by the law. ``None``: the law models each UAV's ``tau_s`` (with ``tau_fast_ratio``).
+    ``delay_max_s`` (s): the dead time from command to response the class declares (the touchdown
+    and the study use it; the rows do not cover it, see ``docs/lag-class.md``).
+    """
+
+    tau_max_s: PositiveFloat | None = None
+    delay_max_s: NonNegFloat = 0.0
+
+
 class ControlConfig(Strict):
     """The supervisor's law: nominal tracking, safety filter, rate.
 
@@ -126,6 +142,14 @@ class ControlConfig(Strict):
     pruning: bool = True
     barrier: BarrierConfig = BarrierConfig()
     touchdown: TouchdownConfig = TouchdownConfig()
+    vehicle_class: VehicleClassConfig = VehicleClassConfig()
+
+    @model_validator(mode="after")
+    def _vehicle_class_on_the_lag_aware_law(self) -> "ControlConfig":
+        if self.vehicle_class.tau_max_s is not None and (self.barrier.order != 2 or self.barrier.tau_fast_ratio != 1.0):
+            raise ValueError("vehicle_class.tau_max_s needs barrier.order 2 and barrier.tau_fast_ratio 1 "
+                             "(the class covers every lag in [0, tau_max_s])")
+        return self
 
     @model_validator(mode="after")
     def _recovery_inside_the_box(self) -> "ControlConfig":

@@ -19,15 +19,26 @@ from gcs.control.split import project_one_halfspace_box
 from gcs.control.split import connected_labels
 
 SIGMA = 2.0
+LAG_CLASS = "lag class"
+"""In place of a ``tau_fast_ratio``: the order-2 law for a vehicle class (every lag in [0, 0.8 s])."""
+LAWS = [(1, 1.0), (2, 1.0), (2, 0.28), (2, LAG_CLASS)]
 
 
 def _control(order=1, solver="daqp", pruning=True, nominal_turn_deg=None, **barrier):
     control = ControlConfig()
-    update = {"solver": solver, "pruning": pruning,
-              "barrier": control.barrier.model_copy(update={"order": order, **barrier})}
+    update = {"solver": solver, "pruning": pruning}
+    if barrier.get("tau_fast_ratio") == LAG_CLASS:
+        barrier["tau_fast_ratio"] = 1.0
+        update["vehicle_class"] = control.vehicle_class.model_copy(update={"tau_max_s": 0.8})
+    update["barrier"] = control.barrier.model_copy(update={"order": order, **barrier})
     if nominal_turn_deg is not None:
         update["nominal_turn_deg"] = nominal_turn_deg
     return control.model_copy(update=update)
+
+
+def _seed(tau_fast_ratio):
+    """A number from a ``tau_fast_ratio`` parameter, for the tests' random seeds."""
+    return 7 if tau_fast_ratio == LAG_CLASS else int(10 * tau_fast_ratio)
 
 
 def _random_snapshot(rng, n, spread=2.0, controlled=None):
@@ -120,7 +131,7 @@ def test_filter_solution_is_the_qp_optimum(order, solver, seed, n):
         np.testing.assert_allclose(u, reference.x, atol=1e-4)
 
 
-@pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
+@pytest.mark.parametrize("order, tau_fast_ratio", LAWS)
 @settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 60))
 def test_pruned_filter_equals_all_pairs_filter(order, tau_fast_ratio, seed, n):
@@ -138,7 +149,7 @@ def test_pruned_filter_equals_all_pairs_filter(order, tau_fast_ratio, seed, n):
         assert (pruned.status[controlled] != STATUS_OK).any()
 
 
-@pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
+@pytest.mark.parametrize("order, tau_fast_ratio", LAWS)
 def test_row_generation_equals_the_all_pairs_filter_when_it_needs_more_rounds(order, tau_fast_ratio, monkeypatch):
     """Rows left out of the first round that its answer violates are added and their components solved
     again; the commands are those of the all-pairs QP, including on ticks that took several rounds."""
@@ -150,9 +161,9 @@ def test_row_generation_equals_the_all_pairs_filter_when_it_needs_more_rounds(or
         return solve_rows(self, *args)
 
     monkeypatch.setattr(SafetyFilter, "_solve_rows", counting)
-    rng = np.random.default_rng(17 + order + int(10 * tau_fast_ratio))
+    rng = np.random.default_rng(17 + order + _seed(tau_fast_ratio))
     compared = several = 0
-    for _ in range(80):
+    for _ in range(120):  # the lag class's tighter rows leave fewer all-pairs QPs feasible
         n = int(rng.integers(25, 60))
         controlled = rng.random(n) > 0.1
         snap = _random_snapshot(rng, n, spread=float(rng.uniform(2.0, 8.0)), controlled=controlled)
@@ -189,12 +200,12 @@ def _fleet_near_touchdown(rng, n, order):
 
 
 @pytest.mark.parametrize("shape", ["paper", "bowl"])
-@pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
+@pytest.mark.parametrize("order, tau_fast_ratio", LAWS)
 def test_small_fleet_kernel_equals_vectorized_path(order, tau_fast_ratio, shape):
     """One-QP fleets build their QP with a compiled kernel (gcs.control.small_fleet); the all-pairs
     filter builds the same fixed-shape QP with numpy. Every output must agree, commands to 1e-9
     (UAVs below their boundaries, on the recovery branch, included; with and without the nominal's turn)."""
-    rng = np.random.default_rng(order * 100 + int(10 * tau_fast_ratio) + len(shape))
+    rng = np.random.default_rng(order * 100 + _seed(tau_fast_ratio) + len(shape))
     fallbacks = 0
     for case in range(300):
         n = 1 + case % ONE_QP_UP_TO["daqp"]
@@ -258,11 +269,11 @@ def test_nominal_command_inside_every_row_is_returned_without_a_solve(n):
     assert np.min(A @ command.velocity.ravel() - lb) > 0.0
 
 
-@pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
+@pytest.mark.parametrize("order, tau_fast_ratio", LAWS)
 def test_pairs_beyond_the_candidate_radius_cannot_bind(order, tau_fast_ratio):
     """The k-d tree's radius (in the space of ``candidate_points``) is exact: no pair farther apart has a
     row that can bind, for any speeds, lags per axis, obstacles and radii."""
-    rng = np.random.default_rng(order + int(10 * tau_fast_ratio))
+    rng = np.random.default_rng(order + _seed(tau_fast_ratio))
     far_pairs = 0
     for _ in range(40):
         n = 60
@@ -287,12 +298,12 @@ def test_pairs_beyond_the_candidate_radius_cannot_bind(order, tau_fast_ratio):
     assert far_pairs > 10000
 
 
-@pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
+@pytest.mark.parametrize("order, tau_fast_ratio", LAWS)
 def test_kept_pair_rows_are_the_reference_rows_that_can_bind(order, tau_fast_ratio):
     """The compiled search and rows (``kept_pairs``) return exactly the rows of ``rows.pair_rows`` over all
     pairs that can bind and have a controlled end, sorted by pair, for any speeds, lags per axis, obstacles,
     radii and spreads (sparse fleets, one cell, empty results)."""
-    rng = np.random.default_rng(40 + order + int(10 * tau_fast_ratio))
+    rng = np.random.default_rng(40 + order + _seed(tau_fast_ratio))
     kept_total = 0
     for case in range(60):
         n = int(rng.integers(1, 80))
@@ -313,10 +324,10 @@ def test_kept_pair_rows_are_the_reference_rows_that_can_bind(order, tau_fast_rat
     assert kept_total > 200
 
 
-@pytest.mark.parametrize("tau_fast_ratio", [1.0, 0.28])
+@pytest.mark.parametrize("tau_fast_ratio", [1.0, 0.28, LAG_CLASS])
 def test_within_pair_candidate_radius_is_the_radius_test(tau_fast_ratio):
     """The filter's per-pair test (a quadratic in the distance) keeps exactly the pairs within the radius."""
-    rng = np.random.default_rng(int(100 * tau_fast_ratio))
+    rng = np.random.default_rng(10 * _seed(tau_fast_ratio))
     gains = LawGains.of(_control(order=2, tau_fast_ratio=tau_fast_ratio), rng.uniform(0.3, 1.0, (5, 3)))
     reach = float(rng.uniform(0.3, 0.8))
     closing_speed = rng.uniform(0.0, 6.0, 20000)
@@ -334,7 +345,7 @@ def test_pruned_rows_hold_for_every_command_in_the_box():
     """The pruning bound: a pair row left out holds at all corners of the box (and so everywhere)."""
     rng = np.random.default_rng(3)
     snap = _random_snapshot(rng, 30, spread=8.0)
-    for order, tau_fast_ratio in ((1, 1.0), (2, 1.0), (2, 0.28)):
+    for order, tau_fast_ratio in LAWS:
         control = _control(order=order, tau_fast_ratio=tau_fast_ratio)
         tau = np.full(30, 0.5)
         kept = {tuple(p) for p in SafetyFilter(control, tau).step(snap).pairs.tolist()}

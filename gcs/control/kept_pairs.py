@@ -41,7 +41,7 @@ def kept_pair_rows(gains: LawGains, position: np.ndarray, velocity: np.ndarray, 
         np.ascontiguousarray(position, dtype=float), np.ascontiguousarray(velocity, dtype=float),
         np.ascontiguousarray(radius, dtype=float), np.ascontiguousarray(controlled, dtype=np.bool_),
         np.ascontiguousarray(gains.inv_tau), gains.order, candidate_lag(gains), tuple(gains.radius_quadratic),
-        gains.rho_s, gains.k1, gains.k2, gains.tau_fast_ratio, gains.sigma))
+        gains.rho_s, gains.k1, gains.k2, gains.tau_fast_ratio, gains.lag_class, gains.sigma))
 
 
 @njit(cache=True)
@@ -71,7 +71,7 @@ def _radius_terms(quadratic, reach, closing_speed):
 
 @njit(cache=True)
 def _kept_pairs(position, velocity, radius, controlled, inv_tau, order, lag, quadratic, rho_s, k1, k2,
-                tau_fast_ratio, sigma):
+                tau_fast_ratio, lag_class, sigma):
     """:func:`kept_pair_rows`'s ``(i, j, h, ci, cj, lb)``: the candidate points and the fleet's radius, the grid
     search, then the rows that can bind."""
     n = position.shape[0]
@@ -95,8 +95,8 @@ def _kept_pairs(position, velocity, radius, controlled, inv_tau, order, lag, qua
     if count > near.shape[1]:  # more pairs than room for them: once more with room for all
         near = np.empty((2, count), dtype=np.int64)
         _near_pairs(points, speed, point_reach, controlled, order, distance, reach, quadratic, near)
-    return _binding_rows(near[0, :count], near[1, :count], position, velocity, radius, controlled, factor, order,
-                         rho_s, k1, k2, tau_fast_ratio, sigma)
+    return _binding_rows(near[0, :count], near[1, :count], position, velocity, radius, controlled, factor, inv_tau,
+                         order, rho_s, k1, k2, tau_fast_ratio, lag_class, sigma)
 
 
 @njit(cache=True)
@@ -172,8 +172,8 @@ def _near_pairs(points, speed, point_reach, controlled, order, distance, reach, 
 
 
 @njit(cache=True)
-def _binding_rows(near_i, near_j, position, velocity, radius, controlled, factor, order, rho_s, k1, k2,
-                  tau_fast_ratio, sigma):
+def _binding_rows(near_i, near_j, position, velocity, radius, controlled, factor, inv_tau, order, rho_s, k1, k2,
+                  tau_fast_ratio, lag_class, sigma):
     """``(i, j, h, ci, cj, lb)`` of the pairs ``(near_i, near_j)`` whose row can bind, in their order: each row
     as :func:`~gcs.control.rows.pair_rows` builds it, tested as :func:`~gcs.control.rows.rows_that_can_bind`."""
     count = near_i.size
@@ -212,7 +212,10 @@ def _binding_rows(near_i, near_j, position, velocity, radius, controlled, factor
             lb[at] = -rho_s * h[at] - known
         else:
             rest = 2.0 * dv_sq + k1 * k2 * h[at] + (k1 + k2) * full_dv
-            lb[at] = known - (tau_fast_ratio * rest if rest > 0.0 and tau_fast_ratio != 1.0 else rest)
+            if lag_class:  # the order-1 row psi(u) >= 0 too (rows.lag_robust_bound)
+                lb[at] = known - min((full_dv + k1 * h[at]) * inv_tau[a, 0], rest)
+            else:
+                lb[at] = known - (tau_fast_ratio * rest if rest > 0.0 and tau_fast_ratio != 1.0 else rest)
         if lb[at] > -sigma * least:
             i[at], j[at] = a, b
             at += 1

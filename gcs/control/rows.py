@@ -28,6 +28,14 @@ tau_z))``; for ``h >= 0`` it is exactly the row above. A UAV resting far below i
 then asked for ``tau_z k2 v_1 <= sigma / 2`` at first and, as it climbs, for at most
 ``max(v_z, sigma / 2)``: inside the box (``v_rec <= sigma / 2``, a config check).
 
+A declared vehicle class (``control.vehicle_class.tau_max_s``: one lag ``tau`` on every axis and
+UAV, anywhere in ``[0, tau_max]``): the order-2 rows are built for ``tau_max`` and each is also held
+to the order-1 row on the command, ``psi(u) >= 0`` (``psi`` with the command in place of the
+velocity: ``grad . (u - p_d') + a_1(h) >= 0`` for a landing row, ``2 r . (u_i - u_j) + k1 h >= 0`` for
+a pair). Both share the order-2 row's normal, so the row stays one row with the larger bound,
+``lb = c . v - min(psi / tau_max, rest)`` (:func:`lag_robust_bound`); docs/lag-class.md proves that
+it keeps ``psi >= 0``, and with it ``h >= 0``, for every lag in the class.
+
 A UAV that is not controlled (an obstacle) has no decision variable: order 1 assumes it keeps
 its measured velocity, order 2 that its acceleration is zero; its coefficients are zero and its
 known contribution moves into ``lb``.
@@ -71,14 +79,21 @@ class LawGains:
     tau: np.ndarray
     tau_fast_ratio: float = 1.0
     recovery_speed: float = 1.0
+    lag_class: bool = False
 
     @classmethod
     def of(cls, control, tau: np.ndarray) -> "LawGains":
-        """The gains of a ``control`` config (:class:`gcs.config.ControlConfig`) for lags ``tau`` (N, 3), s."""
-        barrier = control.barrier
+        """The gains of a ``control`` config (:class:`gcs.config.ControlConfig`) for lags ``tau`` (N, 3), s.
+
+        With a vehicle class (``control.vehicle_class.tau_max_s``) every entry of ``tau`` is ``tau_max_s``.
+        """
+        barrier, tau_max = control.barrier, control.vehicle_class.tau_max_s
+        if tau_max is not None:
+            tau = np.full(np.shape(tau), float(tau_max))
         return cls(order=barrier.order, shape=LandingShape.of(barrier), rho_l=barrier.rho_l, rho_s=barrier.rho_s,
                    k1=barrier.k1, k2=barrier.k2, sigma=control.sigma_mps, tau=tau,
-                   tau_fast_ratio=barrier.tau_fast_ratio, recovery_speed=barrier.recovery_speed_mps)
+                   tau_fast_ratio=barrier.tau_fast_ratio, recovery_speed=barrier.recovery_speed_mps,
+                   lag_class=tau_max is not None)
 
     @cached_property
     def inv_tau(self) -> np.ndarray:
@@ -146,7 +161,8 @@ def landing_rows_relative(gains: LawGains, relative_position: np.ndarray, relati
     curvature = landing_quadratic_form_from_profile(e, relative_velocity, profile)
     rest = (curvature - row_dot(grad, pad_acceleration) + recovery_slope(h, gains.k1, cap) * h_dot
             + gains.k2 * (h_dot + recovery(h, gains.k1, cap)))
-    lb = lag_robust_bound(row_dot(a, velocity), rest, gains.tau_fast_ratio)
+    psi_over_tau = (h_dot + recovery(h, gains.k1, cap)) * gains.inv_tau[:, 2] if gains.lag_class else None
+    lb = lag_robust_bound(row_dot(a, velocity), rest, gains.tau_fast_ratio, psi_over_tau)
     return LandingRows(h=h, axis_distance=profile.d, a=a, lb=lb)
 
 
@@ -184,16 +200,22 @@ def pair_rows(gains: LawGains, position: np.ndarray, velocity: np.ndarray, radiu
     dv = pair_difference(velocity, i, j)
     rest = 2.0 * row_dot(dv, dv) + gains.k1 * gains.k2 * h + (gains.k1 + gains.k2) * row_dot(full, dv)
     known = row_dot(full, pair_difference(g * velocity, i, j))
-    lb = lag_robust_bound(known, rest, gains.tau_fast_ratio)
+    psi_over_tau = ((row_dot(full, dv) + gains.k1 * h) * gains.inv_tau[0, 0]) if gains.lag_class else None
+    lb = lag_robust_bound(known, rest, gains.tau_fast_ratio, psi_over_tau)
     return PairRows(i=i, j=j, h=h, ci=full * g.take(i, axis=0), cj=-(full * g.take(j, axis=0)), lb=lb)
 
 
-def lag_robust_bound(known: np.ndarray, rest: np.ndarray, tau_fast_ratio: float) -> np.ndarray:
+def lag_robust_bound(known: np.ndarray, rest: np.ndarray, tau_fast_ratio: float,
+                     psi_over_tau: np.ndarray | None = None) -> np.ndarray:
     """The order-2 row's ``lb = c . v - s* rest`` for a lag anywhere in ``[tau_fast_ratio, 1] tau``.
 
     ``known`` is ``c . v`` (the command coefficients times the velocities); ``s*`` is
-    ``tau_fast_ratio`` where ``rest > 0`` and 1 elsewhere (module docstring).
+    ``tau_fast_ratio`` where ``rest > 0`` and 1 elsewhere (module docstring). With ``psi_over_tau``
+    (``psi / tau_max`` per row, 1/s^2 times the row's scale; a vehicle class) the bound is
+    ``known - min(psi / tau_max, rest)``: the order-2 row and the order-1 row ``psi(u) >= 0``, one row.
     """
+    if psi_over_tau is not None:
+        return known - np.minimum(psi_over_tau, rest)
     if tau_fast_ratio == 1.0:
         return known - rest
     return known - np.where(rest > 0.0, tau_fast_ratio * rest, rest)
@@ -247,7 +269,18 @@ class RadiusQuadratic(NamedTuple):
         k_product, k_sum, s = gains.k1 * gains.k2, gains.k1 + gains.k2, gains.tau_fast_ratio
         lag, mu = k_sum / k_product, k_sum * k_sum / k_product - 2.0
         b1, b0 = 2.0 / gains.tau_min, box / gains.tau_min
-        return cls(a=s * k_product, b1=b1, b0=b0, c2=s * mu + lag * b1, c1=lag * b0, c_reach=s * k_product)
+        second = cls(a=s * k_product, b1=b1, b0=b0, c2=s * mu + lag * b1, c1=lag * b0, c_reach=s * k_product)
+        if not gains.lag_class:
+            return second
+        # the order-1 part psi / tau >= |r| b0' + 2 w |r| / tau: with psi >= k1 (|r|^2 - S^2) - 2 w |r| and
+        # |r| >= D - lag w it holds beyond the root of (k1 D^2 - ((2 k1 lag + 4) w + box) D - k1 S^2) / tau;
+        # one quadratic that is below both in the whole range has a root beyond both
+        inv_tau = 1.0 / gains.tau_min
+        first = cls(a=gains.k1 * inv_tau, b1=(2.0 * gains.k1 * lag + 4.0) * inv_tau, b0=box * inv_tau, c2=0.0,
+                    c1=0.0, c_reach=gains.k1 * inv_tau)
+        return cls(a=min(first.a, second.a), b1=max(first.b1, second.b1), b0=max(first.b0, second.b0),
+                   c2=max(first.c2, second.c2), c1=max(first.c1, second.c1),
+                   c_reach=max(first.c_reach, second.c_reach))
 
     def root(self, reach: np.ndarray | float, closing_speed: np.ndarray | float) -> np.ndarray | float:
         """The radius (m) for ``S = reach`` and ``w = closing_speed``, per pair or for the whole fleet."""

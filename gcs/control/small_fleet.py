@@ -32,7 +32,7 @@ from gcs.control.snapshot import Snapshot
 (_ORDER, _BOWL, _ALPHA, _ALPHA_BETA, _CLEARANCE, _INV_CONE_RADIUS_SQ, _RECOVERY_SPEED, _RHO_L, _RHO_S, _K1, _K2,
  _TAU_FAST_RATIO, _KP, _TURN_COS, _TURN_SIN, _AXIS_EPSILON, _RADIUS_MARGIN, _ZONE_RADIUS, _ZONE_HEIGHT,
  _ZONE_SPEED_SQ, _EXIT_RADIUS, _EXIT_HEIGHT, _DESCENT, _SIGMA, _AXIS_FLOOR, _NO_BOUND, _MARGIN, _BOX_TOLERANCE,
- _ROW_TOLERANCE, _ACTIVE_TOLERANCE, _LAW_SIZE) = range(31)
+ _ROW_TOLERANCE, _ACTIVE_TOLERANCE, _LAG_CLASS, _LAW_SIZE) = range(32)
 
 
 class SmallFleetTick(NamedTuple):
@@ -96,6 +96,7 @@ class SmallFleetLaw:
         law[_DESCENT], law[_AXIS_FLOOR] = touchdown.descent_speed_mps, AXIS_DISTANCE_FLOOR
         law[_NO_BOUND], law[_MARGIN], law[_BOX_TOLERANCE] = tolerances.no_bound, tolerances.margin, tolerances.box
         law[_ROW_TOLERANCE], law[_ACTIVE_TOLERANCE] = tolerances.row, tolerances.active
+        law[_LAG_CLASS] = gains.lag_class
         self._law = law
         self._inv_tau = np.ascontiguousarray(gains.inv_tau)
         self._pair_i = np.ascontiguousarray(pair_i, dtype=np.int64)
@@ -153,6 +154,7 @@ def _one_qp_tick(law, inv_tau, pair_i, pair_j, p, v, pad_p, pad_v, pad_a, target
     n, n_pairs = p.shape[0], pair_i.shape[0]
     order, rho_l, k1, k2, cap = law[_ORDER], law[_RHO_L], law[_K1], law[_K2], law[_RECOVERY_SPEED]
     k_sum, k_product, fast, sigma, no_bound = k1 + k2, k1 * k2, law[_TAU_FAST_RATIO], law[_SIGMA], law[_NO_BOUND]
+    lag_class = law[_LAG_CLASS] != 0.0
     finite = True
     for k in range(n):
         for axis in range(3):
@@ -177,7 +179,9 @@ def _one_qp_tick(law, inv_tau, pair_i, pair_j, p, v, pad_p, pad_v, pad_a, target
             cap_k = min(cap, sigma * 0.5 * inv_tau[k, 2] / k2)
             rest = (curvature - (gx * pad_a[k, 0] + gy * pad_a[k, 1] + pad_a[k, 2])
                     + _recovery_slope(h, k1, cap_k) * h_dot + k2 * (h_dot + _recovery(h, k1, cap_k)))
-            row_lb = _lag_robust_bound(ax * v[k, 0] + ay * v[k, 1] + az * v[k, 2], rest, fast)
+            psi_over_tau = (h_dot + _recovery(h, k1, cap_k)) * inv_tau[k, 2]
+            row_lb = _lag_robust_bound(ax * v[k, 0] + ay * v[k, 1] + az * v[k, 2], rest, fast, lag_class,
+                                       psi_over_tau)
         # the touchdown zone (nominal.touchdown_zone) and the nominal command (nominal.nominal_command)
         in_zone = (d < law[_ZONE_RADIUS] and ez < law[_ZONE_HEIGHT]
                    and wx * wx + wy * wy + wz * wz < law[_ZONE_SPEED_SQ])
@@ -228,7 +232,8 @@ def _one_qp_tick(law, inv_tau, pair_i, pair_j, p, v, pad_p, pad_v, pad_a, target
             rest = 2.0 * (dx * dx + dy * dy + dz * dz) + k_product * h + k_sum * (fx * dx + fy * dy + fz * dz)
             known = (fx * (ti0 * v[i, 0] - tj0 * v[j, 0]) + fy * (ti1 * v[i, 1] - tj1 * v[j, 1])
                      + fz * (ti2 * v[i, 2] - tj2 * v[j, 2]))
-            row_lb = _lag_robust_bound(known, rest, fast)
+            psi_over_tau = ((fx * dx + fy * dy + fz * dz) + k1 * h) * inv_tau[i, 0]
+            row_lb = _lag_robust_bound(known, rest, fast, lag_class, psi_over_tau)
         A[row, 3 * i], A[row, 3 * i + 1], A[row, 3 * i + 2] = ci0, ci1, ci2
         A[row, 3 * j], A[row, 3 * j + 1], A[row, 3 * j + 2] = cj0, cj1, cj2
         on = controlled[i] or controlled[j]
@@ -318,6 +323,8 @@ def _recovery_slope(x, gain, cap):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _lag_robust_bound(known, rest, tau_fast_ratio):  # pragma: no cover - compiled
-    """:func:`~gcs.control.rows.lag_robust_bound` of one row."""
+def _lag_robust_bound(known, rest, tau_fast_ratio, lag_class, psi_over_tau):  # pragma: no cover - compiled
+    """:func:`~gcs.control.rows.lag_robust_bound` of one row (``psi_over_tau`` is used with a vehicle class)."""
+    if lag_class:
+        return known - min(psi_over_tau, rest)
     return known - (tau_fast_ratio * rest if rest > 0.0 else rest)
