@@ -2,9 +2,11 @@
 
 - ``study law``: order 1 (the paper) against order 2 (lag-aware), kinematic and quadrotor
   dynamics, both scenarios.
-- ``study robustness``: the order-2 law on the quadrotor with a wrong ``tau`` (the vehicle's
+- ``study lag``: the order-2 law on the quadrotor with a wrong ``tau`` (the vehicle's
   lag half and twice the modelled one, by changing the paper velocity loop's ``Kv``), with added
   command latency, and with a radius margin.
+- ``study robustness``: the law for a vehicle class on a matrix of vehicles, dead times and fleets,
+  against today's law (:mod:`gcs.robustness`).
 - ``study approach``: the paper's landing boundary against the bowl (``control.barrier.landing_shape``),
   order 2 on the quadrotor, on both scenarios, two UAVs swapping ends 8 m apart, ten swapping across a
   circle of radius 4 m and a convoy of five abreast landing in reverse order
@@ -20,6 +22,7 @@ from pathlib import Path
 
 from gcs.config import Config, load_config, with_overrides
 from gcs.harness import run_closed_loop
+from gcs.robustness import DEAD_TIMES_S, VEHICLES, run_matrix
 from gcs.scenarios import abreast_convoy_scenario, circle_swap_scenario
 
 SCENARIOS = ("configs/scenario1.yaml", "configs/scenario2.yaml")
@@ -55,7 +58,7 @@ def law_rows() -> list[str]:
     return rows
 
 
-def robustness_rows() -> list[str]:
+def lag_rows() -> list[str]:
     cases = [
         ("order 2, true lag = model", []),
         ("order 2, true lag half (Kv 4)", ["sim.kv=4.0"]),
@@ -102,15 +105,28 @@ def approach_rows() -> list[str]:
     return [approach_row(shape, config) for config in approach_scenarios() for shape in ("paper", "bowl")]
 
 
-TABLES = {"law": (HEADER, law_rows), "robustness": (HEADER, robustness_rows),
-          "approach": (APPROACH_HEADER, approach_rows)}
+TABLES = {"law": (HEADER, law_rows), "lag": (HEADER, lag_rows), "approach": (APPROACH_HEADER, approach_rows)}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("table", choices=sorted(TABLES), help="which table to measure")
+    parser.add_argument("table", choices=sorted([*TABLES, "robustness"]), help="which table to measure")
+    matrix = parser.add_argument_group("robustness")
+    matrix.add_argument("--seeds", type=int, default=20, metavar="N",
+                        help="random crossings of 10 UAVs with seeds 1..N (default 20)")
+    matrix.add_argument("--vehicle", action="append", choices=list(VEHICLES), metavar="NAME",
+                        help=f"only this vehicle (repeatable; default all: {', '.join(VEHICLES)})")
+    matrix.add_argument("--dead-time", action="append", type=float, metavar="S",
+                        help="only this dead time, s (repeatable; default 0, 0.1, 0.2)")
+    matrix.add_argument("--out", type=Path, metavar="CSV", help="write every cell to this CSV file")
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.table == "robustness":
+        if args.seeds < 0 or any(not 0.0 <= d <= 1.0 for d in args.dead_time or []):
+            print("safeland study robustness: --seeds must be >= 0 and --dead-time in [0, 1] s")
+            return 2
+        run_matrix(args.seeds, args.vehicle or list(VEHICLES), args.dead_time or list(DEAD_TIMES_S), args.out)
+        return 0
     header, rows = TABLES[args.table]
     print(header)
     for row in rows():
