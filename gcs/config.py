@@ -117,13 +117,11 @@ class VehicleClassConfig(Strict):
     ``tau`` on every axis and for every UAV, anywhere in ``[0, tau_max_s]`` (0: a kinematic vehicle).
     When set, the order-2 rows are built for ``tau_max_s`` and each is also held to the order-1 row on
     the command (``gcs.control.rows``); the UAVs' ``tau_s`` and ``barrier.tau_fast_ratio`` are then not
-    used by the law. ``None``: the law models each UAV's ``tau_s`` (with ``tau_fast_ratio``).
-    ``delay_max_s`` (s): the dead time from command to response the class declares (the touchdown
-    and the study use it; the rows do not cover it, see ``docs/lag-class.md``).
+    used by the law. ``None``: the law models each UAV's ``tau_s`` (with ``tau_fast_ratio``). Dead time
+    is not part of the class (``docs/lag-class.md``).
     """
 
     tau_max_s: PositiveFloat | None = None
-    delay_max_s: NonNegFloat = 0.0
 
 
 class ControlConfig(Strict):

@@ -33,12 +33,10 @@ VEHICLES: dict[str, tuple[str, list[str]]] = {
 """Each vehicle as ``(dynamics, overrides)``."""
 DEAD_TIMES_S = (0.0, 0.1, 0.2)
 CLASS_LAW = ["control.barrier.order=2", "control.barrier.landing_shape=bowl", "control.nominal_turn_deg=15",
-             "control.barrier.tau_fast_ratio=1.0", "control.vehicle_class.tau_max_s=1.0",
-             "control.vehicle_class.delay_max_s=0.2"]
-"""The law under test: the bowl, the passing turn, the vehicle class (lag up to 1 s, dead time up to 0.2 s)."""
+             "control.barrier.tau_fast_ratio=1.0", "control.vehicle_class.tau_max_s=1.0"]
+"""The law under test: the bowl, the passing turn, the vehicle class (one lag up to 1 s)."""
 TODAY_LAW = ["control.barrier.order=2", "control.barrier.landing_shape=paper", "control.nominal_turn_deg=0",
-             "control.barrier.tau_fast_ratio=1.0", "control.vehicle_class.tau_max_s=null",
-             "control.vehicle_class.delay_max_s=0.0"]
+             "control.barrier.tau_fast_ratio=1.0", "control.vehicle_class.tau_max_s=null"]
 """The lag-aware law as the paper's scenarios fly it: the paper's boundary and command, each UAV's own tau_s."""
 DURATION_S = 30.0
 SAFE_DISTANCE_M = 0.5

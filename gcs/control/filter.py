@@ -62,10 +62,8 @@ from typing import NamedTuple
 import numpy as np
 
 from gcs.config import Config, ControlConfig
-from gcs.control.barriers import landing_profile
 from gcs.control.kept_pairs import kept_pair_rows
 from gcs.control.nominal import apply_touchdown_descent, nominal_command, touchdown_zone
-from gcs.control.prediction import DelayPredictor
 from gcs.control.rows import LandingRows, LawGains, PairRows, landing_rows_relative, pair_rows, rows_that_can_bind
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_IDLE, STATUS_LANDING_RELAXED,
                                   STATUS_NAMES, STATUS_OK, Command, Snapshot)
@@ -100,11 +98,6 @@ class _Box(NamedTuple):
         """The box ``|x| <= half_width``."""
         inner = half_width * _INNER
         return cls(lower=-half_width, upper=half_width, inner_lower=-inner, inner_upper=inner)
-
-
-PREDICTION_TAU_FRACTION = 0.25
-"""The lag the dead-time prediction assumes, as a fraction of the class's ``tau_max_s`` (measured, not proven:
-docs/lag-class.md)."""
 
 
 class _TickRows(NamedTuple):
@@ -150,8 +143,7 @@ class SafetyFilter:
                                                 row=ROW_TOLERANCE, active=ACTIVE_TOLERANCE))
                        if self.pruning and self._one_qp_fleet else None)
         if not self._one_qp_fleet:
-            self._step_now(_crossing_pair(self.n_uavs))  # compiles (or loads) the pruned path's kernels now
-        self._predictor = _delay_predictor(control, per_axis_tau(tau))
+            self.step(_crossing_pair(self.n_uavs))  # compiles (or loads) the pruned path's kernels now, not in a tick
 
     @classmethod
     def from_config(cls, config: Config, **overrides) -> "SafetyFilter":
@@ -160,21 +152,7 @@ class SafetyFilter:
 
     # ------------------------------------------------------------------ the tick
     def step(self, snap: Snapshot) -> Command:
-        """The safe velocity setpoints for ``snap`` (world ENU, m/s).
-
-        With a dead time (``control.vehicle_class.delay_max_s``) the rows, the touchdown zone and the
-        nominal command are those of the fleet as it will be when the command takes effect
-        (:mod:`gcs.control.prediction`); ``h_landing`` is still the measured state's.
-        """
-        if self._predictor is None:
-            return self._step_now(snap)
-        command = self._step_now(self._predictor.advance(snap))
-        self._predictor.record(command.velocity)
-        measured = landing_profile(snap.position - snap.pad_position, self.gains.shape).h
-        return command._replace(h_landing=measured)
-
-    def _step_now(self, snap: Snapshot) -> Command:
-        """:meth:`step` for the fleet as ``snap`` has it."""
+        """The safe velocity setpoints for ``snap`` (world ENU, m/s)."""
         solve_before = self.backend.solve_time_s
         if self._small is not None:
             fleet = self._one_qp.masked(snap.controlled.tobytes())
@@ -461,20 +439,6 @@ def per_axis_tau(tau: np.ndarray) -> np.ndarray:
     if tau.shape[1] == 2:
         return tau[:, [0, 0, 1]]
     return tau
-
-
-def _delay_predictor(control: ControlConfig, tau: np.ndarray) -> DelayPredictor | None:
-    """The predictor over ``control.vehicle_class.delay_max_s`` (None without a dead time).
-
-    It rolls the fleet forward through a lag of ``PREDICTION_TAU_FRACTION * tau_max_s`` on every axis (the
-    class's middle member), or the UAVs' own ``tau`` (N, 3), s, without a class.
-    """
-    vehicles = control.vehicle_class
-    if vehicles.delay_max_s == 0.0:
-        return None
-    if vehicles.tau_max_s is not None:
-        tau = np.full(tau.shape, PREDICTION_TAU_FRACTION * vehicles.tau_max_s)
-    return DelayPredictor(tau, vehicles.delay_max_s, control.rate_hz)
 
 
 def uav_tau(config: Config) -> np.ndarray:
