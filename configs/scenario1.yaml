@@ -5,6 +5,7 @@ control:
   rate_hz: 50
   kp: 2.0
   nominal_turn_deg: 0.0   # the paper's nominal command
+  climb_band_m: 0.0
   sigma_mps: 2.0
   barrier: {order: 2, landing_shape: paper, alpha: 2.0, beta: 1.0, rho_l: 10.0, rho_s: 10.0, k1: 3.0, k2: 3.0}
 sim:

@@ -129,12 +129,15 @@ class ControlConfig(Strict):
 
     ``nominal_turn_deg``: the tracking command ``kp (p_target - p)`` is turned clockwise (seen from
     above) by this angle in its horizontal plane, so that UAVs meeting head-on pass each other
-    (``gcs.control.nominal``); 0 is the paper's command.
+    (``gcs.control.nominal``); 0 is the paper's command. ``climb_band_m`` (m): a UAV more than this
+    below its landing boundary gets no horizontal tracking command (it climbs first, as the rows ask),
+    and the full one from the boundary up, linearly in between; 0 is the paper's command.
     """
 
     rate_hz: PositiveFloat = 50.0
     kp: PositiveFloat = 2.0
     nominal_turn_deg: Annotated[float, Field(ge=0.0, le=45.0, allow_inf_nan=False)] = 15.0
+    climb_band_m: NonNegFloat = 0.05
     sigma_mps: PositiveFloat = 2.0
     solver: Literal["daqp", "osqp"] = "daqp"
     pruning: bool = True

@@ -50,6 +50,8 @@ def test_uavs_below_their_boundary_are_climbed_back_by_the_rows_inside_the_box(t
         climb, nominal_climb = ticks.command[far_below, k, 2] - pad_vz, ticks.nominal[far_below, k, 2] - pad_vz
         assert climb.min() >= 0.45 * RECOVERY, "the rows ask for the recovery climb"
         assert (climb - nominal_climb).min() >= 0.25, "the nominal command (to pad height) would not climb as fast"
+        horizontal = ticks.nominal[far_below, k, :2] - ticks.pad_velocity[far_below, k, :2]
+        assert np.abs(horizontal).max() < 1e-9, "far below its boundary the nominal has no horizontal tracking"
         assert ticks.command[:, k, 2].max() <= SIGMA / 2 + RECOVERY + 1e-9
         reached = np.flatnonzero(h >= -0.02)
         assert reached.size and ticks.t[reached[0]] <= 3.0
@@ -100,3 +102,16 @@ def test_two_uavs_swapping_ends_8_m_apart_transit_at_the_clearance_only_under_th
     else:
         assert lowest < 0.05
     assert all(summary["landed"].values()) and summary["min_separation_m"] >= 0.5
+
+
+def test_climb_gate_scales_the_horizontal_tracking_between_the_band_and_the_boundary():
+    from gcs.control.nominal import climb_gate, nominal_command
+    h = np.array([-1.0, -0.05, -0.025, 0.0, 0.3, -1.0])
+    applies = np.array([True, True, True, True, True, False])
+    gate = climb_gate(h, 0.05, applies)
+    np.testing.assert_allclose(gate, [0.0, 0.0, 0.5, 1.0, 1.0, 1.0])
+    np.testing.assert_array_equal(climb_gate(h, 0.0, applies), np.ones(6))
+    position, target = np.zeros((6, 3)), np.tile([1.0, 2.0, 3.0], (6, 1))
+    command = nominal_command(2.0, position, target, np.full((6, 3), 0.1), horizontal_gate=gate)
+    np.testing.assert_allclose(command[:, :2], 0.1 + 2.0 * gate[:, None] * [1.0, 2.0])
+    np.testing.assert_allclose(command[:, 2], 6.1)  # the vertical tracking is not gated

@@ -491,7 +491,7 @@ def test_nan_snapshot_brakes_and_returns_finite_commands():
 def test_obstacle_is_avoided_but_not_commanded():
     """An uncontrolled UAV keeps no command; the controlled one heading at it is slowed by the pair row."""
     position = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 1.0]])
-    pad = np.array([[3.0, 0.0, 1.0], [0.6, 0.0, 0.1]])
+    pad = np.array([[3.0, 0.0, -0.2], [0.6, 0.0, 0.1]])  # UAV 0 above its boundary: tracking at full gain
     snap = Snapshot.landing_fleet(0.0, position, np.zeros((2, 3)), pad, np.zeros((2, 3)), np.full(2, 0.25),
                                   controlled=np.array([True, False]))
     command = SafetyFilter(_control(order=1), np.full(2, 0.5)).step(snap)

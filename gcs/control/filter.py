@@ -63,7 +63,7 @@ import numpy as np
 
 from gcs.config import Config, ControlConfig
 from gcs.control.kept_pairs import kept_pair_rows
-from gcs.control.nominal import apply_touchdown_descent, nominal_command, touchdown_zone
+from gcs.control.nominal import apply_touchdown_descent, climb_gate, nominal_command, touchdown_zone
 from gcs.control.rows import LandingRows, LawGains, PairRows, landing_rows_relative, pair_rows, rows_that_can_bind
 from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_IDLE, STATUS_LANDING_RELAXED,
                                   STATUS_NAMES, STATUS_OK, Command, Snapshot)
@@ -209,9 +209,10 @@ class SafetyFilter:
         landing = landing_rows_relative(self.gains, relative_position, relative_velocity, snap.velocity,
                                         snap.pad_velocity, snap.pad_acceleration)
         zone = touchdown_zone(touchdown, relative_position, landing.axis_distance, relative_velocity, snap.touchdown)
+        gate = climb_gate(landing.h, self.control.climb_band_m, snap.landing & ~zone)
         nominal = apply_touchdown_descent(
             nominal_command(self.control.kp, snap.position, snap.target_position, snap.target_velocity,
-                            math.radians(self.control.nominal_turn_deg)),
+                            math.radians(self.control.nominal_turn_deg), gate),
             zone, snap.pad_velocity, touchdown.descent_speed_mps)
         landing_on = landing.axis_distance >= self.gains.shape.axis_epsilon
         landing_on &= snap.controlled

@@ -9,6 +9,11 @@ same clearance height). The turned field still converges to the target for turns
 degrees (its eigenvalues are ``Kp exp(+-i turn)``), along a path longer by at most
 ``1 / cos(turn)``. Safety never depends on it: it only shapes the command the filter projects.
 
+A UAV below its landing boundary (one that starts on another UGV or on the ground far from its pad)
+is climbed back to it by its landing row; :func:`climb_gate` takes the horizontal tracking out of its
+nominal command meanwhile (``control.climb_band_m``), so that it climbs before it transits instead of
+crossing the fleet low while it climbs.
+
 The touchdown zone is where the landing boundary no longer helps: it meets the pad only on
 its axis, so a UAV a few centimetres off-centre would hover above the boundary's floor
 forever. A UAV enters its zone when it is closer than ``radius_m`` to the pad axis, lower than
@@ -33,16 +38,27 @@ from gcs.control.barriers import row_dot
 
 
 def nominal_command(kp: float, position: np.ndarray, target_position: np.ndarray, target_velocity: np.ndarray,
-                    turn: float = 0.0) -> np.ndarray:
+                    turn: float = 0.0, horizontal_gate: np.ndarray | None = None) -> np.ndarray:
     """``u' = kp (p_target - p) + p_target'`` for every UAV, (N, 3) m/s, its tracking part turned by ``turn``
-    (rad, clockwise seen from above; module docstring)."""
+    (rad, clockwise seen from above; module docstring) and its horizontal tracking scaled by
+    ``horizontal_gate`` (N,) in [0, 1] (:func:`climb_gate`)."""
     tracking = kp * (target_position - position)
+    if horizontal_gate is not None:
+        tracking[:, :2] *= horizontal_gate[:, None]
     if turn:
         cos, sin = math.cos(turn), math.sin(turn)
         east, north = tracking[:, 0].copy(), tracking[:, 1].copy()
         tracking[:, 0] = cos * east + sin * north
         tracking[:, 1] = cos * north - sin * east
     return tracking + target_velocity
+
+
+def climb_gate(h_landing: np.ndarray, band: float, applies: np.ndarray) -> np.ndarray:
+    """(N,) the horizontal tracking's factor: ``clip(1 + h_l / band, 0, 1)`` where ``applies`` (a landing row
+    that is on outside the touchdown zone), 1 elsewhere and for ``band = 0``; ``h_l`` and ``band`` in m."""
+    if band == 0.0:
+        return np.ones(h_landing.shape)
+    return np.where(applies, np.clip(1.0 + h_landing / band, 0.0, 1.0), 1.0)
 
 
 def touchdown_zone(

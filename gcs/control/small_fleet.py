@@ -32,7 +32,7 @@ from gcs.control.snapshot import Snapshot
 (_ORDER, _BOWL, _ALPHA, _ALPHA_BETA, _CLEARANCE, _INV_CONE_RADIUS_SQ, _RECOVERY_SPEED, _RHO_L, _RHO_S, _K1, _K2,
  _TAU_FAST_RATIO, _KP, _TURN_COS, _TURN_SIN, _AXIS_EPSILON, _RADIUS_MARGIN, _ZONE_RADIUS, _ZONE_HEIGHT,
  _ZONE_SPEED_SQ, _EXIT_RADIUS, _EXIT_HEIGHT, _DESCENT, _SIGMA, _AXIS_FLOOR, _NO_BOUND, _MARGIN, _BOX_TOLERANCE,
- _ROW_TOLERANCE, _ACTIVE_TOLERANCE, _LAG_CLASS, _LAW_SIZE) = range(32)
+ _ROW_TOLERANCE, _ACTIVE_TOLERANCE, _LAG_CLASS, _CLIMB_BAND, _LAW_SIZE) = range(33)
 
 
 class SmallFleetTick(NamedTuple):
@@ -96,7 +96,7 @@ class SmallFleetLaw:
         law[_DESCENT], law[_AXIS_FLOOR] = touchdown.descent_speed_mps, AXIS_DISTANCE_FLOOR
         law[_NO_BOUND], law[_MARGIN], law[_BOX_TOLERANCE] = tolerances.no_bound, tolerances.margin, tolerances.box
         law[_ROW_TOLERANCE], law[_ACTIVE_TOLERANCE] = tolerances.row, tolerances.active
-        law[_LAG_CLASS] = gains.lag_class
+        law[_LAG_CLASS], law[_CLIMB_BAND] = gains.lag_class, control.climb_band_m
         self._law = law
         self._inv_tau = np.ascontiguousarray(gains.inv_tau)
         self._pair_i = np.ascontiguousarray(pair_i, dtype=np.int64)
@@ -187,7 +187,10 @@ def _one_qp_tick(law, inv_tau, pair_i, pair_j, p, v, pad_p, pad_v, pad_a, target
                    and wx * wx + wy * wy + wz * wz < law[_ZONE_SPEED_SQ])
         in_zone = in_zone or (was_in_zone[k] and d < law[_EXIT_RADIUS] and ez < law[_EXIT_HEIGHT])
         kp = law[_KP]
-        east, north = kp * (target_p[k, 0] - p[k, 0]), kp * (target_p[k, 1] - p[k, 1])
+        gate = 1.0  # nominal.climb_gate
+        if law[_CLIMB_BAND] > 0.0 and landing[k] and not in_zone:
+            gate = min(max(1.0 + h / law[_CLIMB_BAND], 0.0), 1.0)
+        east, north = gate * kp * (target_p[k, 0] - p[k, 0]), gate * kp * (target_p[k, 1] - p[k, 1])
         nominal[k, 0] = law[_TURN_COS] * east + law[_TURN_SIN] * north + target_v[k, 0]
         nominal[k, 1] = law[_TURN_COS] * north - law[_TURN_SIN] * east + target_v[k, 1]
         nominal[k, 2] = kp * (target_p[k, 2] - p[k, 2]) + target_v[k, 2]
