@@ -100,14 +100,15 @@ def _all_pairs_sample(n: int, states: list[Snapshot]) -> tuple[list[Snapshot], i
 
 
 def bench_filter(sizes: list[int], orders: list[int], solvers: list[str], ticks: int = 200,
-                 cvxpy_up_to: int = 30, tau_fast_ratio: float = 1.0) -> dict:
+                 cvxpy_up_to: int = 30, tau_fast_ratio: float = 1.0, tau_max: float | None = None) -> dict:
     """Filter tick times per fleet size; see the module docstring.
 
     ``tau_fast_ratio`` is the order-2 law's ``control.barrier.tau_fast_ratio`` (the PX4 configs use
-    0.28): a smaller ratio gives a larger pruning radius and more candidate pairs. The cvxpy reference
-    is the order-1 law, which the ratio does not touch.
+    0.28): a smaller ratio gives a larger pruning radius and more candidate pairs. ``tau_max`` (s) times
+    the order-2 law for a vehicle class (``control.vehicle_class.tau_max_s``; with ratio 1). The cvxpy
+    reference is the order-1 law, which neither touches.
     """
-    results: dict = {"sizes": {}, "tau_fast_ratio": tau_fast_ratio}
+    results: dict = {"sizes": {}, "tau_fast_ratio": tau_fast_ratio, "tau_max_s": tau_max}
     for n in sizes:
         reps = ticks if n <= 100 else max(20, ticks // 10)
         states = fleet_states(n, reps)
@@ -117,6 +118,9 @@ def bench_filter(sizes: list[int], orders: list[int], solvers: list[str], ticks:
                 control = ControlConfig().model_copy(update={
                     "solver": solver, "barrier": ControlConfig().barrier.model_copy(
                         update={"order": order, "tau_fast_ratio": tau_fast_ratio})})
+                if order == 2 and tau_max is not None:
+                    control = control.model_copy(update={"vehicle_class": control.vehicle_class.model_copy(
+                        update={"tau_max_s": tau_max})})
                 key = f"order{order}_{solver}"
                 entry[key] = {"pruned": _time_filter(SafetyFilter(control, np.full(n, 0.5), pruning=True), states)}
                 if n <= ALL_PAIRS_TIMED_UP_TO.get(solver, 0):
@@ -142,7 +146,8 @@ def _print_filter(results: dict) -> None:
     from rich.table import Table
 
     table = Table(title="safeland bench filter: tick = build + solve + check (microseconds), "
-                        f"tau_fast_ratio {results['tau_fast_ratio']:g}")
+                        f"tau_fast_ratio {results['tau_fast_ratio']:g}"
+                        + (f", vehicle class tau_max {results['tau_max_s']:g} s" if results.get("tau_max_s") else ""))
     for column in ("N", "law / backend", "pruned median", "pruned p99", "solver median", "all-pairs median",
                    "all-pairs p99", "all-pairs / pruned", "not ok"):
         table.add_column(column, justify="right", overflow="fold")
@@ -185,6 +190,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     f.add_argument("--ticks", type=int, default=200, help="ticks timed per configuration")
     f.add_argument("--tau-fast-ratio", type=_ratio, default=1.0, metavar="S",
                    help="control.barrier.tau_fast_ratio of the order-2 law, in (0, 1] (default 1; the PX4 configs use 0.28)")
+    f.add_argument("--tau-max", type=_positive_seconds, default=None, metavar="S",
+                   help="time the order-2 law for a vehicle class with this tau_max_s (needs --tau-fast-ratio 1)")
     f.add_argument("--json", type=Path, metavar="FILE", help="also write the results as JSON")
     s = sub.add_parser("sim", help="real-time factor of the MAVLink simulator")
     s.add_argument("--uavs", default="3,10,50")
@@ -203,14 +210,24 @@ def _ratio(text: str) -> float:
     return value
 
 
+def _positive_seconds(text: str) -> float:
+    value = float(text)
+    if not (0.0 < value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
+
+
 def _ints(text: str) -> list[int]:
     return [int(x) for x in text.split(",") if x.strip()]
 
 
 def run(args: argparse.Namespace) -> int:
     if args.target == "filter":
+        if args.tau_max is not None and args.tau_fast_ratio != 1.0:
+            print("safeland bench filter: --tau-max needs --tau-fast-ratio 1 (the class covers every lag up to it)")
+            return 2
         results = bench_filter(_ints(args.uavs), _ints(args.orders), [s.strip() for s in args.solvers.split(",")],
-                               ticks=args.ticks, tau_fast_ratio=args.tau_fast_ratio)
+                               ticks=args.ticks, tau_fast_ratio=args.tau_fast_ratio, tau_max=args.tau_max)
         _print_filter(results)
     elif args.target == "sim":
         from sim_bridge.server import bench_sim

@@ -27,3 +27,24 @@ def test_bench_filter_rejects_a_tau_fast_ratio_outside_zero_one(ratio):
     run = subprocess.run([sys.executable, "-m", "gcs.cli", "bench", "filter", "--uavs", "3", "--tau-fast-ratio", ratio],
                          capture_output=True, text=True, timeout=60)
     assert run.returncode == 2 and "tau_fast_ratio must be in (0, 1]" in run.stderr
+
+
+def test_bench_filter_times_the_order_2_law_for_a_vehicle_class(monkeypatch):
+    made = []
+
+    class Recording(gcs.bench.SafetyFilter):
+        def __init__(self, control, *args, **kwargs):
+            made.append((control.barrier.order, control.vehicle_class.tau_max_s))
+            super().__init__(control, *args, **kwargs)
+
+    monkeypatch.setattr(gcs.bench, "SafetyFilter", Recording)
+    results = gcs.bench.bench_filter([3], [1, 2], ["daqp"], ticks=25, cvxpy_up_to=0, tau_max=1.0)
+    assert set(made) == {(1, None), (2, 1.0)} and results["tau_max_s"] == 1.0
+
+
+@pytest.mark.parametrize("args, message", [(["--tau-max", "-1"], "positive number of seconds"),
+                                           (["--tau-max", "1", "--tau-fast-ratio", "0.5"], "needs --tau-fast-ratio 1")])
+def test_bench_filter_rejects_a_bad_vehicle_class(args, message):
+    run = subprocess.run([sys.executable, "-m", "gcs.cli", "bench", "filter", "--uavs", "3", *args],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2 and message in run.stdout + run.stderr and "Traceback" not in run.stderr
