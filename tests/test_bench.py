@@ -7,16 +7,23 @@ import pytest
 import gcs.bench
 
 
-def test_bench_filter_times_the_law_with_the_given_tau_fast_ratio(monkeypatch):
+def _recorded_controls(monkeypatch) -> list:
+    """The control configs of every filter ``gcs.bench`` makes from now on, in order."""
     made = []
 
     class Recording(gcs.bench.SafetyFilter):
         def __init__(self, control, *args, **kwargs):
-            made.append((control.barrier.order, control.barrier.tau_fast_ratio))
+            made.append(control)
             super().__init__(control, *args, **kwargs)
 
     monkeypatch.setattr(gcs.bench, "SafetyFilter", Recording)
+    return made
+
+
+def test_bench_filter_times_the_law_with_the_given_tau_fast_ratio(monkeypatch):
+    controls = _recorded_controls(monkeypatch)
     results = gcs.bench.bench_filter([3], [1, 2], ["daqp"], ticks=25, cvxpy_up_to=0, tau_fast_ratio=0.28)
+    made = [(c.barrier.order, c.barrier.tau_fast_ratio) for c in controls]
     assert made and all(ratio == 0.28 for _, ratio in made) and {order for order, _ in made} == {1, 2}
     assert results["tau_fast_ratio"] == 0.28
     assert all(entry["pruned"]["not_ok"] == 0 for entry in results["sizes"]["3"].values())
@@ -30,16 +37,10 @@ def test_bench_filter_rejects_a_tau_fast_ratio_outside_zero_one(ratio):
 
 
 def test_bench_filter_times_the_order_2_law_for_a_vehicle_class(monkeypatch):
-    made = []
-
-    class Recording(gcs.bench.SafetyFilter):
-        def __init__(self, control, *args, **kwargs):
-            made.append((control.barrier.order, control.vehicle_class.tau_max_s))
-            super().__init__(control, *args, **kwargs)
-
-    monkeypatch.setattr(gcs.bench, "SafetyFilter", Recording)
+    controls = _recorded_controls(monkeypatch)
     results = gcs.bench.bench_filter([3], [1, 2], ["daqp"], ticks=25, cvxpy_up_to=0, tau_max=1.0)
-    assert set(made) == {(1, None), (2, 1.0)} and results["tau_max_s"] == 1.0
+    made = {(c.barrier.order, c.vehicle_class.tau_max_s) for c in controls}
+    assert made == {(1, None), (2, 1.0)} and results["tau_max_s"] == 1.0
 
 
 @pytest.mark.parametrize("args, message", [(["--tau-max", "-1"], "positive number of seconds"),
