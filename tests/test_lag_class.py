@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.config import ControlConfig, with_overrides
+from gcs.config import ControlConfig, load_config, with_overrides
 from gcs.control.rows import LawGains, landing_rows, pair_rows, recovery, recovery_slope
 from gcs.harness import run_closed_loop
 from gcs.scenarios import circle_swap_scenario
@@ -115,3 +115,12 @@ def test_one_law_keeps_the_safe_distance_for_vehicles_across_the_class(tmp_path,
     summary = run_closed_loop(config, tmp_path, dynamics=dynamics, plots=False).summary
     assert summary["min_separation_m"] >= 0.5
     assert all(summary["landed"].values()), summary["landing_time_s"]
+
+
+def test_the_shipped_class_config_keeps_the_safe_distance_on_a_kinematic_vehicle(tmp_path):
+    """``safeland simulate configs/circle-swap-10.yaml --dynamics kinematic``: 0.5 m kept, every UAV lands,
+    every transit at the clearance."""
+    config = load_config("configs/circle-swap-10.yaml")
+    summary = run_closed_loop(config, tmp_path, dynamics="kinematic", plots=False).summary
+    assert summary["min_separation_m"] >= 0.5 and all(summary["landed"].values())
+    assert min(summary["min_transit_height_m"].values()) >= config.control.barrier.clearance_m - 0.05
