@@ -2,7 +2,7 @@
 
 Vehicles: a kinematic one, the paper's velocity loop at ``Kv`` 1, 2 and 4, and the simulator's PX4
 velocity loop. Dead times (``sim.command_latency_s``): 0, 0.1 and 0.2 s. Fleets: the paper's scenarios 1
-and 2, ``safeland scenario random`` with 10 UAVs for seeds 1 to ``seeds``, 10 UAVs swapping across a circle
+and 2, ``safeland scenario random`` with 10 UAVs for seeds 1 to 20, 10 UAVs swapping across a circle
 of radius 4 m and 5 abreast at 1.4 m/s landing in reverse order (:mod:`gcs.scenarios`). Every cell flies
 the same law (:data:`CLASS_LAW` over each fleet's config) and, for the landing-time cost, today's
 (:data:`TODAY_LAW`), 30 s each.
@@ -44,10 +44,13 @@ TRANSIT_SLACK_M = 0.05
 DIP_LIMIT_M = 0.02
 
 
-def fleets(seeds: int) -> list[Config]:
-    """The matrix's fleets: scenarios 1 and 2, ``seeds`` random crossings of 10, the circle swap and the convoy."""
-    return ([load_config(path) for path in ("configs/scenario1.yaml", "configs/scenario2.yaml")]
-            + [random_scenario(10, seed, dynamics="quadrotor") for seed in range(1, seeds + 1)]
+def fleets(seeds: range, random_only: bool = False) -> list[Config]:
+    """The matrix's fleets: scenarios 1 and 2, random crossings of 10 for ``seeds``, the circle swap and the
+    convoy (only the random crossings with ``random_only``)."""
+    crossings = [random_scenario(10, seed, dynamics="quadrotor") for seed in seeds]
+    if random_only:
+        return crossings
+    return ([load_config(path) for path in ("configs/scenario1.yaml", "configs/scenario2.yaml")] + crossings
             + [circle_swap_scenario(10, radius_m=4.0), abreast_convoy_scenario(5)])
 
 
@@ -142,9 +145,9 @@ def write_cells(path: Path, cells: list[Cell]) -> None:
                              _fmt(c.today_mean_landing_s, 2), c.passes])
 
 
-def run_matrix(seeds: int, vehicles: list[str], dead_times: list[float], out: Path | None) -> list[str]:
-    """Fly the matrix, print a row per vehicle and dead time as it completes, write the cells to ``out``."""
-    configs = fleets(seeds)
+def run_matrix(configs: list[Config], vehicles: list[str], dead_times: list[float], out: Path | None) -> list[str]:
+    """Fly the matrix of ``configs`` (:func:`fleets`), print a row per vehicle and dead time as it completes,
+    write the cells to ``out``."""
     rows, cells = [], []
     print(HEADER, flush=True)
     for vehicle in vehicles:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from gcs.config import Config, load_config, with_overrides
 from gcs.harness import run_closed_loop
-from gcs.robustness import DEAD_TIMES_S, VEHICLES, run_matrix
+from gcs.robustness import DEAD_TIMES_S, VEHICLES, fleets, run_matrix
 from gcs.scenarios import abreast_convoy_scenario, circle_swap_scenario
 
 SCENARIOS = ("configs/scenario1.yaml", "configs/scenario2.yaml")
@@ -108,11 +108,24 @@ def approach_rows() -> list[str]:
 TABLES = {"law": (HEADER, law_rows), "lag": (HEADER, lag_rows), "approach": (APPROACH_HEADER, approach_rows)}
 
 
+def _seed_range(text: str) -> range:
+    """``N`` (seeds 1..N) or ``A-B`` (seeds A..B), non-negative integers."""
+    first, _, last = text.partition("-")
+    try:
+        low, high = (1, int(first)) if not last else (int(first), int(last))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected N or A-B, got {text!r}") from None
+    if low < 0 or high < low - 1:
+        raise argparse.ArgumentTypeError(f"expected N >= 0 or 0 <= A <= B, got {text!r}")
+    return range(low, high + 1)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("table", choices=sorted([*TABLES, "robustness"]), help="which table to measure")
     matrix = parser.add_argument_group("robustness")
-    matrix.add_argument("--seeds", type=int, default=20, metavar="N",
-                        help="random crossings of 10 UAVs with seeds 1..N (default 20)")
+    matrix.add_argument("--seeds", type=_seed_range, default=range(1, 21), metavar="N|A-B",
+                        help="random crossings of 10 UAVs with seeds 1..N or A..B (default 1-20)")
+    matrix.add_argument("--random-only", action="store_true", help="only the random crossings")
     matrix.add_argument("--vehicle", action="append", choices=list(VEHICLES), metavar="NAME",
                         help=f"only this vehicle (repeatable; default all: {', '.join(VEHICLES)})")
     matrix.add_argument("--dead-time", action="append", type=float, metavar="S",
@@ -122,10 +135,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.table == "robustness":
-        if args.seeds < 0 or any(not 0.0 <= d <= 1.0 for d in args.dead_time or []):
-            print("safeland study robustness: --seeds must be >= 0 and --dead-time in [0, 1] s")
+        if any(not 0.0 <= d <= 1.0 for d in args.dead_time or []):
+            print("safeland study robustness: --dead-time must be in [0, 1] s")
             return 2
-        run_matrix(args.seeds, args.vehicle or list(VEHICLES), args.dead_time or list(DEAD_TIMES_S), args.out)
+        run_matrix(fleets(args.seeds, args.random_only), args.vehicle or list(VEHICLES),
+                   args.dead_time or list(DEAD_TIMES_S), args.out)
         return 0
     header, rows = TABLES[args.table]
     print(header)

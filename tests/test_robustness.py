@@ -46,3 +46,11 @@ def test_bad_matrix_arguments_exit_2_in_one_line():
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "Traceback" not in done.stderr + done.stdout
     assert len((done.stdout + done.stderr).strip().splitlines()) == 1
+
+
+def test_the_fleets_are_the_matrix_and_seed_ranges_select_the_random_crossings():
+    from gcs.robustness import fleets
+    names = [config.name for config in fleets(range(1, 3))]
+    assert names == ["scenario1", "scenario2", "random-10-seed1", "random-10-seed2", "circle-swap-10",
+                     "abreast-convoy-5"]
+    assert [config.name for config in fleets(range(6, 8), random_only=True)] == ["random-10-seed6", "random-10-seed7"]
