@@ -43,7 +43,7 @@ def test_bench_filter_times_the_order_2_law_for_a_vehicle_class(monkeypatch):
     assert made == {(1, None), (2, 1.0)} and results["tau_max_s"] == 1.0
 
 
-@pytest.mark.parametrize("args, message", [(["--tau-max", "-1"], "positive number of seconds"),
+@pytest.mark.parametrize("args, message", [(["--tau-max", "-1"], "-1 is not above 0"),
                                            (["--tau-max", "1", "--tau-fast-ratio", "0.5"], "needs --tau-fast-ratio 1")])
 def test_bench_filter_rejects_a_bad_vehicle_class(args, message):
     run = subprocess.run([sys.executable, "-m", "gcs.cli", "bench", "filter", "--uavs", "3", *args],
