@@ -28,6 +28,17 @@ tau_z))``; for ``h >= 0`` it is exactly the row above. A UAV resting far below i
 then asked for ``tau_z k2 v_1 <= sigma / 2`` at first and, as it climbs, for at most
 ``max(v_z, sigma / 2)``: inside the box (``v_rec <= sigma / 2``, a config check).
 
+A lag known only within a range (order 2): a real velocity loop is not one first-order lag. PX4's
+rises to about 0.8 of a step within half a second, then creeps to the rest, so a unit-gain fit
+(``tau``, the slow side) understates how fast a command takes effect at first. The law assumes
+the true lag is ``s tau`` for some ``s`` in ``[tau_fast_ratio, 1]``, common to the fleet. Write a
+row as ``L(u) / s >= -rest`` with ``L(u) = c . (u - v)`` (the command's part of ``h''`` for
+``s = 1``) and ``rest`` everything else in ``psi' + k2 psi``. It holds for every such ``s`` exactly
+when ``L(u) >= -s* rest`` with ``s* = tau_fast_ratio`` if ``rest > 0`` (the vehicle may close
+faster than the model says: closing commands are limited by the fast side) and ``s* = 1``
+otherwise (it may turn away more slowly: the slow side is the worst case). The row stays linear
+in ``u``: ``lb = c . v - s* rest``.
+
 A declared vehicle class (``control.vehicle_class.tau_max_s``: one lag ``tau`` on every axis and
 UAV, anywhere in ``[0, tau_max]``): the order-2 rows are built for ``tau_max`` and each is also held
 to the order-1 row on the command, ``psi(u) >= 0`` (``psi`` with the command in place of the
