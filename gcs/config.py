@@ -116,22 +116,47 @@ class TouchdownConfig(Strict):
         return self
 
 
+class VehicleClassConfig(Strict):
+    """The vehicles the law is kept safe for (order 2; ``docs/lag-class.md``).
+
+    ``tau_max_s`` (s): every UAV's velocity loop is a first-order lag ``v' = (u - v) / tau``, the same
+    ``tau`` on every axis and for every UAV, anywhere in ``[0, tau_max_s]`` (0: a kinematic vehicle).
+    When set, the order-2 rows are built for ``tau_max_s`` and each is also held to the order-1 row on
+    the command (``gcs.control.rows``); the UAVs' ``tau_s`` and ``barrier.tau_fast_ratio`` are then not
+    used by the law. ``None``: the law models each UAV's ``tau_s`` (with ``tau_fast_ratio``). Dead time
+    is not part of the class (``docs/lag-class.md``).
+    """
+
+    tau_max_s: PositiveFloat | None = None
+
+
 class ControlConfig(Strict):
     """The supervisor's law: nominal tracking, safety filter, rate.
 
     ``nominal_turn_deg``: the tracking command ``kp (p_target - p)`` is turned clockwise (seen from
     above) by this angle in its horizontal plane, so that UAVs meeting head-on pass each other
-    (``gcs.control.nominal``); 0 is the paper's command.
+    (``gcs.control.nominal``); 0 is the paper's command. ``climb_band_m`` (m): a UAV more than this
+    below its landing boundary gets no horizontal tracking command (it climbs first, as the rows ask),
+    and the full one from the boundary up, linearly in between; 0 is the paper's command.
     """
 
     rate_hz: PositiveFloat = 50.0
     kp: PositiveFloat = 2.0
     nominal_turn_deg: Annotated[float, Field(ge=0.0, le=45.0, allow_inf_nan=False)] = 15.0
+    climb_band_m: NonNegFloat = 0.05
     sigma_mps: PositiveFloat = 2.0
     solver: Literal["daqp", "osqp"] = "daqp"
     pruning: bool = True
     barrier: BarrierConfig = BarrierConfig()
     touchdown: TouchdownConfig = TouchdownConfig()
+    vehicle_class: VehicleClassConfig = VehicleClassConfig()
+
+    @model_validator(mode="after")
+    def _vehicle_class_on_the_lag_aware_law(self) -> "ControlConfig":
+        if self.vehicle_class.tau_max_s is not None and (self.barrier.order != 2 or self.barrier.tau_fast_ratio != 1.0):
+            raise ValueError("vehicle_class.tau_max_s needs barrier.order 2 and barrier.tau_fast_ratio 1 "
+                             "(the class covers every lag in [0, tau_max_s])")
+        return self
 
     @model_validator(mode="after")
     def _recovery_inside_the_box(self) -> "ControlConfig":

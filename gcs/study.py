@@ -1,24 +1,28 @@
-"""``safeland study``: the comparison tables of docs/law.md, measured by running the closed loop.
+"""``safeland study``: the comparison tables of docs/law.md and docs/lag-class.md, measured by running the
+closed loop.
 
 - ``study law``: order 1 (the paper) against order 2 (lag-aware), kinematic and quadrotor
   dynamics, both scenarios.
-- ``study robustness``: the order-2 law on the quadrotor with a wrong ``tau`` (the vehicle's
+- ``study lag``: the order-2 law on the quadrotor with a wrong ``tau`` (the vehicle's
   lag half and twice the modelled one, by changing the paper velocity loop's ``Kv``), with added
   command latency, and with a radius margin.
 - ``study approach``: the paper's landing boundary against the bowl (``control.barrier.landing_shape``),
   order 2 on the quadrotor, on both scenarios, two UAVs swapping ends 8 m apart, ten swapping across a
   circle of radius 4 m and a convoy of five abreast landing in reverse order
   (:mod:`gcs.scenarios`).
+- ``study robustness``: the law for a vehicle class on a matrix of vehicles, dead times and fleets,
+  against the reference law (:mod:`gcs.robustness`).
 
-Each row is one ``safeland simulate`` run (no figures); the table is printed as Markdown, and
-written with ``--out FILE`` (Markdown) and ``--json FILE`` (the rows' numbers, with the command,
-date and version that measured them). Scenarios are the shipped ``scenario1`` and
+Each row is one ``safeland simulate`` run (no figures; a robustness row is many); the table is printed
+as Markdown, and written with ``--out FILE`` (Markdown) and ``--json FILE`` (the rows' numbers, with
+the command, date and version that measured them). Scenarios are the shipped ``scenario1`` and
 ``scenario2``. A run that fails (a UAV not landed, a pair too close) is a row like any other:
 the tables are there to show those.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import tempfile
@@ -28,14 +32,14 @@ from pathlib import Path
 from gcs import __version__
 from gcs.config import Config, load_config, with_overrides
 from gcs.harness import run_closed_loop
-from gcs.inputs import bundled_config, output_file
+from gcs.inputs import InputError, bundled_config, output_file
+from gcs.robustness import DEAD_TIMES_S, VEHICLES, fleets, run_matrix
 from gcs.scenarios import abreast_convoy_scenario, circle_swap_scenario
 
 SCENARIOS = ("scenario1", "scenario2")
 
 
 def _summary(config: Config, dynamics: str) -> dict:
-    """The summary of one ``simulate`` run of ``config`` (no figures)."""
     with tempfile.TemporaryDirectory() as out:
         return run_closed_loop(config, Path(out), dynamics=dynamics, plots=False).summary
 
@@ -76,7 +80,7 @@ def law_rows() -> list[dict]:
     return rows
 
 
-def robustness_rows() -> list[dict]:
+def lag_rows() -> list[dict]:
     cases = [
         ("order 2, true lag = model", []),
         ("order 2, true lag half (Kv 4)", ["sim.kv=4.0"]),
@@ -96,7 +100,7 @@ APPROACH_HEADER = ("| landing shape | scenario | smallest separation (m) | lowes
 
 def approach_scenarios() -> list[Config]:
     """The fleets of ``study approach``: the paper's two, and three whose UAVs cross far from their pads."""
-    return [load_config(bundled_config(name)) for name in SCENARIOS] + [
+    return [load_config(bundled_config(scenario)) for scenario in SCENARIOS] + [
         circle_swap_scenario(2), circle_swap_scenario(10), abreast_convoy_scenario(5)]
 
 
@@ -105,7 +109,7 @@ def approach_row(shape: str, config: Config) -> dict:
 
     The lowest transit height is the lowest any UAV flew above its pad while farther than the cone
     radius plus 0.5 m from it, after reaching its boundary (``min_transit_height_m`` of the summary;
-    ``-`` when no UAV was in transit then).
+    None when no UAV was in transit then).
     """
     summary = _summary(with_overrides(config, [f"control.barrier.landing_shape={shape}", "control.barrier.order=2"]),
                        "quadrotor")
@@ -120,31 +124,60 @@ def approach_row(shape: str, config: Config) -> dict:
 
 def approach_markdown_row(row: dict) -> str:
     """An :func:`approach_row` as one line of the Markdown table under :data:`APPROACH_HEADER`."""
-    lowest = "-" if row["min_transit_height_m"] is None else f"{row['min_transit_height_m']:.3f}"
-    last = "-" if row["last_landing_s"] is None else f"{row['last_landing_s']:.1f}"
-    return (f"| {row['landing_shape']} | {row['scenario']} | {row['min_separation_m']:.3f} | {lowest} | "
-            f"{row['max_landing_dip_m']:.3f} | {row['landed']}/{row['uavs']} | {last} | {row['fallback_ticks']} |")
+    lowest, last = row["min_transit_height_m"], row["last_landing_s"]
+    return (f"| {row['landing_shape']} | {row['scenario']} | {row['min_separation_m']:.3f} | "
+            f"{'-' if lowest is None else f'{lowest:.3f}'} | {row['max_landing_dip_m']:.3f} | "
+            f"{row['landed']}/{row['uavs']} | {'-' if last is None else f'{last:.1f}'} | {row['fallback_ticks']} |")
 
 
 def approach_rows() -> list[dict]:
     return [approach_row(shape, config) for config in approach_scenarios() for shape in ("paper", "bowl")]
 
 
-TABLES = {"law": (HEADER, law_rows, markdown_row), "robustness": (HEADER, robustness_rows, markdown_row),
+TABLES = {"law": (HEADER, law_rows, markdown_row), "lag": (HEADER, lag_rows, markdown_row),
           "approach": (APPROACH_HEADER, approach_rows, approach_markdown_row)}
 
 
+def _seed_range(text: str) -> range:
+    """``N`` (seeds 1..N) or ``A-B`` (seeds A..B), non-negative integers."""
+    first, _, last = text.partition("-")
+    try:
+        low, high = (1, int(first)) if not last else (int(first), int(last))
+    except ValueError:
+        raise InputError(f"--seeds: expected N or A-B, got {text!r}") from None
+    if low < 0 or high < low - 1:
+        raise InputError(f"--seeds: expected N >= 0 or 0 <= A <= B, got {text!r}")
+    return range(low, high + 1)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("table", choices=sorted(TABLES), help="which table to measure")
+    parser.add_argument("table", choices=[*TABLES, "robustness"], help="which table to measure")
     parser.add_argument("--out", type=output_file, metavar="FILE", help="also write the Markdown table here")
     parser.add_argument("--json", type=output_file, metavar="FILE", help="also write the rows as JSON")
+    matrix = parser.add_argument_group("robustness")
+    matrix.add_argument("--seeds", type=_seed_range, default=range(1, 21), metavar="N|A-B",
+                        help="random crossings of 10 UAVs with seeds 1..N or A..B (default 1-20)")
+    matrix.add_argument("--random-only", action="store_true", help="only the random crossings")
+    matrix.add_argument("--vehicle", action="append", choices=list(VEHICLES), metavar="NAME",
+                        help=f"only this vehicle (repeatable; default all: {', '.join(VEHICLES)})")
+    matrix.add_argument("--dead-time", action="append", type=float, metavar="S",
+                        help="only this dead time, s (repeatable; default 0, 0.1, 0.2)")
+    matrix.add_argument("--cells", type=output_file, metavar="CSV", help="write every cell to this CSV file")
 
 
 def run(args: argparse.Namespace) -> int:
-    header, measure, markdown = TABLES[args.table]
-    rows = measure()
-    table = header + "\n" + "\n".join(markdown(row) for row in rows) + "\n"
-    print(table, end="")
+    if args.table == "robustness":
+        if any(not 0.0 <= d <= 1.0 for d in args.dead_time or []):
+            raise InputError("--dead-time must be in [0, 1] s")
+        header, lines, cells = run_matrix(fleets(args.seeds, args.random_only), args.vehicle or list(VEHICLES),
+                                          args.dead_time or list(DEAD_TIMES_S), args.cells)
+        rows = [dataclasses.asdict(cell) for cell in cells]
+    else:
+        header, measure, markdown = TABLES[args.table]
+        rows = measure()
+        lines = [markdown(row) for row in rows]
+        print(header + "\n" + "\n".join(lines))
+    table = header + "\n" + "\n".join(lines) + "\n"
     if args.out is not None:
         args.out.write_text(table)
     if args.json is not None:

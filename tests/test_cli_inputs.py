@@ -107,6 +107,10 @@ CASES = [
     (["identify", SHIPPED, "--step", "0"], 2, ["argument --step: 0 is not above 0"]),
     (["study", "all"], 2, ["argument table: invalid choice: 'all'"]),
     (["study", "law", "--out", "{folder}"], 2, ["argument --out", "is a folder, expected a file name"]),
+    (["study", "robustness", "--seeds", "5-3"], 2, ["--seeds: expected N >= 0 or 0 <= A <= B, got '5-3'"]),
+    (["study", "robustness", "--dead-time", "2"], 2, ["--dead-time must be in [0, 1] s"]),
+    (["study", "robustness", "--cells", "{folder}"], 2, ["argument --cells", "is a folder, expected a file name"]),
+    (["bench", "filter", "--tau-max", "1", "--tau-fast-ratio", "0.5"], 2, ["--tau-max needs --tau-fast-ratio 1"]),
 ]
 
 
