@@ -169,6 +169,10 @@ class UgvConfig(Strict):
     mavlink: MavlinkEndpoint = MavlinkEndpoint()
 
 
+#: a motion-capture body name: one Zenoh key chunk, no wildcards or separators
+MOCAP_BODY_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
+
+
 class UavConfig(Strict):
     """One UAV: where it starts, which UGV it must land on, its safety radius and lag.
 
@@ -176,8 +180,11 @@ class UavConfig(Strict):
     (world ENU, m) is used. ``tau_s`` is the velocity-loop time constant of the lag-aware law
     (s): one number, or ``[horizontal, vertical]`` (identify it with ``safeland identify``).
     ``positioning`` is how the vehicle knows where it is: ``gps`` (PX4's EKF2 on GPS and the
-    barometer, errors of tens of centimetres) or ``external_vision`` (motion capture relayed to
-    PX4 as ODOMETRY, centimetres).
+    barometer, errors of tens of centimetres; the supervisor reads GLOBAL_POSITION_INT) or
+    ``external_vision`` (motion capture relayed to PX4 as ODOMETRY, centimetres; the supervisor
+    reads LOCAL_POSITION_NED, which is then in the motion-capture frame, the world frame; see
+    docs/positioning.md). ``mocap_body`` is the UAV's rigid-body name on the motion-capture key
+    space (default ``uav<id>``).
     """
 
     id: Annotated[int, Field(ge=1)]
@@ -187,13 +194,22 @@ class UavConfig(Strict):
     radius_m: PositiveFloat = 0.25
     tau_s: PositiveFloat | tuple[PositiveFloat, PositiveFloat] = 0.5
     positioning: Literal["gps", "external_vision"] = "gps"
+    mocap_body: Annotated[str, Field(pattern=MOCAP_BODY_PATTERN)] | None = None
     mavlink: MavlinkEndpoint = MavlinkEndpoint()
 
     @model_validator(mode="after")
     def _one_start(self) -> "UavConfig":
         if (self.start is None) == (self.start_on_ugv is None):
             raise ValueError("give exactly one of 'start' or 'start_on_ugv'")
+        if self.positioning == "external_vision" and self.mavlink.local_origin_enu is not None:
+            raise _FieldError("mavlink.local_origin_enu", "an external_vision UAV's local frame is the "
+                              "motion-capture frame, the world frame: leave local_origin_enu out")
         return self
+
+    @property
+    def body(self) -> str:
+        """Its rigid-body name on the motion-capture key space (``mocap_body``, else ``uav<id>``)."""
+        return self.mocap_body or f"uav{self.id}"
 
 
 PositiveVec3 = tuple[PositiveFloat, PositiveFloat, PositiveFloat]
@@ -413,6 +429,23 @@ class SupervisorConfig(Strict):
     uncertainty: PositionUncertaintyConfig = PositionUncertaintyConfig()
 
 
+class MocapConfig(Strict):
+    """Motion capture for ``external_vision`` UAVs (``gcs.mocap`` defines the key space).
+
+    The supervisor subscribes to every such UAV's body and relays its newest pose to the vehicle
+    as ODOMETRY at most ``relay_hz`` times a second, each pose once; a pose that arrived more
+    than ``timeout_s`` ago (supervisor clock, s) is stale and never relayed. Its Zenoh session
+    is the supervisor's (``zenoh``) and also connects to ``connect``: the endpoints where
+    motion-capture bridges listen in peer mode (in client mode they reach it through the
+    router). ``publish_hz``: the rate of the simulator's motion capture (its own truth).
+    """
+
+    timeout_s: PositiveFloat = 0.1
+    relay_hz: Annotated[float, Field(ge=1.0, le=500.0, allow_inf_nan=False)] = 50.0
+    publish_hz: Annotated[float, Field(ge=1.0, le=500.0, allow_inf_nan=False)] = 50.0
+    connect: list[str] = []
+
+
 ZenohRole = Literal["ugv", "supervisor", "router"]
 
 
@@ -507,6 +540,7 @@ class Config(Strict):
     zenoh: ZenohConfig = ZenohConfig()
     supervisor: SupervisorConfig = SupervisorConfig()
     mavlink: MavlinkConfig = MavlinkConfig()
+    mocap: MocapConfig = MocapConfig()
     ugvs: list[UgvConfig] = Field(min_length=1)
     uavs: list[UavConfig] = Field(min_length=1)
 
@@ -534,7 +568,18 @@ class Config(Strict):
                     f"UGV {uav.target_ugv} is already the pad of UAV {targets[uav.target_ugv]}: one UAV per pad",
                 )
             targets[uav.target_ugv] = uav.id
+        bodies: dict[str, int] = {}
+        for k, uav in enumerate(self.uavs):
+            if uav.positioning != "external_vision":
+                continue
+            if uav.body in bodies:
+                raise _FieldError(f"uavs.{k}.mocap_body", f"body {uav.body!r} is already UAV {bodies[uav.body]}'s")
+            bodies[uav.body] = uav.id
         return self
+
+    def external_vision_uavs(self) -> list[UavConfig]:
+        """The UAVs positioned by motion capture, in config order."""
+        return [u for u in self.uavs if u.positioning == "external_vision"]
 
     def uav_index(self) -> dict[int, int]:
         """Map UAV id to its array index (config order)."""

@@ -80,3 +80,53 @@ def global_position_int_to_enu(lat_e7: int, lon_e7: int, alt_mm: int, vx_cms: in
     position = geodetic_to_enu(lat_e7 * 1e-7, lon_e7 * 1e-7, alt_mm * 1e-3, origin)
     velocity = np.array([vy_cms * 0.01, vx_cms * 0.01, -(vz_cms * 0.01)])  # NED cm/s -> ENU m/s
     return position, velocity
+
+
+#: ENU <-> NED axis swap (its own inverse) and FLU <-> FRD body axes (its own inverse)
+_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+_FLU_FRD = np.diag([1.0, -1.0, -1.0])
+
+
+def quaternion_to_matrix(q) -> np.ndarray:
+    """Unit quaternion ``[w, x, y, z]`` -> its (3, 3) rotation matrix."""
+    w, x, y, z = (float(c) for c in q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation matrix -> unit quaternion ``[w, x, y, z]`` with ``w >= 0``."""
+    trace = r[0, 0] + r[1, 1] + r[2, 2]
+    if trace > 0.0:
+        s = 2.0 * math.sqrt(trace + 1.0)
+        q = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
+    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+        q = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
+    elif r[1, 1] > r[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return -q if q[0] < 0.0 else q
+
+
+def rotation_enu_flu_to_ned_frd(r_enu_flu: np.ndarray) -> np.ndarray:
+    """The attitude matrix of a body FLU in ENU -> the same attitude as body FRD in NED (MAVLink's)."""
+    return _ENU_NED @ r_enu_flu @ _FLU_FRD
+
+
+def quaternion_enu_flu_to_ned_frd(q_enu_flu) -> np.ndarray:
+    """``[w, x, y, z]`` rotating body FLU into ENU (ROS) -> rotating body FRD into NED (PX4, MAVLink)."""
+    return matrix_to_quaternion(rotation_enu_flu_to_ned_frd(quaternion_to_matrix(q_enu_flu)))
+
+
+def quaternion_ned_frd_to_enu_flu(q_ned_frd) -> np.ndarray:
+    """The inverse of :func:`quaternion_enu_flu_to_ned_frd` (the same axis swaps, undone)."""
+    return matrix_to_quaternion(_ENU_NED @ quaternion_to_matrix(q_ned_frd) @ _FLU_FRD)

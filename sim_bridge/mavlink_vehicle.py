@@ -8,7 +8,8 @@ to it) and answers commands with PX4's results. Like PX4, it packs the frames of
 into one datagram (about 1.2 kB at most). The mode logic is :mod:`sim_bridge.px4_modes`.
 
 Frames: the world is ENU; NED appears only here. ``LOCAL_POSITION_NED`` is relative to the
-vehicle's own boot position (PX4's EKF origin); ``GLOBAL_POSITION_INT`` comes from the
+vehicle's own boot position (PX4's EKF origin), or to the world origin for a UAV under motion
+capture (``external_vision``: its local frame is the motion-capture frame); ``GLOBAL_POSITION_INT`` comes from the
 mission origin through pymap3d. Every time field follows the simulated clock.
 
 Every malformed datagram is dropped and counted (``stats``), never raised; no NaN is sent.
@@ -183,7 +184,9 @@ class FleetTelemetry:
     the class attributes: positions relative to the boot position (the local NED origin, m),
     velocities (m/s) in NED, body rates (rad/s) in FRD, Euler angles (rad, NED/FRD), thrust
     (fraction of full), resting (1.0 or 0.0) and clearance (m). ``boot_enu`` (N, 3) holds
-    each UAV's boot position in world ENU.
+    each UAV's boot position in world ENU; ``local_origin_enu`` (N, 3) the origins of their local
+    frames (default: the boot positions, PX4's EKF origin under GPS; the world origin for a UAV
+    under motion capture).
     """
 
     POS, TRUE_POS, VEL, SURFACE_VEL, RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
@@ -193,10 +196,11 @@ class FleetTelemetry:
     _VECTOR_SIGNS = np.array([1.0, 1.0, -1.0] * 4 + [1.0, -1.0, -1.0])
 
     def __init__(self, origin: tuple[float, float, float], boot_enu: np.ndarray, noise_m: np.ndarray,
-                 rng: np.random.Generator, max_thrust_N: float):
+                 rng: np.random.Generator, max_thrust_N: float, local_origin_enu: np.ndarray | None = None):
         self.origin = origin
         self.frame = GeodeticFrame(origin)
         self.boot_enu = boot_enu.copy()
+        self.local_origin_enu = self.boot_enu if local_origin_enu is None else np.array(local_origin_enu, dtype=float)
         self.noise_m = noise_m
         self._noisy = bool(noise_m.any())
         self.rng = rng
@@ -229,8 +233,8 @@ class FleetTelemetry:
         rot += 0.0  # zeros +0.0, as the matrix products gave them (the sign of a zero pitch shows on the wire)
         self._world, self._rot, self._reported = world, rot, reported
         self._geodetic = self._quaternions = self._imu = None
-        np.subtract(reported, self.boot_enu, self._col_reported)
-        np.subtract(p, self.boot_enu, self._col_true)
+        np.subtract(reported, self.local_origin_enu, self._col_reported)
+        np.subtract(p, self.local_origin_enu, self._col_true)
         self._col_velocity[...] = world.uav_velocity
         # the surface a UAV rests on by its contact index: pads, then the ground and "airborne" (both still)
         if len(self._surface_vel) != len(ugv_vel_enu) + 2:
@@ -438,6 +442,8 @@ class LinkStats:
     rx_unsupported: int = 0
     rx_ignored: int = 0
     rx_fault_dropped: int = 0
+    rx_odometry: int = 0
+    """ODOMETRY received (the supervisor's motion-capture relay)"""
     tx_frames: int = 0
     tx_datagrams: int = 0
     tx_errors: int = 0
@@ -515,6 +521,7 @@ class MavlinkVehicle:
             mavlink.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
             mavlink.MAVLINK_MSG_ID_PING: self._on_ping,
             mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._on_mission_list,
+            mavlink.MAVLINK_MSG_ID_ODOMETRY: self._on_odometry,
         }
 
     # ------------------------------------------------------------------ life cycle
@@ -820,6 +827,10 @@ class MavlinkVehicle:
         if msg.target_system == 0:
             self.send(t, self.frame("PING", msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
 
+    def _on_odometry(self, t: float, msg) -> None:
+        """Counted only: the simulator's estimate is its own (see :mod:`sim_bridge.mocap_publisher`)."""
+        self.stats.rx_odometry += 1
+
     def _on_mission_list(self, t: float, msg) -> None:
         if self._for_me(msg.target_system, msg.target_component):
             self.send(t, self.frame("MISSION_COUNT", msg.get_srcSystem(), msg.get_srcComponent(), 0,
@@ -1042,8 +1053,8 @@ class MavlinkVehicle:
         h = self.commander.home
         if self._home_cache[0] != h:
             tel = self.tel
-            boot = tel.boot_enu[self.index]
-            lat, lon, alt = tel.frame.to_geodetic(np.array([[boot[0] + h[1], boot[1] + h[0], boot[2] - h[2]]]))
+            local = tel.local_origin_enu[self.index]
+            lat, lon, alt = tel.frame.to_geodetic(np.array([[local[0] + h[1], local[1] + h[0], local[2] - h[2]]]))
             self._home_cache = (h, (float(lat[0]), float(lon[0]), float(alt[0])))
         return self._home_cache[1]
 

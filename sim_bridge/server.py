@@ -30,6 +30,7 @@ from gcs.config import Config, ConfigError, SigningKey, SigningKeyError, load_co
 from sim_bridge.clock import SimClock, parse_speed
 from sim_bridge.faults import FaultPlan, FaultSpecError
 from sim_bridge.flight_stack import AttitudeGains, Px4VelocityGains
+from sim_bridge.mocap_publisher import MocapPublisher, external_vision_indices, local_origins
 from sim_bridge.mavlink_vehicle import GCS_PORT, OFFBOARD_PORT_BASE, FleetTelemetry, MavlinkVehicle, enu_to_ned
 from sim_bridge.px4_modes import Px4Commander, Px4VelocityResponse, default_params
 from sim_bridge.ugv_endpoints import UgvRover, UgvZenohPublisher
@@ -101,12 +102,14 @@ class SimServer:
         # one readiness check per tick for all UAV sockets instead of a failing read on each idle one
         self._readable = selectors.DefaultSelector()
         self.zenoh: UgvZenohPublisher | None = None
+        self.mocap: MocapPublisher | None = None
         self.rovers: list[UgvRover] = []
         self.ticks = 0
         self.physics_wall_s = 0.0
         noise = np.array([faults.for_link("uav", u.id).noise_m for u in config.uavs])
         max_thrust = 4.0 * w.params.k_thrust * w.params.max_rotor_speed_radps ** 2
-        self.telemetry = FleetTelemetry(origin, w.uav_position, noise, np.random.default_rng([faults.seed, 7]), max_thrust)
+        self.telemetry = FleetTelemetry(origin, w.uav_position, noise, np.random.default_rng([faults.seed, 7]), max_thrust,
+                                        local_origin_enu=local_origins(config, w.uav_position))
         gcs = [("127.0.0.1", gcs_port)] if gcs_port else []
         try:
             if only != "ugvs":
@@ -122,6 +125,8 @@ class SimServer:
                                                start_t=w.t)
                 self.rovers = [UgvRover(k, g, self.clock, origin, config.zenoh.publish_hz, gcs_port, faults)
                                for k, g in enumerate(config.ugvs)]
+            if only != "ugvs" and external_vision_indices(config):
+                self.mocap = MocapPublisher(config, self.zenoh.session if self.zenoh is not None else None, start_t=w.t)
         except Exception:
             self.close()
             raise
@@ -160,6 +165,8 @@ class SimServer:
                     v.expire_peers(t)
         if self.zenoh is not None:
             self.zenoh.publish(t, pads, pad_v)
+        if self.mocap is not None:
+            self.mocap.publish(t, w.uav_position, w.uav_rotation, w.uav_velocity)
         for rover in self.rovers:
             rover.step(t, pads[rover.index], pad_v[rover.index])
 
@@ -206,6 +213,9 @@ class SimServer:
         self._readable.close()
         for endpoint in self.vehicles + self.rovers:
             endpoint.close()
+        if self.mocap is not None:
+            self.mocap.close()
+            self.mocap = None
         if self.zenoh is not None:
             self.zenoh.close()
             self.zenoh = None
@@ -262,6 +272,9 @@ def run(args: argparse.Namespace) -> int:
                   f"from {v.address[0]}:{v.address[1]}", flush=True)
         for r in server.rovers:
             print(f"UGV rover sysid {r.sysid}: sending to {', '.join(f'{h}:{p}' for h, p in r.destinations)}", flush=True)
+        if server.mocap is not None:
+            print("motion capture on zenoh: " + ", ".join(f"safeland/@v1/mocap/{b}/pose" for b in server.mocap.bodies),
+                  flush=True)
         if server.zenoh is not None:
             print(f"UGV state on zenoh {list(config.zenoh.listen)} -> {list(config.zenoh.connect)}: "
                   + ", ".join(f"safeland/@v1/ugv/{g.id}/state" for g in config.ugvs), flush=True)

@@ -144,6 +144,10 @@ class UavLink(Protocol):
     def send_velocity(self, uav_id: int, velocity_enu: np.ndarray, yaw_enu_rad: float, now: float) -> None:
         """One velocity + yaw setpoint (world ENU, m/s; yaw from east, counter-clockwise)."""
 
+    def send_odometry(self, uav_id: int, pose, now: float) -> None:
+        """One motion-capture pose (:class:`gcs.mocap.MocapPose`, world frame) as the vehicle's
+        external-vision input (MAVLink ODOMETRY)."""
+
     def send_command(self, uav_id: int, command: int, params: tuple[float, ...], now: float) -> None:
         """One COMMAND_LONG (7 params); its COMMAND_ACK lands in the state's ``acks``."""
 

@@ -8,13 +8,18 @@ phases spread over the second), and writes every message it sends and receives t
 
 Telemetry used: HEARTBEAT (armed, custom_mode, system_status), GLOBAL_POSITION_INT (position and
 velocity in the world ENU frame through the mission origin; ``alt`` AMSL, never
-``relative_alt``), or LOCAL_POSITION_NED when the UAV's config gives ``local_origin_enu``;
+``relative_alt``), or LOCAL_POSITION_NED when the UAV's config gives ``local_origin_enu`` and
+for every ``external_vision`` UAV (its local frame is then the motion-capture frame, which is the
+world frame: origin zero);
 EXTENDED_SYS_STATE (landed_state), COMMAND_ACK, STATUSTEXT, and TIMESYNC answers: with its 1 Hz
 heartbeat the link sends each vehicle a TIMESYNC request (``tc1 = 0``, ``ts1`` the supervisor
 clock in ns); PX4 answers with ``ts1`` echoed, and the time from request to the poll that reads
 the answer is one round trip (``VehicleState.round_trips``). Messages from other system ids,
 and bytes that do not parse, are dropped and counted. With a signing key (``mavlink.signing``)
 everything sent is signed and unsigned or wrongly signed frames are dropped and counted.
+
+Motion capture: :meth:`MavlinkUavLink.send_odometry` sends a pose as ODOMETRY
+(:mod:`gcs.links.odometry`), logged to the tlog like every command.
 
 Setpoints: SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with type_mask 2503
 (velocity + yaw, what MAVSDK sends); PX4 reads the velocity in NED regardless of the EKF origin.
@@ -59,7 +64,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.config import Config, UavConfig
 from gcs.frames import global_position_int_to_enu, ned_to_enu, yaw_enu_to_ned
 from gcs.links.base import ARMED_FLAG, SENSOR_PREARM_CHECK, CommandAck, VehicleState
+from gcs.links.odometry import odometry_message
 from gcs.links.params import PARAM_TYPE_REAL32, decode_param_value, encode_param_value
+from gcs.mocap import MocapPose
 from gcs.links.mavlink_wire import FrameEncoder, Packet, packet_of, split_datagram, unpack
 from gcs.config import SigningKey
 
@@ -151,7 +158,9 @@ class MavlinkUavLink:
             self._connections[uav.id] = connection
             self._states[uav.id] = VehicleState(uav_id=uav.id, system_id=uav_system_id(uav))
             self._inboxes[uav.id] = TelemetryInbox()
-            if uav.mavlink.local_origin_enu is not None:
+            if uav.positioning == "external_vision":
+                self._local_origin[uav.id] = np.zeros(3)
+            elif uav.mavlink.local_origin_enu is not None:
                 self._local_origin[uav.id] = np.array(uav.mavlink.local_origin_enu, dtype=float)
         self._selector: selectors.BaseSelector | None = None
         if all(isinstance(c, mavutil.mavudp) for c in self._connections.values()):
@@ -360,10 +369,13 @@ class MavlinkUavLink:
 
     def _trim_streams(self, uav_id: int, now: float) -> None:
         """Ask the vehicle to stop the streams the supervisor does not read (see the module docstring);
-        LOCAL_POSITION_NED too unless the UAV's positions come from it (``local_origin_enu``)."""
+        LOCAL_POSITION_NED too unless the UAV's positions come from it (``local_origin_enu``, external vision)."""
         unused = UNUSED_STREAMS if uav_id in self._local_origin else (*UNUSED_STREAMS, LOCAL_POSITION_NED_ID)
         for message_id in unused:
             self.send_command(uav_id, CMD_SET_MESSAGE_INTERVAL, (float(message_id), -1.0), now)
+
+    def send_odometry(self, uav_id: int, pose: MocapPose, now: float) -> None:
+        self._send(uav_id, lambda mav: odometry_message(mav, pose))
 
     def send_command(self, uav_id: int, command: int, params: tuple[float, ...], now: float) -> None:
         state = self._states[uav_id]

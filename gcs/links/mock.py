@@ -247,6 +247,10 @@ class MockFleet:
         self.setpoints_sent += 1
         self.setpoints_sent_to[k] += 1
 
+    def send_odometry(self, uav_id: int, pose, now: float) -> None:
+        """Kept in :attr:`odometry` as ``(now, uav_id, pose)``; the mock's positions stay its own."""
+        self.odometry.append((now, uav_id, pose))
+
     def send_command(self, uav_id: int, command: int, params: tuple[float, ...], now: float) -> None:
         k = self.uav_ids.index(uav_id)
         self.commands.append((now, uav_id, command, tuple(params)))

@@ -58,7 +58,7 @@ from gcs.loopback import on_free_ports
 from gcs.scenarios import px4_like_scenario
 from gcs.supervisor.garbage import TickGarbage
 from gcs.supervisor.loop import Supervisor
-from gcs.supervisor.main import PacedClock, open_links
+from gcs.supervisor.main import PacedClock, open_links, open_mocap
 from gcs.supervisor.recorder import RunRecorder
 
 log = logging.getLogger(__name__)
@@ -118,10 +118,11 @@ def run_supervisor(config: Config, run_dir: Path, seconds: float) -> dict:
     clock = PacedClock(config.supervisor.speed)
     recorder = RunRecorder(run_dir, config)
     garbage = TickGarbage()
-    uavs = ugvs = supervisor = None
+    uavs = ugvs = mocap = supervisor = None
     try:
         uavs, ugvs = open_links(config, recorder, clock)
-        supervisor = Supervisor(config, uavs, ugvs, recorder=recorder, garbage=garbage)
+        mocap = open_mocap(config, uavs, clock)
+        supervisor = Supervisor(config, uavs, ugvs, recorder=recorder, garbage=garbage, mocap=mocap)
         period = 1.0 / config.control.rate_hz
         garbage.start()
         law_from: tuple[int, float, float] | None = None
@@ -139,7 +140,7 @@ def run_supervisor(config: Config, run_dir: Path, seconds: float) -> dict:
         garbage.stop()
         if supervisor is not None:
             supervisor.hold_airborne()
-        for link in (uavs, ugvs):
+        for link in (uavs, ugvs, mocap.source if mocap is not None else None):
             if link is not None:
                 link.close()
         if supervisor is not None:

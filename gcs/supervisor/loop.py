@@ -29,7 +29,9 @@ tick:
 4. sends the setpoints (zero before switch-on and while holding); nothing non-finite or outside
    the box ever goes out;
 5. then, off the latency path: lets the UAV link send its periodic traffic and log the setpoints
-   (:meth:`~gcs.links.base.UavLink.after_setpoints`), counts the filter's fallbacks, records the tick
+   (:meth:`~gcs.links.base.UavLink.after_setpoints`), relays motion capture to the
+   ``external_vision`` UAVs (:mod:`gcs.supervisor.mocap_relay`; also at each take-in between
+   ticks), counts the filter's fallbacks, records the tick
    (``ticks.csv``, ``snapshots.jsonl``), advances every UAV's mission
    (:mod:`gcs.supervisor.mission`), flushes every log (:meth:`RunRecorder.flush`) and, when
    the loop drives the garbage collector (:mod:`gcs.supervisor.garbage`), collects.
@@ -55,6 +57,7 @@ from gcs.control.filter import SafetyFilter
 from gcs.control.snapshot import Command, Snapshot
 from gcs.links.base import CMD_DO_SET_MODE, SEVERITY_WARNING, UavLink, UgvSource
 from gcs.supervisor.garbage import TickGarbage
+from gcs.supervisor.mocap_relay import MocapRelay
 from gcs.supervisor.mission import AIRBORNE_PHASES, HOLD_MODE_PARAMS, STREAMING_PHASES, Mission, PadView, Phase
 from gcs.supervisor.stale import stale_reach
 from gcs.supervisor.uncertainty import floors, position_uncertainty
@@ -105,8 +108,9 @@ class Supervisor:
     """Lands every UAV of ``config`` through ``uavs`` with UGV states from ``ugvs``."""
 
     def __init__(self, config: Config, uavs: UavLink, ugvs: UgvSource, recorder=None,
-                 garbage: TickGarbage | None = None):
+                 garbage: TickGarbage | None = None, mocap: MocapRelay | None = None):
         self.config = config
+        self.mocap = mocap
         self.garbage = garbage
         self.cfg = config.supervisor
         self.uavs = uavs
@@ -183,6 +187,8 @@ class Supervisor:
         self._send_setpoints(now, velocity)
         sent = time.perf_counter()
         self.uavs.after_setpoints(now)
+        if self.mocap is not None:
+            self.mocap.relay(now)
         if command is not None:
             self._count(command, snapshot)
             if self.recorder is not None:
@@ -216,6 +222,8 @@ class Supervisor:
             if delay > lead:
                 self.uavs.wait(delay - lead)
                 self.ugvs.poll(clock())
+                if self.mocap is not None:
+                    self.mocap.relay(clock())
                 delay = (t - clock()) / speed
         if delay > 0:
             time.sleep(delay)
@@ -378,9 +386,12 @@ class Supervisor:
 
     def input_counts(self) -> dict[str, object]:
         """The ``inputs`` block of summary.json: what the links dropped or rejected, what was blocked."""
-        return {"uav_dropped": {str(u): self.uavs.state(u).dropped for u in self.uav_ids},
-                "ugv_received": self.ugvs.received, "ugv_rejected": self.ugvs.rejected,
-                "ugv_rejected_why": dict(self.ugvs.rejections), "setpoints_blocked": self.stats.unsafe_setpoints_blocked}
+        counts = {"uav_dropped": {str(u): self.uavs.state(u).dropped for u in self.uav_ids},
+                  "ugv_received": self.ugvs.received, "ugv_rejected": self.ugvs.rejected,
+                  "ugv_rejected_why": dict(self.ugvs.rejections), "setpoints_blocked": self.stats.unsafe_setpoints_blocked}
+        if self.mocap is not None:
+            counts["mocap"] = self.mocap.counts()
+        return counts
 
     def hold_airborne(self) -> list[int]:
         """Command every airborne UAV to hold (AUTO.LOITER); returns their ids."""

@@ -2,7 +2,7 @@
 
 Connects to each UAV (``uavs[k].mavlink.url``, default PX4 SITL's ``udpin:0.0.0.0:14540+k``)
 with pymavlink (or MAVSDK with ``supervisor.link: mavsdk``), takes UGV states from Zenoh
-(``supervisor.ugv_source``), and runs the control loop at ``control.rate_hz`` on a monotonic
+(``supervisor.ugv_source``), relays motion capture to the ``external_vision`` UAVs, and runs the control loop at ``control.rate_hz`` on a monotonic
 clock (``supervisor.speed`` times faster to pair with an accelerated ``safeland sim``).
 
 Exit status: 0 once every UAV has landed and disarmed; 1 if any failed (the reason is
@@ -26,6 +26,7 @@ from gcs.config import SigningKey, SigningKeyError
 from gcs.supervisor.garbage import TickGarbage
 from gcs.supervisor.loop import Supervisor
 from gcs.supervisor.mission import Phase
+from gcs.supervisor.mocap_relay import MocapRelay
 from gcs.supervisor.recorder import RunRecorder
 
 log = logging.getLogger(__name__)
@@ -78,6 +79,15 @@ def open_links(config: Config, recorder: RunRecorder, clock: Callable[[], float]
     return uavs, ugvs
 
 
+def open_mocap(config: Config, uavs, clock: Callable[[], float]) -> MocapRelay | None:
+    """The motion-capture relay of the ``external_vision`` UAVs (None when there are none)."""
+    if not config.external_vision_uavs():
+        return None
+    from gcs.links.zenoh_mocap import ZenohMocapSource
+
+    return MocapRelay(config, ZenohMocapSource(config, clock), uavs)
+
+
 def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
               on_tick=None) -> tuple[int, Supervisor]:
     """Run the supervisor until every UAV is landed or failed; returns (exit status, supervisor)."""
@@ -87,7 +97,7 @@ def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
     recorder = RunRecorder(run_dir, config)
     (run_dir / "clock.json").write_text(json.dumps(clock.anchor()) + "\n")
     garbage = TickGarbage()
-    uavs = ugvs = supervisor = None
+    uavs = ugvs = mocap = supervisor = None
     status = 1
 
     def _stop(signum, _frame):
@@ -96,7 +106,8 @@ def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
     previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         uavs, ugvs = open_links(config, recorder, clock, signing)
-        supervisor = Supervisor(config, uavs, ugvs, recorder=recorder, garbage=garbage)
+        mocap = open_mocap(config, uavs, clock)
+        supervisor = Supervisor(config, uavs, ugvs, recorder=recorder, garbage=garbage, mocap=mocap)
         period = 1.0 / config.control.rate_hz
         garbage.start()
         next_tick = clock()
@@ -123,7 +134,7 @@ def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
             held = supervisor.hold_airborne()
             if held:
                 log.warning("holding UAVs %s (AUTO.LOITER)", held)
-        for link in (uavs, ugvs):
+        for link in (uavs, ugvs, mocap.source if mocap is not None else None):
             if link is not None:
                 link.close()
         if supervisor is not None:
