@@ -19,7 +19,16 @@ and bytes that do not parse, are dropped and counted. With a signing key (``mavl
 everything sent is signed and unsigned or wrongly signed frames are dropped and counted.
 
 Motion capture: :meth:`MavlinkUavLink.send_odometry` sends a pose as ODOMETRY
-(:mod:`gcs.links.odometry`), logged to the tlog like every command.
+(:mod:`gcs.links.odometry`), logged to the tlog like every command. An ``external_vision``
+vehicle has no GPS and so no global origin; PX4 then refuses its modes that need a global
+position (AUTO.LOITER, which it boots in and which its offboard-loss failsafe Hold uses, AUTO.RTL):
+with each stream trim (below) the link sends it SET_GPS_GLOBAL_ORIGIN with the config's origin
+latitude and longitude, so that its local frame, the motion-capture frame, is anchored where the
+world frame is. The origin altitude sent is 0 m: PX4 v1.17's EKF2 keeps the global altitude
+when an origin altitude it already holds changes, so a vehicle already fusing vision height
+would see its local z jump by the difference (measured on PX4 SITL: +488 m for an origin at
+488 m AMSL, and the vehicle climbed to 90 m chasing it); with 0 the local z stays the vision
+height, and PX4's global altitude reads as the height above the world origin.
 
 Setpoints: SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with type_mask 2503
 (velocity + yaw, what MAVSDK sends); PX4 reads the velocity in NED regardless of the EKF origin.
@@ -81,6 +90,7 @@ RETRIM_AFTER_SILENCE_S = 3.0  # a vehicle silent this long may have restarted: t
 MAX_ROUND_TRIP_S = 5.0  # a TIMESYNC answer later than this (or from the future) is not ours
 INBOX_LIMIT = 32  # queued ACKs, STATUSTEXTs and TIMESYNC answers per vehicle between two polls
 CMD_SET_MESSAGE_INTERVAL = 511
+EXTERNAL_VISION_ORIGIN_ALT_MM = 0  # SET_GPS_GLOBAL_ORIGIN altitude of an external_vision vehicle (module docstring)
 #: PX4 onboard-link streams the supervisor does not read (message ids)
 UNUSED_STREAMS = (30, 31, 105, 331, 83, 36, 132, 74, 141, 85, 29, 12901, 12904, 4, 2, 42, 436, 147)
 HEARTBEAT_ID = mavlink.MAVLINK_MSG_ID_HEARTBEAT
@@ -146,6 +156,7 @@ class MavlinkUavLink:
         self._inboxes: dict[int, TelemetryInbox] = {}
         self._connections: dict[int, object] = {}
         self._local_origin: dict[int, np.ndarray] = {}
+        self._external_vision: set[int] = set()
         self._param_types: dict[int, dict[str, int]] = {uav.id: {} for uav in config.uavs}
         self._heartbeat_due: dict[int, float] = {}  # per UAV, supervisor clock (s); phases set at the first poll
         for k, uav in enumerate(config.uavs):
@@ -160,6 +171,7 @@ class MavlinkUavLink:
             self._inboxes[uav.id] = TelemetryInbox()
             if uav.positioning == "external_vision":
                 self._local_origin[uav.id] = np.zeros(3)
+                self._external_vision.add(uav.id)
             elif uav.mavlink.local_origin_enu is not None:
                 self._local_origin[uav.id] = np.array(uav.mavlink.local_origin_enu, dtype=float)
         self._selector: selectors.BaseSelector | None = None
@@ -373,6 +385,15 @@ class MavlinkUavLink:
         unused = UNUSED_STREAMS if uav_id in self._local_origin else (*UNUSED_STREAMS, LOCAL_POSITION_NED_ID)
         for message_id in unused:
             self.send_command(uav_id, CMD_SET_MESSAGE_INTERVAL, (float(message_id), -1.0), now)
+        if uav_id in self._external_vision:
+            self._set_global_origin(uav_id)
+
+    def _set_global_origin(self, uav_id: int) -> None:
+        """SET_GPS_GLOBAL_ORIGIN: the config's origin latitude and longitude, altitude 0 (see the module
+        docstring), as the vehicle's EKF origin."""
+        origin, system_id = self.config.origin, self._states[uav_id].system_id
+        self._send(uav_id, lambda mav: mav.set_gps_global_origin_encode(
+            system_id, round(origin.lat_deg * 1e7), round(origin.lon_deg * 1e7), EXTERNAL_VISION_ORIGIN_ALT_MM))
 
     def send_odometry(self, uav_id: int, pose: MocapPose, now: float) -> None:
         self._send(uav_id, lambda mav: odometry_message(mav, pose))

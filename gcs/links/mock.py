@@ -94,6 +94,8 @@ class MockFleet:
         self._refusals: dict[tuple[int, int], int] = {}
         self._latest_ugv: dict[int, UgvObservation] = {}
         self.commands: list[tuple[float, int, int, tuple[float, ...]]] = []
+        self.odometry: list[tuple[float, int, object]] = []
+        """``(now, uav_id, pose)`` of every motion-capture pose relayed to the UAVs"""
         self.received = self.rejected = 0  # UGV states (the mock never rejects one)
         self.rejections: dict[str, int] = {}
         self.setpoints_sent = 0

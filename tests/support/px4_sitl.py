@@ -18,7 +18,16 @@ folder of real symlinks beside its working files and runs ``px4`` from there.
 Ground truth: SIH's display link (UDP ``19450+K`` -> ``19410+K``) streams HIL_STATE_QUATERNION,
 the simulator's true state; a fleet binds ``19410+K``, asks for 50 Hz, and keeps every sample
 with its receive time (PX4 leaves ``time_usec`` at 0). Positions are converted to world ENU
-around the caller's origin with pymap3d.
+around the caller's origin with pymap3d. Listeners (:meth:`TruthRecorder.listen`) get every
+sample as it arrives, with the attitude (the test bed's motion capture publishes them).
+
+Positioning: ``positioning="external_vision"`` boots every instance with
+:data:`EXTERNAL_VISION_PARAMS` (EKF2 on external vision only: no GPS, vision height). They are
+given as ``PX4_PARAM_<name>`` environment variables, which PX4's start-up script sets before
+EKF2 starts, so the instance boots configured (what a PARAM_SET, a wait for
+``parameters.bson`` and a restart achieve on a running vehicle). Such an instance cannot be
+ready for take-off before it receives motion capture, so the fleet waits only for its boot
+(:data:`BOOTED_LINE`) and leaves PX4's pre-arm checks to the supervisor's pre-flight.
 """
 from __future__ import annotations
 
@@ -52,6 +61,11 @@ SIH_QUADX_AIRFRAME = 10040
 MSG_ID_HIL_STATE_QUATERNION = 115
 TRUTH_INTERVAL_US = 20_000         # 50 Hz
 READY_LINE = "Ready for takeoff"
+BOOTED_LINE = "Startup script returned successfully"
+#: EKF2 on motion capture (shared/px4-sitl/README.md): EV horizontal and vertical position,
+#: velocity and yaw; vision height reference; GPS off; noise floors below the ODOMETRY covariances
+EXTERNAL_VISION_PARAMS = {"EKF2_EV_CTRL": 15, "EKF2_HGT_REF": 3, "EKF2_GPS_CTRL": 0, "EKF2_EVP_NOISE": 0.01,
+                          "EKF2_EVV_NOISE": 0.02, "EKF2_EVA_NOISE": 0.02}
 
 
 def px4_sitl_dir() -> Path | None:
@@ -136,7 +150,7 @@ class Px4Instance:
     """One running PX4 SITL process (see the module docstring)."""
 
     def __init__(self, index: int, home: tuple[float, float, float], work: Path, binary: Path, sitl: Path,
-                 speed_factor: float, params_file: Path | None = None):
+                 speed_factor: float, params: dict[str, float] | None = None):
         self.index = index
         self.system_id = index + 1
         self.home = home
@@ -146,7 +160,8 @@ class Px4Instance:
         env = dict(os.environ, PX4_SYS_AUTOSTART=str(SIH_QUADX_AIRFRAME), PX4_SIMULATOR="sihsim",
                    PX4_SIM_MODEL="sihsim_quadx", HEADLESS="1", PX4_HOME_LAT=repr(home[0]),
                    PX4_HOME_LON=repr(home[1]), PX4_HOME_ALT=repr(home[2]),
-                   PX4_SIM_SPEED_FACTOR=repr(speed_factor))
+                   PX4_SIM_SPEED_FACTOR=repr(speed_factor),
+                   **{f"PX4_PARAM_{name}": str(value) for name, value in (params or {}).items()})
         self._log = open(self.log_path, "ab")
         self.process = subprocess.Popen([str(binary), "-i", str(index), "-d", "-w", str(work), str(sitl / "etc")],
                                         cwd=work, env=env, stdout=self._log, stderr=subprocess.STDOUT,
@@ -162,8 +177,8 @@ class Px4Instance:
         self._log.flush()
         return self.log_path.read_text(errors="replace")
 
-    def ready(self) -> bool:
-        return READY_LINE in self.log_text()
+    def ready(self, line: str = READY_LINE) -> bool:
+        return line in self.log_text()
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """SIGTERM by pid, then SIGKILL after ``timeout_s``."""
@@ -199,6 +214,7 @@ class TruthRecorder:
         self._parsers = {inst.system_id: mavlink.MAVLink(None) for inst in instances}
         for parser in self._parsers.values():
             parser.robust_parsing = True
+        self._listeners: list = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="px4-truth", daemon=True)
         self._thread.start()
@@ -209,6 +225,12 @@ class TruthRecorder:
             msg = self._mav.command_long_encode(inst.system_id, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                                 MSG_ID_HIL_STATE_QUATERNION, TRUTH_INTERVAL_US, 0, 0, 0, 0, 0)
             sock.sendto(msg.pack(self._mav), ("127.0.0.1", TRUTH_LOCAL_PORT_BASE + inst.index))
+
+    def listen(self, callback) -> None:
+        """Call ``callback(system_id, t, position_enu, velocity_enu, q_ned_frd)`` for every truth
+        sample, on the recorder's thread (``t`` its receive time, ``time.monotonic()``; world ENU
+        m and m/s; ``q_ned_frd`` SIH's attitude ``[w, x, y, z]``, body FRD to NED)."""
+        self._listeners.append(callback)
 
     def _run(self) -> None:
         import select
@@ -232,6 +254,9 @@ class TruthRecorder:
                     track.position.append((float(e), float(n), float(u)))
                     track.velocity.append((msg.vy * 0.01, msg.vx * 0.01, -msg.vz * 0.01))
                     track.t.append(now)
+                    for callback in self._listeners:
+                        callback(inst.system_id, now, track.position[-1], track.velocity[-1],
+                                 tuple(msg.attitude_quaternion))
 
     def close(self) -> None:
         self._stop.set()
@@ -245,11 +270,13 @@ class Px4Fleet:
 
     ``homes`` are ``(lat_deg, lon_deg, alt_m)`` per vehicle; ``origin`` is the world ENU origin of
     the truth tracks; ``speed_factor`` is PX4_SIM_SPEED_FACTOR (pair it with a client clock that
-    many times faster); ``work`` a fresh folder for the instances' parameters and ULogs.
+    many times faster); ``work`` a fresh folder for the instances' parameters and ULogs;
+    ``positioning`` ``gps`` or ``external_vision`` (see the module docstring).
     """
 
     def __init__(self, homes: list[tuple[float, float, float]], work: Path, origin: tuple[float, float, float],
-                 speed_factor: float = 1.0, sitl: Path | None = None, boot_timeout_s: float = 60.0):
+                 speed_factor: float = 1.0, sitl: Path | None = None, boot_timeout_s: float = 60.0,
+                 positioning: str = "gps"):
         self.sitl = sitl or px4_sitl_dir()
         if self.sitl is None:
             raise FileNotFoundError("genuine PX4 SITL not found (shared/px4-sitl beside the repository, or SAFELAND_PX4_SITL)")
@@ -258,6 +285,9 @@ class Px4Fleet:
         self.origin = origin
         self.speed_factor = speed_factor
         self.boot_timeout_s = boot_timeout_s
+        if positioning not in ("gps", "external_vision"):
+            raise ValueError(f"positioning {positioning!r}: gps or external_vision")
+        self.positioning = positioning
         self.instances: list[Px4Instance] = []
         self.truth: TruthRecorder | None = None
         self._locks: list[_InstanceLock] = []
@@ -292,18 +322,20 @@ class Px4Fleet:
     def start(self) -> None:
         indices = self._lock_instances(len(self.homes))
         binary = _linked_bin(self.sitl, self.work / "bin")
+        vision = self.positioning == "external_vision"
         for index, home in zip(indices, self.homes):
             self.instances.append(Px4Instance(index, home, self.work / str(index), binary, self.sitl,
-                                              self.speed_factor))
+                                              self.speed_factor, EXTERNAL_VISION_PARAMS if vision else None))
         self.truth = TruthRecorder(self.instances, self.origin)
         deadline = time.monotonic() + self.boot_timeout_s
-        while not all(inst.ready() for inst in self.instances):
+        line = BOOTED_LINE if vision else READY_LINE
+        while not all(inst.ready(line) for inst in self.instances):
             for inst in self.instances:
                 if inst.process.poll() is not None:
                     raise RuntimeError(f"PX4 instance {inst.index} exited {inst.process.returncode}: "
                                        f"{inst.log_text()[-2000:]}")
             if time.monotonic() > deadline:
-                late = [inst.index for inst in self.instances if not inst.ready()]
+                late = [inst.index for inst in self.instances if not inst.ready(line)]
                 raise TimeoutError(f"PX4 instances {late} not ready within {self.boot_timeout_s:.0f} s")
             time.sleep(0.2)
         self.truth.request_rate()
