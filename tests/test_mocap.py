@@ -260,3 +260,23 @@ def test_the_supervisor_relays_motion_capture_to_external_vision_uavs_only():
         supervisor.tick(k * 0.02)
     assert {uav for _, uav, _ in fleet.odometry} == {1} and len(fleet.odometry) == 10
     assert supervisor.input_counts()["mocap"]["relayed"] == {"1": 10}
+
+
+def test_an_estimate_far_from_motion_capture_is_that_uncertain_and_refused_at_preflight(caplog):
+    config = load_config(config_file("scenario2"))
+    fleet = MockFleet(config)
+    fleet.estimate_offset[0] = [0.0, 0.0, 488.0]  # an origin reset moved UAV 1's local frame
+    source = _Source([u.body for u in config.external_vision_uavs()])
+    supervisor = Supervisor(config, fleet, fleet, mocap=MocapRelay(config, source, fleet))
+    with caplog.at_level(logging.WARNING, logger="gcs.supervisor.mocap_relay"):
+        for step in range(int(40.0 / 0.02)):
+            now = step * 0.02
+            supervisor.tick(now)
+            for k, uav in enumerate(config.uavs):  # motion capture sees the mock's true positions
+                source.inbox.append((pose_key(uav.body), encode_pose(uav.body, now, fleet.position[k], IDENTITY), now))
+            if supervisor.missions[0].phase.value == "failed":
+                break
+    assert supervisor.uncertainty[0] == pytest.approx(488.0, abs=0.1)
+    assert supervisor.uncertainty[1] < 0.2
+    assert supervisor.missions[0].phase.value == "failed" and "uncertainty" in supervisor.missions[0].reason
+    assert any("488" in r.getMessage() and "UAV 1" in r.getMessage() for r in caplog.records)

@@ -174,6 +174,10 @@ class Supervisor:
                           for s in states])
         self.horizontal_uncertainty, self.uncertainty = position_uncertainty(
             states, self._uncertainty_floor, self.cfg.uncertainty.scale, self.cfg.uncertainty.max_m)
+        if self.mocap is not None:  # an estimate that far from motion capture is at least that uncertain
+            horizontal, total = self.mocap.disagreement(self.uav_ids, states, now)
+            np.maximum(self.horizontal_uncertainty, horizontal, out=self.horizontal_uncertainty)
+            np.maximum(self.uncertainty, total, out=self.uncertainty)
         command = snapshot = None
         velocity = np.zeros((len(states), 3))
         pads = self._pads(now)

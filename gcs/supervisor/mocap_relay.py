@@ -18,14 +18,22 @@ starts (WARNING) and ends (INFO) and counted (``stale_episodes``, and the superv
 seconds spent stale after the first pose, :meth:`MocapRelay.stale_seconds`); a body never seen is
 listed in :meth:`MocapRelay.counts` as ``never_seen``. PX4 then dead-reckons and, after
 EKF2_EV timeouts, loses its position: its own failsafe acts, which the supervisor reports.
+
+:meth:`MocapRelay.disagreement` measures how far PX4's estimate is from the body's fresh pose; the
+supervisor takes it as a lower bound of the UAV's position uncertainty, so an estimate that does
+not follow motion capture (PX4 rejecting the poses, an origin reset moving its local frame) grows
+the UAV's collision radius and is refused at pre-flight (``supervisor.uncertainty.max_m``). An
+episode of disagreement above ``max_m`` is logged (WARNING) and the largest seen is counted.
 """
 from __future__ import annotations
 
 import logging
 import math
 
+import numpy as np
+
 from gcs.config import Config
-from gcs.links.base import UavLink
+from gcs.links.base import UavLink, VehicleState
 from gcs.links.zenoh_mocap import MocapPoses
 
 log = logging.getLogger(__name__)
@@ -52,6 +60,9 @@ class MocapRelay:
         self.stale_s: dict[int, float] = {u: 0.0 for u in self._bodies}
         """per UAV: supervisor-clock seconds of the stale episodes that ended"""
         self._now = -math.inf
+        self._max_agreeing_m = config.supervisor.uncertainty.max_m
+        self._disagreeing: set[int] = set()
+        self.max_disagreement_m: dict[int, float] = {u: 0.0 for u in self._bodies}
 
     def relay(self, now: float) -> None:
         """Take in the source's poses and send each UAV's newest fresh one when due (``now``: supervisor clock, s)."""
@@ -87,6 +98,27 @@ class MocapRelay:
             log.warning("UAV %d: motion capture stale: no pose of body %r for %.2f s (mocap.timeout_s %.2f): "
                         "nothing relayed to PX4", uav_id, body, now - arrived, self._timeout_s)
 
+    def disagreement(self, uav_ids: list[int], states: list[VehicleState], now: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per UAV of ``uav_ids``: horizontal and total distance (m) between its estimate in ``states``
+        and its body's pose, where that pose is fresh at ``now``; 0 for the others."""
+        horizontal, total = np.zeros(len(uav_ids)), np.zeros(len(uav_ids))
+        for k, (uav_id, state) in enumerate(zip(uav_ids, states)):
+            body = self._bodies.get(uav_id)
+            pose = self.source.latest(body) if body is not None else None
+            if pose is None or state.position is None or now - pose.arrived > self._timeout_s:
+                continue
+            offset = state.position - pose.position
+            horizontal[k], total[k] = math.hypot(offset[0], offset[1]), float(np.linalg.norm(offset))
+            self.max_disagreement_m[uav_id] = max(self.max_disagreement_m[uav_id], total[k])
+            if total[k] > self._max_agreeing_m and uav_id not in self._disagreeing:
+                self._disagreeing.add(uav_id)
+                log.warning("UAV %d: PX4's position estimate is %.2f m from motion capture of body %r", uav_id,
+                            total[k], body)
+            elif total[k] <= self._max_agreeing_m and uav_id in self._disagreeing:
+                self._disagreeing.discard(uav_id)
+                log.info("UAV %d: PX4's position estimate agrees with motion capture again (%.2f m)", uav_id, total[k])
+        return horizontal, total
+
     def stale_seconds(self, uav_id: int) -> float:
         """Supervisor-clock seconds UAV ``uav_id``'s body has been stale since its first pose, so far."""
         since = self._stale_since[uav_id]
@@ -99,4 +131,5 @@ class MocapRelay:
                 "relayed": {str(u): n for u, n in self.relayed.items()},
                 "stale_episodes": {str(u): n for u, n in self.stale_episodes.items()},
                 "stale_s": {str(u): round(self.stale_seconds(u), 3) for u in self._bodies},
-                "never_seen": sorted(set(self._bodies) - self._seen)}
+                "never_seen": sorted(set(self._bodies) - self._seen),
+                "max_disagreement_m": {str(u): round(d, 3) for u, d in self.max_disagreement_m.items()}}
