@@ -124,8 +124,8 @@ def test_mavlink_link_survives_random_and_mutated_datagrams(datagrams):
     ports = distinct_free_ports(3)
     port = ports[0]
     config = load_config(config_file("scenario1"), [f"uavs.{k}.mavlink.url=udpin:127.0.0.1:{p}"
-                                                    for k, p in enumerate(ports)])
-    link = MavlinkUavLink(config)
+                                                    for k, p in enumerate(ports)] + ["uavs.0.positioning=gps"])
+    link = MavlinkUavLink(config)  # a gps UAV: positions from GLOBAL_POSITION_INT
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         packets = _valid_packets()

@@ -18,7 +18,9 @@ from support.waiting import GENEROUS_S
 
 
 def _config(urls):
-    return load_config(config_file("scenario1"), [f"uavs.{k}.mavlink.url={url}" for k, url in enumerate(urls)])
+    """Scenario 1 with GPS positioning (positions from GLOBAL_POSITION_INT) on the given links."""
+    return load_config(config_file("scenario1"), [f"uavs.{k}.mavlink.url={url}" for k, url in enumerate(urls)]
+                       + [f"uavs.{k}.positioning=gps" for k in range(3)])
 
 
 def _wait_for(link, predicate, seconds=GENEROUS_S):

@@ -21,15 +21,10 @@ SWAP_PADS_EAST_M = [8.0, 4.0, 0.0]
 #: under motion capture PX4's estimate is within centimetres: a pad is hit within this (m)
 EXTERNAL_VISION_TOUCHDOWN_M = 0.1
 SEPARATION_M = 0.5
-#: the final descent starts only this close to the pad axis (m) and this slow relative to it (m/s): with
-#: centimetre positions the touchdown zone can be that tight, and a vehicle entering it 0.2 m off (the
-#: default) comes down 0.1-0.4 m off its pad
-TOUCHDOWN_ENTRY = {"radius_m": 0.05, "max_relative_speed_mps": 0.1}
 
 
 def test_three_external_vision_vehicles_swap_ends_and_land_within_a_decimetre(tmp_path):
     config = px4_scenario(HOMES_EAST_M, SWAP_PADS_EAST_M, positioning="external_vision")
-    config["control"]["touchdown"] = {**config["control"].get("touchdown", {}), **TOUCHDOWN_ENTRY}
     with Px4Fleet(homes(HOMES_EAST_M), tmp_path / "px4", origin=ORIGIN, positioning="external_vision") as fleet:
         mocap = TruthMocap(fleet, {inst.system_id: f"uav{k + 1}" for k, inst in enumerate(fleet.instances)})
         try:
