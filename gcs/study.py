@@ -10,52 +10,73 @@
   circle of radius 4 m and a convoy of five abreast landing in reverse order
   (:mod:`gcs.scenarios`).
 
-Each row is one ``safeland simulate`` run (no plots); the table is printed as Markdown.
+Each row is one ``safeland simulate`` run (no figures); the table is printed as Markdown, and
+written with ``--out FILE`` (Markdown) and ``--json FILE`` (the rows' numbers, with the command,
+date and version that measured them). Scenarios are the shipped ``scenario1`` and
+``scenario2``. A run that fails (a UAV not landed, a pair too close) is a row like any other:
+the tables are there to show those.
 """
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 import tempfile
+from datetime import datetime, timezone
 from pathlib import Path
 
+from gcs import __version__
 from gcs.config import Config, load_config, with_overrides
 from gcs.harness import run_closed_loop
+from gcs.inputs import bundled_config, output_file
 from gcs.scenarios import abreast_convoy_scenario, circle_swap_scenario
 
-SCENARIOS = ("configs/scenario1.yaml", "configs/scenario2.yaml")
+SCENARIOS = ("scenario1", "scenario2")
 
 
 def _summary(config: Config, dynamics: str) -> dict:
+    """The summary of one ``simulate`` run of ``config`` (no figures)."""
     with tempfile.TemporaryDirectory() as out:
         return run_closed_loop(config, Path(out), dynamics=dynamics, plots=False).summary
 
 
-def _row(label: str, config_path: str, overrides: list[str], dynamics: str) -> str:
-    summary = _summary(load_config(config_path, overrides), dynamics)
-    landed = summary["landing_time_s"]
+def _row(label: str, scenario: str, overrides: list[str], dynamics: str) -> dict:
+    """One simulate run of the shipped ``scenario`` with ``overrides``, as a table row's numbers."""
+    summary = _summary(load_config(bundled_config(scenario), overrides), dynamics)
     dips = [v for v in summary["max_landing_dip_m"].values() if v is not None]
     errors = [v for v in summary["touchdown_error_m"].values() if v is not None]
-    times = ", ".join("-" if t is None else f"{t:.1f}" for t in landed.values())
-    fallback = sum(summary["qp"].get("fallback_ticks", {}).values())
-    worst_error = f"{max(errors):.3f}" if errors else "-"
-    return (f"| {label} | {Path(config_path).stem} | {summary['min_separation_m']:.3f} | "
-            f"{max(dips) if dips else 0.0:.3f} | {times} | {worst_error} | {fallback} |")
+    return {
+        "run": label, "scenario": scenario, "overrides": overrides, "dynamics": dynamics,
+        "min_separation_m": summary["min_separation_m"],
+        "max_landing_dip_m": max(dips) if dips else 0.0,
+        "landing_times_s": list(summary["landing_time_s"].values()),
+        "worst_touchdown_error_m": max(errors) if errors else None,
+        "fallback_ticks": sum(summary["qp"].get("fallback_ticks", {}).values()),
+    }
+
+
+def markdown_row(row: dict) -> str:
+    """A :func:`_row` as one line of the Markdown table under :data:`HEADER`."""
+    times = ", ".join("-" if t is None else f"{t:.1f}" for t in row["landing_times_s"])
+    error = row["worst_touchdown_error_m"]
+    return (f"| {row['run']} | {row['scenario']} | {row['min_separation_m']:.3f} | {row['max_landing_dip_m']:.3f} | "
+            f"{times} | {'-' if error is None else f'{error:.3f}'} | {row['fallback_ticks']} |")
 
 
 HEADER = ("| run | scenario | smallest separation (m) | deepest dip below boundary (m) | landing times (s) | "
           "worst touchdown error (m) | fallback ticks |\n|---|---|---|---|---|---|---|")
 
 
-def law_rows() -> list[str]:
+def law_rows() -> list[dict]:
     rows = []
     for dynamics in ("kinematic", "quadrotor"):
         for order in (1, 2):
-            for path in SCENARIOS:
-                rows.append(_row(f"order {order}, {dynamics}", path, [f"control.barrier.order={order}"], dynamics))
+            for scenario in SCENARIOS:
+                rows.append(_row(f"order {order}, {dynamics}", scenario, [f"control.barrier.order={order}"], dynamics))
     return rows
 
 
-def robustness_rows() -> list[str]:
+def robustness_rows() -> list[dict]:
     cases = [
         ("order 2, true lag = model", []),
         ("order 2, true lag half (Kv 4)", ["sim.kv=4.0"]),
@@ -65,7 +86,7 @@ def robustness_rows() -> list[str]:
         ("order 2, 0.2 s command latency", ["sim.command_latency_s=0.2"]),
         ("order 1, 0.1 s command latency", ["sim.command_latency_s=0.1", "control.barrier.order=1"]),
     ]
-    return [_row(label, path, overrides, "quadrotor") for label, overrides in cases for path in SCENARIOS]
+    return [_row(label, scenario, overrides, "quadrotor") for label, overrides in cases for scenario in SCENARIOS]
 
 
 APPROACH_HEADER = ("| landing shape | scenario | smallest separation (m) | lowest transit height (m) | "
@@ -75,11 +96,11 @@ APPROACH_HEADER = ("| landing shape | scenario | smallest separation (m) | lowes
 
 def approach_scenarios() -> list[Config]:
     """The fleets of ``study approach``: the paper's two, and three whose UAVs cross far from their pads."""
-    return [load_config(path) for path in SCENARIOS] + [
+    return [load_config(bundled_config(name)) for name in SCENARIOS] + [
         circle_swap_scenario(2), circle_swap_scenario(10), abreast_convoy_scenario(5)]
 
 
-def approach_row(shape: str, config: Config) -> str:
+def approach_row(shape: str, config: Config) -> dict:
     """One ``study approach`` row: ``config`` flown with the landing ``shape`` (order 2, quadrotor).
 
     The lowest transit height is the lowest any UAV flew above its pad while farther than the cone
@@ -91,28 +112,43 @@ def approach_row(shape: str, config: Config) -> str:
     heights = [v for v in summary["min_transit_height_m"].values() if v is not None]
     dips = [v for v in summary["max_landing_dip_m"].values() if v is not None]
     times = [t for t in summary["landing_time_s"].values() if t is not None]
-    fallback = sum(summary["qp"].get("fallback_ticks", {}).values())
-    lowest = f"{min(heights):.3f}" if heights else "-"
-    last = f"{max(times):.1f}" if times else "-"
-    return (f"| {shape} | {config.name} | {summary['min_separation_m']:.3f} | {lowest} | "
-            f"{max(dips) if dips else 0.0:.3f} | {len(times)}/{len(summary['landed'])} | {last} | {fallback} |")
+    return {"landing_shape": shape, "scenario": config.name, "min_separation_m": summary["min_separation_m"],
+            "min_transit_height_m": min(heights) if heights else None, "max_landing_dip_m": max(dips) if dips else 0.0,
+            "landed": len(times), "uavs": len(summary["landed"]), "last_landing_s": max(times) if times else None,
+            "fallback_ticks": sum(summary["qp"].get("fallback_ticks", {}).values())}
 
 
-def approach_rows() -> list[str]:
+def approach_markdown_row(row: dict) -> str:
+    """An :func:`approach_row` as one line of the Markdown table under :data:`APPROACH_HEADER`."""
+    lowest = "-" if row["min_transit_height_m"] is None else f"{row['min_transit_height_m']:.3f}"
+    last = "-" if row["last_landing_s"] is None else f"{row['last_landing_s']:.1f}"
+    return (f"| {row['landing_shape']} | {row['scenario']} | {row['min_separation_m']:.3f} | {lowest} | "
+            f"{row['max_landing_dip_m']:.3f} | {row['landed']}/{row['uavs']} | {last} | {row['fallback_ticks']} |")
+
+
+def approach_rows() -> list[dict]:
     return [approach_row(shape, config) for config in approach_scenarios() for shape in ("paper", "bowl")]
 
 
-TABLES = {"law": (HEADER, law_rows), "robustness": (HEADER, robustness_rows),
-          "approach": (APPROACH_HEADER, approach_rows)}
+TABLES = {"law": (HEADER, law_rows, markdown_row), "robustness": (HEADER, robustness_rows, markdown_row),
+          "approach": (APPROACH_HEADER, approach_rows, approach_markdown_row)}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("table", choices=sorted(TABLES), help="which table to measure")
+    parser.add_argument("--out", type=output_file, metavar="FILE", help="also write the Markdown table here")
+    parser.add_argument("--json", type=output_file, metavar="FILE", help="also write the rows as JSON")
 
 
 def run(args: argparse.Namespace) -> int:
-    header, rows = TABLES[args.table]
-    print(header)
-    for row in rows():
-        print(row, flush=True)
+    header, measure, markdown = TABLES[args.table]
+    rows = measure()
+    table = header + "\n" + "\n".join(markdown(row) for row in rows) + "\n"
+    print(table, end="")
+    if args.out is not None:
+        args.out.write_text(table)
+    if args.json is not None:
+        measured = {"command": "safeland " + " ".join(sys.argv[1:]), "version": __version__,
+                    "date": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+        args.json.write_text(json.dumps({"table": args.table, **measured, "rows": rows}, indent=2) + "\n")
     return 0
