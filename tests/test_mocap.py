@@ -280,3 +280,13 @@ def test_an_estimate_far_from_motion_capture_is_that_uncertain_and_refused_at_pr
     assert supervisor.uncertainty[1] < 0.2
     assert supervisor.missions[0].phase.value == "failed" and "uncertainty" in supervisor.missions[0].reason
     assert any("488" in r.getMessage() and "UAV 1" in r.getMessage() for r in caplog.records)
+
+
+def test_the_mavsdk_link_is_refused_for_external_vision_uavs():
+    from gcs.supervisor.main import mocap_link_problem
+
+    config = load_config(config_file("scenario2"), ["supervisor.link=mavsdk"])
+    assert "external_vision UAVs [1, 2, 3]" in mocap_link_problem(config)
+    gps = load_config(config_file("scenario2"), ["supervisor.link=mavsdk"] + [f"uavs.{k}.positioning=gps" for k in range(3)])
+    assert mocap_link_problem(gps) is None
+    assert mocap_link_problem(load_config(config_file("scenario2"))) is None

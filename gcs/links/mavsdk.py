@@ -15,9 +15,7 @@ Telemetry used (all world ENU through the mission origin, SI units):
 - position and velocity: ``Telemetry.position()`` (GLOBAL_POSITION_INT lat/lon and ``alt``
   AMSL as ``absolute_altitude_m``, never the relative altitude) with ``Telemetry.velocity_ned()``
   (GLOBAL_POSITION_INT vx/vy/vz); or, when the UAV's config gives ``local_origin_enu``,
-  ``Telemetry.position_velocity_ned()`` (LOCAL_POSITION_NED) offset by that origin, and for an
-  ``external_vision`` UAV the same with origin zero (its local frame is the motion-capture frame,
-  the world frame);
+  ``Telemetry.position_velocity_ned()`` (LOCAL_POSITION_NED) offset by that origin;
 - ``Telemetry.armed()``; ``Telemetry.flight_mode()`` mapped to PX4's custom_mode word
   (:data:`FLIGHT_MODE_CUSTOM_MODE`) so that ``VehicleState.mode`` reads ``"OFFBOARD"``,
   ``"AUTO.LOITER"``, ...; ``Telemetry.landed_state()`` (same numbering as EXTENDED_SYS_STATE);
@@ -41,8 +39,8 @@ and over at least :data:`SILENT_POLLS` polls (so that one long stall of the loop
 resend covers, does not count), the link calls ``Offboard.stop()``: MAVSDK's resend stops and
 PX4 switches to HOLD (AUTO.LOITER), where the pymavlink link would leave it to PX4's own failsafe.
 
-Motion capture: :meth:`MavsdkUavLink.send_odometry` sends ODOMETRY (:mod:`gcs.links.odometry`)
-through ``MavlinkDirect.send_message``.
+Not served: motion capture (``external_vision`` UAVs; ``safeland supervise`` refuses them with this
+link).
 
 Commands (the supervisor's COMMAND_LONGs) become MAVSDK calls:
 
@@ -90,7 +88,6 @@ from gcs.frames import enu_to_ned, geodetic_to_enu, ned_to_enu, yaw_enu_to_ned
 from gcs.links.base import (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_NAV_LAND, FORCE_DISARM, SENSOR_PREARM_CHECK,
                             CommandAck, VehicleState)
 from gcs.links.mavlink import GCS_COMPONENT_ID, default_url, uav_system_id
-from gcs.links.odometry import ODOMETRY_FIELDS, odometry_fields
 
 log = logging.getLogger(__name__)
 mavsdk_log = logging.getLogger(__name__ + ".cmavsdk")
@@ -203,9 +200,7 @@ class MavsdkUavLink:
             self._states[uav.id] = state
             self._inboxes[uav.id] = _Inbox()
             self._by_system_id[state.system_id] = uav.id
-            if uav.positioning == "external_vision":
-                self._local_origin[uav.id] = np.zeros(3)
-            elif uav.mavlink.local_origin_enu is not None:
+            if uav.mavlink.local_origin_enu is not None:
                 self._local_origin[uav.id] = np.array(uav.mavlink.local_origin_enu, dtype=float)
         mavsdk_logging.log_subscribe(_forward_mavsdk_log)
         configuration = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
@@ -411,17 +406,6 @@ class MavsdkUavLink:
             log.debug("UAV %d: setpoint not sent: %s", uav_id, error)
             return
         vehicle.last_setpoint, vehicle.polls_since_setpoint = now, 0
-
-    def send_odometry(self, uav_id: int, pose, now: float) -> None:
-        vehicle = self._vehicles.get(uav_id)
-        if vehicle is None:
-            return
-        fields = dict(zip(ODOMETRY_FIELDS, odometry_fields(pose)))
-        message = MavlinkMessage("ODOMETRY", self.config.mavlink.system_id, GCS_COMPONENT_ID,
-                                 self._states[uav_id].system_id, AUTOPILOT_COMPONENT_ID, json.dumps(fields))
-        result = vehicle.direct.send_message(message)
-        if result != MavlinkDirectResult.SUCCESS:
-            log.debug("UAV %d: ODOMETRY not sent: %s", uav_id, result)
 
     def send_command(self, uav_id: int, command: int, params: tuple[float, ...], now: float) -> None:
         vehicle = self._vehicles.get(uav_id)

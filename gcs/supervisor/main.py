@@ -82,8 +82,20 @@ def open_links(config: Config, recorder: RunRecorder, clock: Callable[[], float]
     return uavs, ugvs
 
 
+def mocap_link_problem(config: Config) -> str | None:
+    """Why the config's UAV link cannot serve its ``external_vision`` UAVs, or None."""
+    vision = [u.id for u in config.external_vision_uavs()]
+    if vision and config.supervisor.link == "mavsdk":
+        return (f"supervisor.link mavsdk does not relay motion capture to the external_vision UAVs {vision}: "
+                f"use supervisor.link pymavlink, or positioning gps")
+    return None
+
+
 def open_mocap(config: Config, uavs, clock: Callable[[], float]) -> MocapRelay | None:
     """The motion-capture relay of the ``external_vision`` UAVs (None when there are none)."""
+    problem = mocap_link_problem(config)
+    if problem is not None:
+        raise ValueError(problem)
     if not config.external_vision_uavs():
         return None
     from gcs.links.zenoh_mocap import ZenohMocapSource
@@ -168,6 +180,9 @@ def run(args: argparse.Namespace) -> int:
     run_dir = args.out or Path("runs") / f"supervise-{datetime.now():%Y%m%d-%H%M%S}"
     if run_dir.exists() and any(run_dir.iterdir()):
         raise InputError(f"{run_dir} already holds a run; choose another --out")
+    problem = mocap_link_problem(config)
+    if problem is not None:
+        raise InputError(problem)
     if config.mavlink.signing.key_file:
         SigningKey.load(config.mavlink.signing.key_file)  # a bad key stops here, before any link opens
     status, supervisor = supervise(config, run_dir, duration_s=args.duration)
