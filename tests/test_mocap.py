@@ -18,7 +18,7 @@ from gcs.links.zenoh_mocap import MocapPoses
 from gcs.mocap import MocapPose, RejectedPose, body_of_key, decode_pose, encode_pose, pose_key
 from gcs.supervisor.loop import Supervisor
 from gcs.supervisor.mocap_relay import MocapRelay
-from gcs.loopback import free_port
+from gcs.loopback import distinct_free_ports
 from support.paths import config_file
 from support.waiting import GENEROUS_S, wait_until
 
@@ -145,8 +145,10 @@ def test_odometry_without_a_velocity_says_unknown():
 
 
 def test_the_mavlink_link_reads_local_position_in_the_world_frame_and_sends_odometry_over_udp():
-    port = free_port()
-    config = load_config(config_file("scenario2"), [f"uavs.0.mavlink.url=udpin:127.0.0.1:{port}"])
+    ports = distinct_free_ports(3)
+    port = ports[0]
+    config = load_config(config_file("scenario2"), [f"uavs.{k}.mavlink.url=udpin:127.0.0.1:{p}"
+                                                    for k, p in enumerate(ports)])
     link = MavlinkUavLink(config)
     vehicle_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     vehicle_socket.bind(("127.0.0.1", 0))
