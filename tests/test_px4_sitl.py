@@ -12,6 +12,7 @@ import time
 import pytest
 
 from support.px4_flight import ORIGIN, Verdict, fly, homes, px4_scenario, write_verdict
+from support.px4_mocap import TruthMocap
 from support.px4_sitl import OFFBOARD_REMOTE_PORT_BASE, Px4Fleet, px4_sitl_dir
 from support.udp_relay import CuttableRelay
 
@@ -22,6 +23,8 @@ HOMES_EAST_M = [0.0, 4.0, 8.0]
 SWAP_PADS_EAST_M = [8.0, 4.0, 0.0]
 #: GPS alone: PX4's horizontal estimate error reaches 0.6-0.7 m, so a pad is hit within this (m)
 GPS_TOUCHDOWN_M = 0.8
+#: under motion capture PX4's estimate is within centimetres: a pad is hit within this (m)
+EXTERNAL_VISION_TOUCHDOWN_M = 0.1
 SEPARATION_M = 0.5
 CLEARANCE_FLOOR_M = 0.2
 
@@ -32,11 +35,19 @@ PX4_HOLD = (3 << 24) | (4 << 16)
 PAD_VELOCITY = (0.0, 0.3, 0.0)
 
 
-def _fly(tmp_path, config, relay_uav: int | None = None, **fly_options):
+def _fly(tmp_path, config, relay_uav: int | None = None, positioning: str = "gps", **fly_options):
     """Fly ``config`` on three fresh PX4 instances; ``relay_uav``: that UAV's link goes through a
-    :class:`CuttableRelay`, handed to ``on_start(supervisor, run_dir, relay)``."""
-    with Px4Fleet(homes(HOMES_EAST_M), tmp_path / "px4", origin=ORIGIN) as fleet:
-        if relay_uav is None:
+    :class:`CuttableRelay`, handed to ``on_start(supervisor, run_dir, relay)``; under
+    ``external_vision`` the instances fuse the test bed's motion capture (SIH's truth)."""
+    with Px4Fleet(homes(HOMES_EAST_M), tmp_path / "px4", origin=ORIGIN, positioning=positioning) as fleet:
+        if positioning == "external_vision":
+            mocap = TruthMocap(fleet, {inst.system_id: f"uav{k + 1}" for k, inst in enumerate(fleet.instances)})
+            try:
+                config["mocap"] = {"connect": [mocap.endpoint]}
+                flight = fly(tmp_path, fleet, config, **fly_options)
+            finally:
+                mocap.close()
+        elif relay_uav is None:
             flight = fly(tmp_path, fleet, config, **fly_options)
         else:
             relay = CuttableRelay(OFFBOARD_REMOTE_PORT_BASE + fleet.instances[relay_uav - 1].index)
@@ -68,6 +79,12 @@ def _assert_landed_safely(flight, verdict, touchdown_m):
 def test_three_gps_vehicles_swap_ends_and_land_on_static_pads(tmp_path):
     flight, verdict = _fly(tmp_path, px4_scenario(HOMES_EAST_M, SWAP_PADS_EAST_M))
     _assert_landed_safely(flight, verdict, GPS_TOUCHDOWN_M)
+
+
+def test_three_external_vision_vehicles_swap_ends_and_land_within_a_decimetre(tmp_path):
+    config = px4_scenario(HOMES_EAST_M, SWAP_PADS_EAST_M, positioning="external_vision")
+    flight, verdict = _fly(tmp_path, config, positioning="external_vision")
+    _assert_landed_safely(flight, verdict, EXTERNAL_VISION_TOUCHDOWN_M)
 
 
 def test_three_gps_vehicles_swap_ends_and_land_on_pads_moving_at_0_3_mps(tmp_path):
