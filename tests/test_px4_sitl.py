@@ -9,6 +9,7 @@ import json
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from support.px4_flight import ORIGIN, Verdict, fly, homes, px4_scenario, write_verdict
@@ -117,7 +118,7 @@ def _when_landing_starts(run_dir, uav: int, timeout_s: float) -> bool:
 
 
 def test_a_vehicle_whose_link_is_lost_is_held_by_px4_and_avoided_as_a_stale_obstacle(tmp_path):
-    """UAV 2's link is cut 1.5 s into its landing (it hovers over its pad, slow): PX4's offboard-loss
+    """UAV 2's link is cut as its landing starts (it hovers 1.5 m over its pad, slow): PX4's offboard-loss
     failsafe holds it (COM_OBL_RC_ACT 5, set by the supervisor), the supervisor keeps it in the law
     as a stale obstacle, UAVs 1 and 3 swap past it and land; UAV 2 is reported failed."""
     lost = 2
@@ -126,7 +127,6 @@ def test_a_vehicle_whose_link_is_lost_is_held_by_px4_and_avoided_as_a_stale_obst
     def cut_during_landing(_supervisor, run_dir, relay):
         def watch():
             if _when_landing_starts(run_dir, lost, 60.0):
-                time.sleep(1.5)
                 relay.cut()
                 cut_at.append(time.monotonic())
         threading.Thread(target=watch, daemon=True).start()
@@ -138,6 +138,9 @@ def test_a_vehicle_whose_link_is_lost_is_held_by_px4_and_avoided_as_a_stale_obst
     assert flight.status == 1
     held = [t for t, armed, mode in flight.modes[lost] if t > cut_at[0] and armed and mode == PX4_HOLD]
     assert held and held[0] - cut_at[0] < 3.0, "PX4 did not take the lost vehicle into Hold within 3 s"
+    t, position, _ = flight.truth[lost]
+    after = (t > cut_at[0] + 3.0) & (t < cut_at[0] + 20.0)
+    assert np.any(after) and position[after, 2].min() > 0.3, "the lost vehicle did not hold in the air"
     assert verdict.min_separation_m >= SEPARATION_M, verdict.line()
     assert max(verdict.touchdown_error_m[i] for i in (1, 3)) <= GPS_TOUCHDOWN_M, verdict.line()
     assert min(verdict.lowest_far_from_pad_m[i] for i in (1, 3)) >= CLEARANCE_FLOOR_M, verdict.line()
