@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from support.px4_flight import ORIGIN, Verdict, fly, homes, px4_scenario, write_verdict
+from support.px4_flight import ON_GROUND_M, ORIGIN, Verdict, fly, homes, px4_scenario, write_verdict
 from support.px4_mocap import TruthMocap
 from support.px4_sitl import OFFBOARD_REMOTE_PORT_BASE, Px4Fleet, px4_sitl_dir
 from support.udp_relay import CuttableRelay
@@ -140,7 +140,7 @@ def test_a_vehicle_whose_link_is_lost_is_held_by_px4_and_avoided_as_a_stale_obst
     assert held and held[0] - cut_at[0] < 3.0, "PX4 did not take the lost vehicle into Hold within 3 s"
     t, position, _ = flight.truth[lost]
     after = (t > cut_at[0] + 3.0) & (t < cut_at[0] + 20.0)
-    assert np.any(after) and position[after, 2].min() > 0.3, "the lost vehicle did not hold in the air"
+    assert np.any(after) and position[after, 2].min() > ON_GROUND_M, "the lost vehicle did not hold in the air"
     assert verdict.min_separation_m >= SEPARATION_M, verdict.line()
     assert max(verdict.touchdown_error_m[i] for i in (1, 3)) <= GPS_TOUCHDOWN_M, verdict.line()
     assert min(verdict.lowest_far_from_pad_m[i] for i in (1, 3)) >= CLEARANCE_FLOOR_M, verdict.line()
