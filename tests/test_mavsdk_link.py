@@ -3,7 +3,8 @@
 One UAV at world ENU (3, -2, 0) (so a swapped east/north or a relative altitude would show):
 its heartbeat and position arrive through MAVSDK in the world frame, the mode reads
 AUTO.LOITER; OFFBOARD and arming are ACCEPTED and an upward setpoint makes it climb, in OFFBOARD
-still after a 0.8 s stall of the loop (MAVSDK's own 20 Hz resend covers it); a plain
+still after a 0.8 s stall of the loop (MAVSDK's own 20 Hz resend covers it); a NaN setpoint goes
+out as zero (the UAV stops, counted in ``setpoints_refused``); a plain
 disarm in the air is refused (DENIED: MAVSDK folds PX4's TEMPORARILY_REJECTED into it); once
 setpoints stop, the link ends MAVSDK's own resend and PX4 holds; the forced disarm goes out as
 a real COMMAND_LONG and is ACCEPTED; close() is idempotent and stops the discovery thread.
@@ -79,6 +80,9 @@ def test_mavsdk_link_reads_state_commands_offboard_arm_and_climbs(tmp_path):
         assert _wait(link, clock, lambda: state.position[2] > START_ENU[2] + 1.0, GENEROUS_S, up), state.position
         assert state.velocity[2] > 0.3 and np.hypot(*(state.position[:2] - START_ENU[:2])) < 0.3
         assert state.mode == "OFFBOARD"
+        nan = np.array([np.nan, 0.0, 0.0])  # refused by the link: zero goes out, and the UAV stops climbing
+        assert _wait(link, clock, lambda: np.abs(state.velocity).max() < 0.1, GENEROUS_S, nan), state.velocity
+        assert link.setpoints_refused > 0 and state.mode == "OFFBOARD"
 
         sent = clock()
         link.send_command(1, CMD_ARM_DISARM, (0.0,), sent)

@@ -89,7 +89,8 @@ def test_supervisor_survives_the_simulators_death_and_lands_everyone_after_its_r
         reasons = [(e["uav"], e["reason"]) for e in events(run_dir)]
         assert all((u, "back disarmed on the ground: starting over") in reasons for u in (1, 2, 3)), reasons
         assert json.loads((run_dir / "summary.json").read_text())["landed"] == {"1": True, "2": True, "3": True}
-        blind = [v for t, _, v in sent_setpoints(run_dir / "flight.tlog") if stale_seen <= t < restarting]
+        blind = [s.velocity_enu for s in sent_setpoints(run_dir / "flight.tlog")
+                 if stale_seen <= s.unix_time_s < restarting]
         assert blind, "setpoints keep streaming while the vehicles are silent"
         assert np.all(np.array(blind) == 0.0), "no command but zero goes out to a UAV the supervisor cannot see"
     finally:

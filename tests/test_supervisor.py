@@ -232,7 +232,8 @@ def test_summary_counts_the_links_rejected_inputs(tmp_path):
     fleet.rejections = {"time stamp too old": 2}
     summary = supervisor.close(plots=False)
     assert summary["inputs"] == {"uav_dropped": {"1": 0, "2": 5, "3": 0}, "ugv_received": 40, "ugv_rejected": 2,
-                                 "ugv_rejected_why": {"time stamp too old": 2}, "setpoints_blocked": 0}
+                                 "ugv_rejected_why": {"time stamp too old": 2}, "setpoints_blocked": 0,
+                                 "setpoints_refused_by_link": 0}
 
 
 def test_a_vehicle_that_disarms_itself_before_take_off_is_armed_again_and_lands():

@@ -27,6 +27,22 @@ CMD_NAV_LAND, CMD_DO_SET_MODE, CMD_ARM_DISARM = 21, 176, 400
 FORCE_DISARM = 21196.0
 LANDED_STATE_ON_GROUND = 1
 ROUND_TRIPS_KEPT = 5
+SETPOINT_BOX_TOLERANCE_MPS = 1e-9  # as the filter's box check
+
+
+def setpoint_on_wire(velocity_enu: np.ndarray, yaw_enu_rad: float, sigma_mps: float) -> tuple[np.ndarray, float, bool]:
+    """What a link puts on the wire for a velocity setpoint (world ENU, m/s) and yaw (rad): the
+    setpoint itself, or zero velocity and yaw when either is not finite or a velocity component is
+    beyond ``sigma_mps`` (the law's box); the third item says whether it was refused.
+
+    The supervisor's guard (:mod:`gcs.supervisor.guard`) blocks such setpoints before they reach
+    a link; this is the link's own check, for any other caller and any fault in between.
+    """
+    velocity = np.asarray(velocity_enu, dtype=float)
+    if velocity.shape == (3,) and np.abs(velocity).max() <= sigma_mps + SETPOINT_BOX_TOLERANCE_MPS \
+            and np.isfinite(yaw_enu_rad):  # NaN fails the comparison
+        return velocity, float(yaw_enu_rad), False
+    return np.zeros(3), 0.0, True
 
 
 def px4_mode_name(custom_mode: int) -> str:
@@ -93,6 +109,9 @@ class VehicleState:
 
 class UavLink(Protocol):
     """A connection to every UAV of the config."""
+
+    setpoints_refused: int
+    """setpoints that were not finite or outside the box, sent as zero (:func:`setpoint_on_wire`)"""
 
     def poll(self, now: float) -> None:
         """Read everything that has arrived (non-blocking) and update the states."""

@@ -18,6 +18,8 @@ everything sent is signed and unsigned or wrongly signed frames are dropped and 
 
 Setpoints: SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with type_mask 2503
 (velocity + yaw, what MAVSDK sends); PX4 reads the velocity in NED regardless of the EKF origin.
+A setpoint that is not finite or outside the law's box (``control.sigma_mps``) never goes out:
+zero velocity does, counted in ``setpoints_refused``.
 
 Received datagrams are cut into frames and checked by :mod:`gcs.links.mavlink_wire` without
 building a pymavlink message per frame: positions are unpacked straight from the payload, only
@@ -58,7 +60,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.config import Config, UavConfig
 from gcs.frames import global_position_int_to_enu, ned_to_enu, yaw_enu_to_ned
-from gcs.links.base import ARMED_FLAG, CommandAck, VehicleState
+from gcs.links.base import ARMED_FLAG, CommandAck, VehicleState, setpoint_on_wire
 from gcs.links.mavlink_wire import FrameEncoder, Packet, packet_of, split_datagram, unpack
 from gcs.config import SigningKey
 
@@ -151,8 +153,10 @@ class MavlinkUavLink:
         self._signing = signing
         self._trim_due: dict[int, list[float]] = {}
         self._unlogged_setpoints: list[tuple[bytes, float]] = []  # (frame, Unix time sent), for the tlog
+        self._sigma = config.control.sigma_mps
         self.sent = 0
         self.received = 0
+        self.setpoints_refused = 0
 
     # ----------------------------------------------------------------- receiving
     def state(self, uav_id: int) -> VehicleState:
@@ -306,9 +310,15 @@ class MavlinkUavLink:
             self._tlog.write(frame, time.time())
 
     def send_velocity(self, uav_id: int, velocity_enu: np.ndarray, yaw_enu_rad: float, now: float) -> None:
+        """One velocity + yaw setpoint; a non-finite or out-of-box one goes out as zero and is
+        counted in :attr:`setpoints_refused` (:func:`~gcs.links.base.setpoint_on_wire`)."""
         state = self._states[uav_id]
         connection = self._connections[uav_id]
-        east, north, up = np.asarray(velocity_enu, dtype=float).tolist()  # ENU -> NED: (north, east, -up)
+        velocity_enu, yaw_enu_rad, refused = setpoint_on_wire(velocity_enu, yaw_enu_rad, self._sigma)
+        if refused:
+            self.setpoints_refused += 1
+            log.error("UAV %d: non-finite or out-of-box setpoint refused: zero velocity sent", uav_id)
+        east, north, up = velocity_enu.tolist()  # ENU -> NED: (north, east, -up)
         frame = SETPOINT.encode(connection.mav, int(now * 1000) & 0xFFFFFFFF, 0.0, 0.0, 0.0, north, east, -up,
                                 0.0, 0.0, 0.0, yaw_enu_to_ned(yaw_enu_rad), 0.0, MASK_VELOCITY_YAW, state.system_id, 1,
                                 FRAME_LOCAL_NED)

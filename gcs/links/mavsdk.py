@@ -24,7 +24,8 @@ Telemetry used (all world ENU through the mission origin, SI units):
   (MAVSDK's telemetry does not expose either).
 
 Setpoints: ``Offboard.set_velocity_ned`` (velocity + yaw, NED, yaw in degrees; MAVSDK sends
-SET_POSITION_TARGET_LOCAL_NED with type_mask 2503, as the pymavlink link does). MAVSDK then
+SET_POSITION_TARGET_LOCAL_NED with type_mask 2503, as the pymavlink link does; a non-finite or
+out-of-box setpoint goes out as zero, counted in ``setpoints_refused``, as there). MAVSDK then
 resends the last setpoint at 20 Hz on its own, which would keep PX4's offboard-loss failsafe
 (COM_OF_LOSS_T) from ever firing after the supervisor stops streaming to a UAV (landed,
 failed). So once a UAV has had no setpoint for :data:`SETPOINT_SILENCE_S` of supervisor time
@@ -73,7 +74,8 @@ from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
 from gcs.config import Config
 from gcs.frames import enu_to_ned, geodetic_to_enu, ned_to_enu, yaw_enu_to_ned
-from gcs.links.base import CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_NAV_LAND, FORCE_DISARM, CommandAck, VehicleState
+from gcs.links.base import (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_NAV_LAND, FORCE_DISARM, CommandAck, VehicleState,
+                            setpoint_on_wire)
 from gcs.links.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, default_url, uav_system_id
 
 log = logging.getLogger(__name__)
@@ -170,6 +172,7 @@ class MavsdkUavLink:
         self._vehicles: dict[int, _Vehicle] = {}
         self._local_origin: dict[int, np.ndarray] = {}
         self._by_system_id: dict[int, int] = {}
+        self.setpoints_refused = 0
         urls: list[str] = []
         for k, uav in enumerate(config.uavs):
             url = mavsdk_url(uav.mavlink.url or default_url(k))
@@ -340,6 +343,10 @@ class MavsdkUavLink:
         if vehicle is None:
             log.debug("UAV %d: setpoint dropped: autopilot not discovered yet", uav_id)
             return
+        velocity_enu, yaw_enu_rad, refused = setpoint_on_wire(velocity_enu, yaw_enu_rad, self.config.control.sigma_mps)
+        if refused:
+            self.setpoints_refused += 1
+            log.error("UAV %d: non-finite or out-of-box setpoint refused: zero velocity sent", uav_id)
         vn, ve, vd = (float(x) for x in enu_to_ned(velocity_enu))
         yaw_deg = math.degrees(yaw_enu_to_ned(yaw_enu_rad))
         try:

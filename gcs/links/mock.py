@@ -65,6 +65,7 @@ class MockFleet:
         self.received = self.rejected = 0  # UGV states (the mock never rejects one)
         self.rejections: dict[str, int] = {}
         self.setpoints_sent = 0
+        self.setpoints_refused = 0  # the mock raises on a non-finite setpoint instead
 
     # ----------------------------------------------------------------- faults
     def pause_telemetry(self, uav_id: int, paused: bool = True) -> None:

@@ -26,8 +26,10 @@ tick:
      its landing row is dropped and it tracks a point ``hold_height_m`` above the pad's last
      known position until fresh state returns;
 3. runs the filter;
-4. sends the setpoints (zero before switch-on and while holding); nothing non-finite or outside
-   the box ever goes out;
+4. sends the setpoints (zero before switch-on and while holding) through the setpoint guard
+   (:mod:`gcs.supervisor.guard`): a setpoint that is not finite, leaves the box or breaks a row
+   its filter status promises goes out as zero velocity, counted in
+   :attr:`SupervisorStats.unsafe_setpoints_blocked`;
 5. then, off the latency path: lets the UAV link send its periodic traffic and log the setpoints
    (:meth:`~gcs.links.base.UavLink.after_setpoints`), counts the filter's fallbacks, records the tick
    (``ticks.csv``, ``snapshots.jsonl``), advances every UAV's mission
@@ -55,6 +57,7 @@ from gcs.control.filter import SafetyFilter
 from gcs.control.snapshot import Command, Snapshot
 from gcs.links.base import CMD_DO_SET_MODE, UavLink, UgvSource
 from gcs.supervisor.garbage import TickGarbage
+from gcs.supervisor.guard import SetpointGuard
 from gcs.supervisor.mission import AIRBORNE_PHASES, STREAMING_PHASES, Mission, Phase
 
 log = logging.getLogger(__name__)
@@ -112,6 +115,7 @@ class Supervisor:
         self.ugvs = ugvs
         self.recorder = recorder
         self.filter = SafetyFilter.from_config(config)
+        self.guard = SetpointGuard(config.control, self.filter.gains)
         self.uav_ids = [u.id for u in config.uavs]
         self.target_ugv = [u.target_ugv for u in config.uavs]
         self.radius = np.array([u.radius_m for u in config.uavs])
@@ -173,7 +177,7 @@ class Supervisor:
             self.stats.filter_seconds.append(time.perf_counter() - step_started)
             self.in_touchdown = command.in_touchdown_zone.copy()
             velocity = np.where(snapshot.controlled[:, None], command.velocity, 0.0)
-        self._send_setpoints(now, velocity)
+        velocity = self._send_setpoints(now, velocity, snapshot, command)
         sent = time.perf_counter()
         self.uavs.after_setpoints(now)
         if command is not None:
@@ -270,27 +274,33 @@ class Supervisor:
             self.stats.min_separation_m = min(self.stats.min_separation_m,
                                               float(np.min(np.linalg.norm(p[i] - p[j], axis=1))))
 
-    def _send_setpoints(self, now: float, velocity: np.ndarray) -> None:
-        """One setpoint to every streaming UAV: the law's ``velocity`` (N, 3), or the climb while taking off.
+    def _send_setpoints(self, now: float, velocity: np.ndarray, snapshot: Snapshot | None,
+                        command: Command | None) -> np.ndarray:
+        """One setpoint to every streaming UAV: the law's ``velocity`` (N, 3), or the climb while
+        taking off, each through the guard; returns ``velocity`` as sent (blocked ones zero).
 
         ``velocity`` is already zero for every UAV the law does not command (not landing or
-        disarming, stale, or before switch-on).
+        disarming, stale, or before switch-on); ``snapshot`` and ``command`` are the law's tick
+        (None before switch-on).
         """
         streaming = [k for k, m in enumerate(self.missions) if m.phase in STREAMING_PHASES]
         if not streaming:
-            return
+            return velocity
         setpoints = velocity.copy()
         for k in streaming:
             if self.missions[k].phase is Phase.TAKEOFF:
                 setpoints[k] = self._carrier_velocity(k) + np.array([0.0, 0.0, self.cfg.takeoff_speed_mps])
-        sigma = self.config.control.sigma_mps
-        safe = np.isfinite(setpoints).all(axis=1) & (np.abs(setpoints).max(axis=1) <= sigma + 1e-9)  # NaN: False
+        unsafe = self.guard.outside_box(setpoints)
+        if command is not None:
+            unsafe |= self.guard.breaks_promise(setpoints, snapshot, command)
         for k in streaming:
-            if not safe[k]:
+            if unsafe[k]:
                 self.stats.unsafe_setpoints_blocked += 1
-                log.error("UAV %d: setpoint %s blocked (non-finite or outside the box)", self.uav_ids[k], setpoints[k])
+                log.error("UAV %d: setpoint %s blocked (non-finite, outside the box or breaking a row of status %s)",
+                          self.uav_ids[k], setpoints[k], "none" if command is None else command.status_names()[k])
                 setpoints[k] = 0.0
             self.uavs.send_velocity(self.uav_ids[k], setpoints[k], 0.0, now)
+        return np.where(unsafe[:, None], 0.0, velocity)
 
     def _carrier_velocity(self, k: int) -> np.ndarray:
         """Horizontal velocity of the UGV UAV ``k`` starts on (zero if unknown or stale)."""
@@ -361,7 +371,8 @@ class Supervisor:
         """The ``inputs`` block of summary.json: what the links dropped or rejected, what was blocked."""
         return {"uav_dropped": {str(u): self.uavs.state(u).dropped for u in self.uav_ids},
                 "ugv_received": self.ugvs.received, "ugv_rejected": self.ugvs.rejected,
-                "ugv_rejected_why": dict(self.ugvs.rejections), "setpoints_blocked": self.stats.unsafe_setpoints_blocked}
+                "ugv_rejected_why": dict(self.ugvs.rejections), "setpoints_blocked": self.stats.unsafe_setpoints_blocked,
+                "setpoints_refused_by_link": self.uavs.setpoints_refused}
 
     def hold_airborne(self) -> list[int]:
         """Command every airborne UAV to hold (AUTO.LOITER); returns their ids."""

@@ -12,6 +12,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -107,10 +108,20 @@ def wait_for_exit(proc: subprocess.Popen, timeout_s: float = GENEROUS_S) -> int 
         return None
 
 
-def sent_setpoints(tlog: Path) -> list[tuple[float, int, np.ndarray]]:
-    """Every velocity setpoint the ground station sent, from its tlog: (Unix time s, target system,
-    velocity world ENU m/s)."""
-    return [(t, m.target_system, np.array([m.vy, m.vx, -m.vz])) for t, m in read_tlog(tlog)
+class Setpoint(NamedTuple):
+    """One velocity setpoint as the ground station's tlog has it."""
+
+    unix_time_s: float
+    time_boot_ms: int
+    """the supervisor clock's time of the tick (ms, as the link stamps it)"""
+    target_system: int
+    velocity_enu: np.ndarray
+    """m/s"""
+
+
+def sent_setpoints(tlog: Path) -> list[Setpoint]:
+    """Every velocity setpoint the ground station sent, from its tlog."""
+    return [Setpoint(t, m.time_boot_ms, m.target_system, np.array([m.vy, m.vx, -m.vz])) for t, m in read_tlog(tlog)
             if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.get_srcSystem() == GCS_SYSTEM_ID]
 
 
