@@ -1,7 +1,7 @@
 """Barrier values and derivatives against finite differences."""
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from gcs.control.barriers import (landing_barrier, landing_hessian, landing_quadratic_form, landing_time_derivative,
@@ -26,8 +26,7 @@ def _off_axis(e):
 @given(vec)
 def test_landing_gradient_matches_finite_differences(e):
     e = np.array(e)
-    if not _off_axis(e):
-        return
+    assume(_off_axis(e))
     _, grad, _ = landing_barrier(e[None], ALPHA, BETA)
     step = 1e-6
     numeric = np.array([(_h(e + step * unit) - _h(e - step * unit)) / (2 * step) for unit in np.eye(3)])
@@ -38,8 +37,7 @@ def test_landing_gradient_matches_finite_differences(e):
 @given(vec)
 def test_landing_hessian_matches_finite_differences_of_gradient(e):
     e = np.array(e)
-    if not _off_axis(e):
-        return
+    assume(_off_axis(e))
     step = 1e-6
     grad = lambda x: landing_barrier(x[None], ALPHA, BETA)[1][0]
     numeric = np.stack([(grad(e + step * unit) - grad(e - step * unit)) / (2 * step) for unit in np.eye(3)], axis=1)
@@ -52,8 +50,7 @@ def test_landing_hessian_matches_finite_differences_of_gradient(e):
 @given(vec, vec)
 def test_quadratic_form_equals_hessian_product(e, w):
     e, w = np.array(e)[None], np.array(w)[None]
-    if not _off_axis(e[0]):
-        return
+    assume(_off_axis(e[0]))
     expected = w[0] @ landing_hessian(e, ALPHA, BETA)[0] @ w[0]
     assert landing_quadratic_form(e, w, ALPHA, BETA)[0] == pytest.approx(expected, abs=1e-9)
 
@@ -63,8 +60,7 @@ def test_quadratic_form_equals_hessian_product(e, w):
 def test_landing_time_derivative_along_a_moving_pad(p, pad0, pad_velocity):
     """dh_l/dt = -grad . p_d' (the paper's printed sign is wrong): compare with h(p - p_d(t))."""
     p, pad0, vd = map(np.array, (p, pad0, vd := pad_velocity))
-    if not _off_axis(p - pad0):
-        return
+    assume(_off_axis(p - pad0))
     dt = 1e-6
     numeric = (_h(p - (pad0 + vd * dt)) - _h(p - (pad0 - vd * dt))) / (2 * dt)
     _, grad, _ = landing_barrier((p - pad0)[None], ALPHA, BETA)
@@ -112,8 +108,7 @@ def _second_derivative(h_of_state, state, dt=1e-4):
 def test_order2_landing_row_is_the_second_derivative_of_h_under_the_lag_model(p0, v0, u, pad0, pad_v0):
     """Along p'' = (u - v)/tau with a pad moving at constant acceleration, the row's pieces are h''."""
     p0, v0, u, pad0, pad_v0 = map(np.array, (p0, v0, u, pad0, pad_v0))
-    if not _off_axis(p0 - pad0):
-        return
+    assume(_off_axis(p0 - pad0))
     tau, pad_a = 0.5, np.array([0.1, -0.2, 0.0])
     acc = (u - v0) / tau  # constant over the tiny window: p(t) = p0 + v0 t + acc t^2/2
     traj = lambda t: (p0 + v0 * t + 0.5 * acc * t * t, pad0 + pad_v0 * t + 0.5 * pad_a * t * t)

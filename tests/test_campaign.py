@@ -4,12 +4,15 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
 import yaml
 
-from support.live import CLI, loopback_config, wait_for_law_ticks, wait_for_phase
+from gcs.config import load_config
+from support.live import (CLI, airborne_at_end, holds_sent, last_phases, loopback_config, wait_for_law_ticks,
+                          wait_for_phase)
 
 
 @pytest.mark.slow
@@ -60,10 +63,12 @@ def _alive(pid: int) -> bool:
 @pytest.mark.slow
 @pytest.mark.parametrize("command", ["campaign", "demo"])
 def test_sigterm_ends_the_running_flight_cleanly_and_leaves_no_process(tmp_path, command):
-    """SIGTERM to ``safeland campaign`` or ``demo``: its simulator and supervisor stop, no new trial starts, exit 130."""
+    """SIGTERM to ``safeland campaign`` or ``demo``: its supervisor commands every airborne UAV to hold
+    (in its tlog), then it and the simulator stop, no new trial starts, exit 130."""
     out = tmp_path / "runs"
+    config_path = loopback_config(tmp_path) if command == "demo" else out / "trial-0.yaml"
     args = (["campaign", "--trials", "3", "--uavs", "2", "--jobs", "1", "--out", str(out)] if command == "campaign"
-            else ["demo", str(loopback_config(tmp_path)), "--no-live", "--out", str(out)])
+            else ["demo", str(config_path), "--no-live", "--out", str(out)])
     process = subprocess.Popen(CLI + args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     run_dir = out / "trial-0" if command == "campaign" else out
     try:
@@ -71,16 +76,22 @@ def test_sigterm_ends_the_running_flight_cleanly_and_leaves_no_process(tmp_path,
         assert wait_for_law_ticks(run_dir, 20), "the law never ran"  # so that there is a summary to write
         children = _children(process.pid)
         assert len(children) == 2  # the simulator and the supervisor
+        stopped_at = time.time()
         process.send_signal(signal.SIGTERM)
         assert process.wait(60) == 130, process.stderr.read()[-2000:]
         assert not any(_alive(pid) for pid in children)
         if command == "campaign":
             assert not (out / "trial-1").exists()
-        summary = json.loads(((out / "trial-0") if command == "campaign" else out).joinpath("summary.json").read_text())
+        summary = json.loads(run_dir.joinpath("summary.json").read_text())
         assert not all(summary["landed"].values())  # stopped mid-landing, and its logs closed on the way out
+        airborne = airborne_at_end(run_dir)
+        assert airborne, f"some UAV was still flying when stopped: {last_phases(run_dir)}"
+        systems = {u.id: u.mavlink.system_id or u.id for u in load_config(config_path).uavs}
+        assert holds_sent(run_dir, stopped_at) == {systems[u] for u in airborne}, last_phases(run_dir)
     finally:
         if process.poll() is None:
             process.kill()
+            process.wait(10)
 
 
 def test_simulator_pace_is_simulated_time_over_supervisor_time_for_the_slowest_ugv(tmp_path):

@@ -4,17 +4,19 @@ import dataclasses
 import daqp
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize, nnls
 
 from gcs.config import ControlConfig
-from gcs.control.filter import ONE_QP_UP_TO, SafetyFilter, per_axis_tau
+from gcs.control.filter import (LANDING_SLACK_WEIGHT_BESIDE_COLLISIONS, ONE_QP_UP_TO, SLACK_WEIGHT, SafetyFilter,
+                                per_axis_tau)
+from gcs.control.nominal import touchdown_zone
 from gcs.control.kept_pairs import kept_pair_rows, within_pair_candidate_radius
 from gcs.control.rows import (LawGains, candidate_points, candidate_radius, landing_rows, pair_candidate_radius,
                               pair_rows, rows_that_can_bind)
-from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_LANDING_RELAXED, STATUS_OK,
-                                  Snapshot)
+from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_IDLE, STATUS_LANDING_RELAXED,
+                                  STATUS_OK, Snapshot)
 from gcs.control.split import project_one_halfspace_box
 from gcs.control.split import connected_labels
 
@@ -95,30 +97,194 @@ def _no_touchdown(snap):
     return snap.position[:, 2] - snap.pad_position[:, 2] >= 0.2
 
 
+OPTIMUM_EXAMPLES = 25
+#: of those, at least this many reach the optimality checks (every UAV ok) and the dense reference (it converged)
+OPTIMUM_LEAST = {"optimum": 15, "reference": 10}
+
+
 @pytest.mark.parametrize("order", [1, 2])
 @pytest.mark.parametrize("solver", ["daqp", "osqp"])
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 5))
-def test_filter_solution_is_the_qp_optimum(order, solver, seed, n):
-    rng = np.random.default_rng(seed)
-    snap = _random_snapshot(rng, n, spread=1.2)
-    if not _no_touchdown(snap).all():
-        return
-    control = _control(order=order, solver=solver)
-    tau = np.full(n, 0.5)
-    command = SafetyFilter(control, tau).step(snap)
-    A, lb = _all_rows(control, snap, tau)
-    u = command.velocity.ravel()
-    assert np.isfinite(u).all() and np.abs(u).max() <= SIGMA + 1e-9
-    if not (command.status == STATUS_OK).all():
+def test_filter_solution_is_the_qp_optimum(order, solver):
+    """Up to five UAVs: an all-ok command satisfies every row, is a KKT point of the QP and equals a
+    dense SLSQP solve to 1e-4; a command with a fallback is never given on a QP SLSQP finds feasible."""
+    reached = dict.fromkeys(OPTIMUM_LEAST, 0)
+
+    @settings(max_examples=OPTIMUM_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow],
+              database=None)
+    @given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 5))
+    def optimum(seed, n):
+        rng = np.random.default_rng(seed)
+        snap = _random_snapshot(rng, n, spread=1.2)
+        assume(_no_touchdown(snap).all())
+        control = _control(order=order, solver=solver)
+        tau = np.full(n, 0.5)
+        command = SafetyFilter(control, tau).step(snap)
+        A, lb = _all_rows(control, snap, tau)
+        u = command.velocity.ravel()
+        assert np.isfinite(u).all() and np.abs(u).max() <= SIGMA + 1e-9
         reference = _dense_reference(command.nominal.ravel(), A, lb, SIGMA)
-        assert not (reference.success and np.min(A @ reference.x - lb) > 1e-6), "filter gave up on a feasible QP"
-        return
-    assert np.min(A @ u - lb) >= -1e-6, "a row is violated"
-    assert _kkt_residual(u, command.nominal.ravel(), A, lb, SIGMA) < 1e-6, "not a KKT point"
-    reference = _dense_reference(command.nominal.ravel(), A, lb, SIGMA)
-    if reference.success:
-        np.testing.assert_allclose(u, reference.x, atol=1e-4)
+        if not (command.status == STATUS_OK).all():
+            assert not (reference.success and np.min(A @ reference.x - lb) > 1e-6), "filter gave up on a feasible QP"
+            return
+        assert np.min(A @ u - lb) >= -1e-6, "a row is violated"
+        assert _kkt_residual(u, command.nominal.ravel(), A, lb, SIGMA) < 1e-6, "not a KKT point"
+        reached["optimum"] += 1
+        if reference.success:
+            np.testing.assert_allclose(u, reference.x, atol=1e-4)
+            reached["reference"] += 1
+
+    optimum()
+    assert all(reached[k] >= least for k, least in OPTIMUM_LEAST.items()), reached
+
+
+def _reference_rows(control, snap, tau):
+    """The rows the filter promises, built here from the snapshot: (landing a (N, 3), lb (N,), used (N,))
+    and every pair (i, j, ci, cj, lb). Landing rows are used for controlled UAVs with a fresh pad,
+    off the pad's axis and outside their touchdown zone; pair radii grow by ``radius_margin_m``."""
+    b = control.barrier
+    gains = LawGains(order=b.order, alpha=b.alpha, beta=b.beta, rho_l=b.rho_l, rho_s=b.rho_s, k1=b.k1, k2=b.k2,
+                     sigma=control.sigma_mps, tau=per_axis_tau(tau), tau_fast_ratio=b.tau_fast_ratio)
+    landing = landing_rows(gains, snap.position, snap.velocity, snap.pad_position, snap.pad_velocity,
+                           snap.pad_acceleration)
+    zone = touchdown_zone(control.touchdown, snap.position - snap.pad_position, landing.axis_distance,
+                          snap.velocity - snap.pad_velocity, snap.touchdown)
+    used = snap.controlled & snap.landing & (landing.axis_distance >= b.axis_epsilon_m) & ~zone
+    i, j = np.triu_indices(snap.n_uavs, 1)
+    pairs = pair_rows(gains, snap.position, snap.velocity, snap.radius + b.radius_margin_m, snap.controlled, i, j)
+    return landing, used, pairs
+
+
+def _gaps(landing, pairs, u):
+    """Landing and pair row gaps ``left - lb`` at the commands ``u`` (N, 3)."""
+    return (np.einsum("ij,ij->i", landing.a, u) - landing.lb,
+            np.einsum("ij,ij->i", pairs.ci, u[pairs.i]) + np.einsum("ij,ij->i", pairs.cj, u[pairs.j]) - pairs.lb)
+
+
+def _violation_weights(used, pairs, among):
+    """Weights of the landing and pair rows in the collisions_relaxed fallback over the UAVs ``among``:
+    the collision rows they are in count fully, their landing rows as the filter weighs them beside."""
+    landing = np.where(used & among, LANDING_SLACK_WEIGHT_BESIDE_COLLISIONS / SLACK_WEIGHT, 0.0)
+    return landing, (among[pairs.i] | among[pairs.j]).astype(float)
+
+
+def _fallback_objective(landing, used, pairs, nominal, x, among):
+    """The collisions_relaxed fallback's objective, divided by its collision slack weight, over the UAVs
+    ``among`` (the others held at ``x``) with its gradient in their commands: each row's violation
+    squared, weighted (:func:`_violation_weights`), plus the distance to the nominal command squared."""
+    landing_weight, pair_weight = _violation_weights(used, pairs, among)
+    landing_gap, pair_gap = _gaps(landing, pairs, x)
+    landing_short, pair_short = np.minimum(landing_gap, 0.0), np.minimum(pair_gap, 0.0)
+    away = np.where(among[:, None], x - nominal, 0.0)
+    value = (np.sum(landing_weight * landing_short ** 2) + np.sum(pair_weight * pair_short ** 2)
+             + np.sum(away ** 2) / SLACK_WEIGHT)
+    gradient = (2.0 * landing_weight * landing_short)[:, None] * landing.a + 2.0 * away / SLACK_WEIGHT
+    np.add.at(gradient, pairs.i, (2.0 * pair_weight * pair_short)[:, None] * pairs.ci)
+    np.add.at(gradient, pairs.j, (2.0 * pair_weight * pair_short)[:, None] * pairs.cj)
+    return value, gradient
+
+
+def _least_fallback_objective(landing, used, pairs, nominal, x, among, sigma):
+    """The smallest :func:`_fallback_objective` over the box (L-BFGS-B with its exact gradient, from
+    the filter's answer, zero and three random points), and its slack part alone there."""
+    free = np.flatnonzero(among)
+
+    def objective(y):
+        v = x.copy()
+        v[free] = y.reshape(-1, 3)
+        value, gradient = _fallback_objective(landing, used, pairs, nominal, v, among)
+        return value, gradient[free].ravel()
+
+    rng = np.random.default_rng(0)
+    starts = [x[free].ravel(), np.zeros(3 * free.size)] + [rng.uniform(-sigma, sigma, 3 * free.size) for _ in range(3)]
+    best = min((minimize(objective, y0, jac=True, method="L-BFGS-B", bounds=[(-sigma, sigma)] * y0.size,
+                         options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 2000}) for y0 in starts),
+               key=lambda result: result.fun)
+    at = x.copy()
+    at[free] = best.x.reshape(-1, 3)
+    slack = best.fun - np.sum((at[free] - nominal[free]) ** 2) / SLACK_WEIGHT
+    return best.fun, slack
+
+
+def _crowded_fleet(rng, n):
+    """``(snapshot, tau (N, 2))``: a random fleet (:func:`_fleet_near_touchdown` or
+    :func:`_random_snapshot`), in a third of the cases as it comes, in a third with some UAVs just
+    above their landing boundary and descending fast (landing rows that cannot hold: their pads
+    moved under them), in a third with a pair, away from the others, closing fast at less than a
+    metre with a slow lag, mostly one of them an obstacle (collision rows that cannot hold): every
+    status the filter has."""
+    snap = _fleet_near_touchdown(rng, n, 2) if rng.random() < 0.3 else _random_snapshot(
+        rng, n, spread=float(rng.uniform(0.6, 1.0) * np.sqrt(n)), controlled=rng.random(n) > 0.1)
+    position, velocity, pad = snap.position.copy(), snap.velocity.copy(), snap.pad_position.copy()
+    tau = rng.uniform(0.3, 0.9, (n, 2))
+    case = rng.integers(3)
+    if case == 1:
+        sinking = rng.random(n) < 0.2
+        pad[sinking] = position[sinking] - np.column_stack((rng.uniform(0.3, 0.8, (sinking.sum(), 2)),
+                                                            rng.uniform(0.05, 0.3, sinking.sum())))
+        velocity[sinking] = [0.0, 0.0, -2.0]
+    controlled = snap.controlled.copy()
+    if case == 2:
+        away = np.abs(position).max() + 3.0
+        gap, closing = rng.uniform(0.55, 0.8), rng.uniform(0.6, 1.2)
+        position[:2] = [[away, 0.0, 2.0], [away + gap, 0.0, 2.0]]
+        velocity[:2] = [[closing, 0.0, 0.0], [-closing, 0.0, 0.0]]
+        tau[:2] = rng.uniform(1.0, 1.6, (2, 2))
+        controlled[:2] = [True, rng.random() < 0.3]  # the second one, mostly, an obstacle
+    return dataclasses.replace(snap, position=position, velocity=velocity, pad_position=pad,
+                               controlled=controlled), tau
+
+
+EVERY_ROW_EXAMPLES = 60
+#: examples of the every-row property that reach its assertions, at least, and among them those with
+#: each status (order 1 never relaxes a collision row: moving apart at the box's limit satisfies it)
+EVERY_ROW_LEAST = {1: {"checked": EVERY_ROW_EXAMPLES, "ok": 15, "landing_relaxed": 10, "collisions_relaxed": 0},
+                   2: {"checked": EVERY_ROW_EXAMPLES, "ok": 4, "landing_relaxed": 10, "collisions_relaxed": 10}}
+
+
+@pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
+def test_every_row_its_status_promises_holds_at_fleet_scale(order, tau_fast_ratio):
+    """Up to 40 UAVs, against rows built here from the snapshot (every pair, no pruning): an ``ok``
+    UAV's landing row and every collision row of an ``ok`` or ``landing_relaxed`` UAV hold to 1e-6;
+    a ``collisions_relaxed`` UAV's rows cannot all hold in the box, and its command comes as near to
+    its collision rows as the box allows (the fallback's objective, collision violations first,
+    within 1e-3 of an independent minimisation); ``braking`` and ``idle`` UAVs get zero; every
+    command is finite, inside the box."""
+    least = EVERY_ROW_LEAST[order]
+    reached = dict.fromkeys(least, 0)
+
+    @settings(max_examples=EVERY_ROW_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow],
+              database=None)
+    @given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 40))
+    def every_row_holds(seed, n):
+        rng = np.random.default_rng(seed)
+        snap, tau = _crowded_fleet(rng, n)
+        assume(np.min(np.linalg.norm(snap.position[:, None] - snap.position[None], axis=2)
+                      + 10.0 * np.eye(n)) > 0.5)  # h_s > 0 for every pair: the filter's invariant
+        control = _control(order=order, tau_fast_ratio=tau_fast_ratio)
+        command = SafetyFilter(control, tau).step(snap)
+        u, status = command.velocity, command.status
+        assert np.isfinite(u).all() and np.abs(u).max() <= SIGMA + 1e-9
+        landing, used, pairs = _reference_rows(control, snap, tau)
+        landing_gap, pair_gap = _gaps(landing, pairs, u)
+        ok = snap.controlled & (status == STATUS_OK)
+        hard = ok | (snap.controlled & (status == STATUS_LANDING_RELAXED))
+        assert np.all(landing_gap[ok & used] >= -1e-6), "an ok UAV's landing row is violated"
+        assert np.all(pair_gap[hard[pairs.i] | hard[pairs.j]] >= -1e-6), "a hard collision row is violated"
+        stopped = (status == STATUS_BRAKING) | (status == STATUS_IDLE)
+        assert np.all(u[stopped] == 0.0)
+        relaxed = snap.controlled & (status == STATUS_COLLISIONS_RELAXED)
+        if relaxed.any():
+            best, slack = _least_fallback_objective(landing, used, pairs, command.nominal, u, relaxed, SIGMA)
+            assert slack > 1e-9, "collisions relaxed though every row could hold"
+            value, _ = _fallback_objective(landing, used, pairs, command.nominal, u, relaxed)
+            assert value <= best * (1.0 + 1e-3) + 1e-9, "not the nearest the box allows to the collision rows"
+        reached["checked"] += 1
+        for name, code in (("ok", STATUS_OK), ("landing_relaxed", STATUS_LANDING_RELAXED),
+                           ("collisions_relaxed", STATUS_COLLISIONS_RELAXED)):
+            reached[name] += int((snap.controlled & (status == code)).any())
+
+    every_row_holds()
+    assert all(reached[k] >= at_least for k, at_least in least.items()), reached
 
 
 @pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
@@ -132,11 +298,9 @@ def test_pruned_filter_equals_all_pairs_filter(order, tau_fast_ratio, seed, n):
     tau = np.full(n, 0.5)
     pruned = SafetyFilter(_control(order=order, pruning=True, tau_fast_ratio=tau_fast_ratio), tau).step(snap)
     full = SafetyFilter(_control(order=order, pruning=False, tau_fast_ratio=tau_fast_ratio), tau).step(snap)
-    if (full.status[controlled] == STATUS_OK).all():
-        np.testing.assert_array_equal(pruned.status, full.status)
-        np.testing.assert_allclose(pruned.velocity, full.velocity, atol=1e-6)
-    else:  # the all-pairs QP fails as a whole; the split one only in the failing component
-        assert (pruned.status[controlled] != STATUS_OK).any()
+    assume((full.status[controlled] == STATUS_OK).all())  # a failing QP's fallbacks: the every-row property
+    np.testing.assert_array_equal(pruned.status, full.status)
+    np.testing.assert_allclose(pruned.velocity, full.velocity, atol=1e-6)
 
 
 @pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
@@ -368,8 +532,7 @@ def test_closed_form_projection_matches_dense_solve(target, a, b):
     and rounding may call the row infeasible: either answer is right there, a claimed solution
     must still hold."""
     target, a = np.array(target), np.array(a)
-    if np.abs(a).sum() < 1e-3:
-        return
+    assume(np.abs(a).sum() >= 1e-3)
     u, feasible = _project(target[None], a[None], np.array([b]))
     reach = SIGMA * np.abs(a).sum()
     reachable = reach >= b

@@ -20,6 +20,7 @@ from gcs.logs.replay import rebuild_from_tlog  # noqa: E402
 from gcs.logs.snapshots import SnapshotLog, read_snapshot_header, read_snapshots  # noqa: E402
 from gcs.logs.ticks import TicksWriter  # noqa: E402
 from gcs.logs.tlog import TlogWriter  # noqa: E402
+from support.paths import config_file  # noqa: E402
 
 SCENARIO = Path(__file__).resolve().parents[1] / "configs" / "scenario1.yaml"
 IDS = [1, 2, 3]
@@ -158,6 +159,46 @@ def test_replay_reproduces_the_logged_setpoints(tmp_path, config, states):
     assert all(d <= 1e-12 for d in report["max_setpoint_diff_per_uav"].values())
     assert report["status_mismatches"] == 0 and report["non_finite_sent"] == 0
     assert "tlog" not in report and "plots" not in report
+
+
+def _supervised_run(run: Path, scenario: str, inject_every: int | None = None):
+    """A mocked supervisor run (MockFleet) recorded by its RunRecorder into ``run``; with
+    ``inject_every``, unsafe commands injected past the filter (:mod:`support.unsafe`)."""
+    from gcs.links.mock import MockFleet
+    from gcs.supervisor.loop import Supervisor
+    from gcs.supervisor.recorder import RunRecorder
+    from support.unsafe import UnsafeInjector
+
+    run_config = load_config(config_file(scenario))
+    fleet = MockFleet(run_config)
+    supervisor = Supervisor(run_config, fleet, fleet, recorder=RunRecorder(run, run_config))
+    injector = UnsafeInjector(supervisor.filter, every=inject_every).install() if inject_every else None
+    t = 0.0
+    try:
+        while t < 40.0 and not supervisor.done:
+            supervisor.tick(t)
+            t += 1.0 / run_config.control.rate_hz
+    finally:
+        supervisor.close(plots=False)
+    return supervisor, injector
+
+
+@pytest.mark.parametrize("scenario", ["scenario2", "scenario2-px4"])
+def test_replay_of_a_run_the_supervisor_recorded_gives_its_setpoints_exactly(tmp_path, scenario):
+    supervisor, _ = _supervised_run(tmp_path / "run", scenario)
+    assert supervisor.all_landed and supervisor.stats.law_ticks > 100
+    code, report = _replay(tmp_path / "run", "--no-plots")
+    assert code == 0 and report["ticks"] == supervisor.stats.law_ticks
+    assert report["max_setpoint_diff"] == 0.0 and report["status_mismatches"] == 0, report
+
+
+def test_replay_of_a_guarded_run_differs_only_at_the_blocked_ticks(tmp_path):
+    """The run folder logs what went out: where the guard sent zero, the law's own command differs."""
+    supervisor, injector = _supervised_run(tmp_path / "run", "scenario2-px4", inject_every=4)
+    code, report = _replay(tmp_path / "run", "--no-plots")
+    assert code == 0 and report["max_setpoint_diff"] > 0.0
+    assert report["max_setpoint_diff_at"]["t"] in {i.t for i in injector.injections}
+    assert report["non_finite_sent"] == 0 and report["status_mismatches"] == 0
 
 
 def test_replay_detects_an_altered_setpoint(tmp_path, config, states):

@@ -4,7 +4,7 @@ over MAVLink/UDP, UGVs over Zenoh) on the paper's scenario 2 (configs/scenario2-
 
 Requirement: the supervisor exits 0 with every UAV landed and disarmed (summary.json ``landed``
 all true), and no two UAVs ever came closer than the sum of their radii (0.5 m, 0.49 allowing
-for rounding). The config is scenario 2 moved onto ports free at the time
+for rounding); ``safeland replay`` of the run folder gives the setpoints it sent exactly. The config is scenario 2 moved onto ports free at the time
 (:func:`support.live.loopback_config`). Both processes log to files in the test's folder, whose
 tails are in every failure message.
 """
@@ -43,3 +43,8 @@ def test_supervisor_lands_every_uav_of_scenario2_against_the_simulator(tmp_path,
     assert done.returncode == 0, report
     assert summary["landed"] == {"1": True, "2": True, "3": True}, report
     assert summary["min_separation_m"] >= 0.49, report
+    replay = subprocess.run(CLI + ["replay", str(run_dir), "--no-plots"], capture_output=True, text=True, timeout=300)
+    assert replay.returncode == 0, replay.stderr[-2000:]
+    replayed = json.loads((run_dir / "replay.json").read_text())
+    assert replayed["ticks"] > 100 and replayed["max_setpoint_diff"] == 0.0, replayed
+    assert replayed["status_mismatches"] == 0 and replayed["non_finite_sent"] == 0, replayed

@@ -17,9 +17,12 @@ from typing import NamedTuple
 import numpy as np
 
 from gcs.config import dump_config, load_config
+from gcs.links.base import CMD_DO_SET_MODE
 from gcs.links.mavlink import GCS_SYSTEM_ID
 from gcs.logs.tlog import read_tlog
 from gcs.loopback import on_free_ports
+from gcs.supervisor.loop import HOLD_MODE_PARAMS
+from gcs.supervisor.mission import AIRBORNE_PHASES
 from support.paths import config_file
 from support.sim import RawGcs
 from support.waiting import GENEROUS_S, wait_until
@@ -156,3 +159,21 @@ def wait_for_modes(ports: list[int], accept, timeout_s: float = GENEROUS_S) -> d
         for listener in listeners:
             listener.close()
     return modes
+
+
+def last_phases(run_dir: Path) -> dict[int, str]:
+    """Each UAV's phase at the end of the run, from ``events.jsonl``."""
+    return {e["uav"]: e["to"] for e in events(run_dir)}
+
+
+def airborne_at_end(run_dir: Path) -> set[int]:
+    """The UAVs whose last logged phase is an airborne one (the ones a stop must hold)."""
+    airborne = {phase.value for phase in AIRBORNE_PHASES}
+    return {uav for uav, phase in last_phases(run_dir).items() if phase in airborne}
+
+
+def holds_sent(run_dir: Path, since_unix_s: float = 0.0) -> set[int]:
+    """The target systems the ground station commanded to AUTO.LOITER (DO_SET_MODE, main mode AUTO,
+    sub mode LOITER) at or after ``since_unix_s``, from the run's tlog."""
+    return {target for t, target, command, params in sent_commands(run_dir / "flight.tlog")
+            if t >= since_unix_s and command == CMD_DO_SET_MODE and params[1:3] == HOLD_MODE_PARAMS[1:3]}
