@@ -183,26 +183,25 @@ def _fallback_objective(landing, used, pairs, nominal, x, among):
     return value, gradient
 
 
-def _least_fallback_objective(landing, used, pairs, nominal, x, among, sigma):
-    """The smallest :func:`_fallback_objective` over the box (L-BFGS-B with its exact gradient, from
-    the filter's answer, zero and three random points), and its slack part alone there."""
+def _lower_bound_over_box(value, gradient, x, sigma):
+    """A lower bound of a convex function's minimum over the box ``|y| <= sigma`` from its ``value``
+    and ``gradient`` at ``x`` (both over the free coordinates): ``f(y) >= f(x) + g . (y - x)``, least
+    at ``y = -sigma sign(g)``. It equals the minimum at the minimiser."""
+    return value - float(np.sum(gradient * x + sigma * np.abs(gradient)))
+
+
+def _fallback_certificates(landing, used, pairs, nominal, x, among, sigma):
+    """For the collisions_relaxed command ``x`` of the UAVs ``among``: (the fallback's objective at
+    ``x``, a lower bound of its minimum over the box, a lower bound of the least violation part
+    alone over the box). Both bounds are exact for convex functions (:func:`_lower_bound_over_box`):
+    the objective is squared hinges of affine gaps plus a squared distance."""
     free = np.flatnonzero(among)
-
-    def objective(y):
-        v = x.copy()
-        v[free] = y.reshape(-1, 3)
-        value, gradient = _fallback_objective(landing, used, pairs, nominal, v, among)
-        return value, gradient[free].ravel()
-
-    rng = np.random.default_rng(0)
-    starts = [x[free].ravel(), np.zeros(3 * free.size)] + [rng.uniform(-sigma, sigma, 3 * free.size) for _ in range(3)]
-    best = min((minimize(objective, y0, jac=True, method="L-BFGS-B", bounds=[(-sigma, sigma)] * y0.size,
-                         options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 2000}) for y0 in starts),
-               key=lambda result: result.fun)
-    at = x.copy()
-    at[free] = best.x.reshape(-1, 3)
-    slack = best.fun - np.sum((at[free] - nominal[free]) ** 2) / SLACK_WEIGHT
-    return best.fun, slack
+    value, gradient = _fallback_objective(landing, used, pairs, nominal, x, among)
+    distance = np.sum((x[free] - nominal[free]) ** 2) / SLACK_WEIGHT
+    distance_gradient = 2.0 * (x[free] - nominal[free]) / SLACK_WEIGHT
+    least = _lower_bound_over_box(value, gradient[free], x[free], sigma)
+    least_violation = _lower_bound_over_box(value - distance, gradient[free] - distance_gradient, x[free], sigma)
+    return value, least, least_violation
 
 
 def _crowded_fleet(rng, n):
@@ -247,7 +246,7 @@ def test_every_row_its_status_promises_holds_at_fleet_scale(order, tau_fast_rati
     UAV's landing row and every collision row of an ``ok`` or ``landing_relaxed`` UAV hold to 1e-6;
     a ``collisions_relaxed`` UAV's rows cannot all hold in the box, and its command comes as near to
     its collision rows as the box allows (the fallback's objective, collision violations first,
-    within 1e-3 of an independent minimisation); ``braking`` and ``idle`` UAVs get zero; every
+    within 1e-3 of its minimum: convexity bounds both from below); ``braking`` and ``idle`` UAVs get zero; every
     command is finite, inside the box."""
     least = EVERY_ROW_LEAST[order]
     reached = dict.fromkeys(least, 0)
@@ -274,10 +273,10 @@ def test_every_row_its_status_promises_holds_at_fleet_scale(order, tau_fast_rati
         assert np.all(u[stopped] == 0.0)
         relaxed = snap.controlled & (status == STATUS_COLLISIONS_RELAXED)
         if relaxed.any():
-            best, slack = _least_fallback_objective(landing, used, pairs, command.nominal, u, relaxed, SIGMA)
-            assert slack > 1e-9, "collisions relaxed though every row could hold"
-            value, _ = _fallback_objective(landing, used, pairs, command.nominal, u, relaxed)
-            assert value <= best * (1.0 + 1e-3) + 1e-9, "not the nearest the box allows to the collision rows"
+            value, least, least_violation = _fallback_certificates(landing, used, pairs, command.nominal, u,
+                                                                   relaxed, SIGMA)
+            assert least_violation > 0.0, "collisions relaxed though every row could hold"
+            assert value <= least * (1.0 + 1e-3) + 1e-9, "not the nearest the box allows to the collision rows"
         reached["checked"] += 1
         for name, code in (("ok", STATUS_OK), ("landing_relaxed", STATUS_LANDING_RELAXED),
                            ("collisions_relaxed", STATUS_COLLISIONS_RELAXED)):
@@ -581,16 +580,23 @@ def test_landing_row_dropped_on_the_pad_axis():
     assert command.active_rows == 0
 
 
-def test_collision_rows_stay_hard_when_landing_rows_are_infeasible():
-    """A UAV far below its boundary and two UAVs almost touching: landing relaxed, pair rows kept."""
-    position = np.array([[0.5, 0.0, -0.4], [0.5, 0.3, -0.4]])
+@pytest.mark.parametrize("order", [1, 2])
+def test_collision_rows_stay_hard_when_landing_rows_are_infeasible(order):
+    """Two UAVs 0.6 m apart (radii 0.25 m), far below their landing boundaries and sinking: their
+    landing rows cannot hold in the box, the filter relaxes them and keeps the pair row, which the
+    command satisfies (built here from the snapshot)."""
+    position = np.array([[0.5, 0.0, -0.4], [0.5, 0.6, -0.4]])
     pad = np.array([[0.0, 0.0, 0.1], [5.0, 5.0, 0.1]])
     velocity = np.array([[0.0, 0.0, -2.0], [0.0, 0.0, -2.0]])
     snap = Snapshot.landing_fleet(0.0, position, velocity, pad, np.zeros((2, 3)), np.full(2, 0.25))
-    control = _control(order=2)
-    command = SafetyFilter(control, np.full(2, 0.5)).step(snap)
-    assert np.isfinite(command.velocity).all() and np.abs(command.velocity).max() <= SIGMA
-    assert set(command.status.tolist()) <= {STATUS_LANDING_RELAXED, STATUS_COLLISIONS_RELAXED}
+    control, tau = _control(order=order), np.full(2, 0.5)
+    command = SafetyFilter(control, tau).step(snap)
+    assert np.isfinite(command.velocity).all() and np.abs(command.velocity).max() <= SIGMA + 1e-9
+    assert (command.status == STATUS_LANDING_RELAXED).all(), command.status
+    landing, used, pairs = _reference_rows(control, snap, tau)
+    landing_gap, pair_gap = _gaps(landing, pairs, command.velocity)
+    assert used.all() and (landing_gap < -1e-3).any(), "a landing row was broken"
+    assert pair_gap.min() >= -1e-6, "the pair row is broken"
 
 
 @pytest.mark.parametrize("solver", ["daqp", "osqp"])
