@@ -16,8 +16,8 @@ import time
 import pytest
 
 from gcs.config import load_config
-from support.live import (CLI, airborne_at_end, holds_sent, last_phases, loopback_config, start_sim, stop, tail,
-                          uav_ports, wait_for_exit, wait_for_law_ticks, wait_for_modes, wait_for_phase)
+from support.live import (CLI, airborne_at_end, holds_sent, last_phases, loopback_config, sent_setpoints, start_sim,
+                          stop, tail, uav_ports, wait_for_exit, wait_for_law_ticks, wait_for_modes, wait_for_phase)
 
 SPEED = 2.0
 AUTO_LOITER = 0x03040000  # PX4 custom_mode
@@ -77,7 +77,8 @@ def test_duration_elapsed_exits_3_and_every_airborne_uav_is_commanded_to_hold(tm
     airborne = airborne_at_end(run_dir)
     assert airborne, f"some UAV was still flying at the end: {last_phases(run_dir)}"
     systems = _systems(config_path)
-    assert holds_sent(run_dir) >= {systems[u] for u in airborne}, last_phases(run_dir)
+    last_setpoint = max(s.unix_time_s for s in sent_setpoints(run_dir / "flight.tlog"))
+    assert holds_sent(run_dir, last_setpoint) == {systems[u] for u in airborne}, last_phases(run_dir)
     assert f"run folder: {run_dir}" in done.stdout
     for uav, phase in last_phases(run_dir).items():
         assert f"UAV {uav}: {phase}" in done.stdout + done.stderr
