@@ -29,6 +29,18 @@ def _phases(supervisor):
     return [m.phase for m in supervisor.missions]
 
 
+def _law_inputs(supervisor) -> list:
+    """Every snapshot the supervisor hands its filter from now on (appended as it does)."""
+    seen, step = [], supervisor.filter.step
+
+    def observed(snapshot):
+        seen.append(snapshot)
+        return step(snapshot)
+
+    supervisor.filter.step = observed
+    return seen
+
+
 def test_every_uav_lands_and_disarms(scenario="scenario2"):
     _, fleet, supervisor = _supervisor(scenario)
     _run(supervisor)
@@ -77,15 +89,18 @@ def test_stale_uav_becomes_an_obstacle_with_a_growing_radius_then_holds_and_resu
     t = _run(supervisor, until=lambda t: supervisor.switch_on_time is not None and t > supervisor.switch_on_time + 1.0)
     fleet.pause_telemetry(2)
     t_stale = t
-    radii = []
+    law_inputs = _law_inputs(supervisor)
     while t < t_stale + 1.5:
         supervisor.tick(t)
-        states = [fleet.state(u) for u in (1, 2, 3)]
-        radii.append(supervisor._snapshot(t, states, np.array([True, False, True]), supervisor._pads(t)).radius[1])
         t += DT
+    stale = [snap for snap in law_inputs if not snap.controlled[1]]
+    assert len(stale) > len(law_inputs) // 2, "the law kept commanding the stale UAV"
+    assert not any(snap.controlled[1] for snap in law_inputs[len(law_inputs) - len(stale):])
+    radii = [snap.radius[1] for snap in stale]
     sigma = config.control.sigma_mps
-    assert radii[-1] > radii[0] and radii[-1] == pytest.approx(0.25 + sigma * (t - DT - fleet.state(2).position_time),
-                                                               rel=1e-6)
+    assert radii[-1] > radii[0] and radii[-1] == pytest.approx(
+        0.25 + sigma * (t - DT - fleet.state(2).position_time), rel=1e-6)  # at the last tick
+    assert np.all([snap.position[1] == stale[0].position[1] for snap in stale]), "an obstacle at its last position"
     assert np.all(fleet.setpoint[1] == 0.0), "a stale UAV gets no command"
     fleet.pause_telemetry(2, False)
     t = _run(supervisor, until=lambda t: supervisor.missions[1].phase is Phase.RESUME, t0=t)
@@ -101,14 +116,14 @@ def test_stale_ugv_makes_its_uav_hold_above_the_last_known_pad(fault):
     (fleet.pause_ugv if fault == "pause" else fleet.drop_ugv_token)(1)  # UAV 1 lands on UGV 1
     start_pad = fleet.latest(1).position.copy()
     t_end = t + 6.0
+    law_inputs = _law_inputs(supervisor)
     while t < t_end:
         supervisor.tick(t)
         t += DT
     last_pad = fleet.latest(1).position  # the last state received (frozen when paused)
     if fault == "pause":
         np.testing.assert_array_equal(last_pad, start_pad)
-    states = [fleet.state(u) for u in (1, 2, 3)]
-    snapshot = supervisor._snapshot(t, states, np.ones(3, dtype=bool), supervisor._pads(t))
+    snapshot = law_inputs[-1]
     assert not snapshot.landing[0] and snapshot.landing[1:].all()
     np.testing.assert_allclose(snapshot.target_position[0], last_pad + [0, 0, config.supervisor.hold_height_m])
     assert supervisor.missions[0].phase is Phase.LANDING
@@ -116,6 +131,18 @@ def test_stale_ugv_makes_its_uav_hold_above_the_last_known_pad(fault):
     (fleet.pause_ugv if fault == "pause" else fleet.drop_ugv_token)(1, False)
     _run(supervisor, t0=t, t_max=t + 40)
     assert _phases(supervisor) == [Phase.LANDED] * 3
+
+
+@pytest.mark.parametrize("lag_s", [0.25, 0.5, 0.8])
+def test_every_uav_lands_apart_when_the_vehicles_lag_other_than_the_model(lag_s):
+    """The law assumes scenario 2's lag, tau_s [0.8, 0.5] s, starting up to 1 / 0.28 times faster
+    (``tau_fast_ratio``); the mocked vehicles lag 0.25, 0.5 or 0.8 s on every axis instead."""
+    config = load_config("configs/scenario2.yaml", ["control.barrier.tau_fast_ratio=0.28"])
+    fleet = MockFleet(config, tau_s=lag_s)
+    supervisor = Supervisor(config, fleet, fleet)
+    _run(supervisor, t_max=60.0)
+    assert _phases(supervisor) == [Phase.LANDED] * 3
+    assert supervisor.stats.min_separation_m >= 0.5, "two UAVs came closer than their radii"
 
 
 def test_hold_on_shutdown_goes_to_airborne_uavs_only():
