@@ -3,10 +3,12 @@ import numpy as np
 import pytest
 
 from gcs.config import load_config
-from gcs.links.base import CMD_ARM_DISARM, CMD_DO_SET_MODE, FORCE_DISARM
+from gcs.links.base import CMD_ARM_DISARM, CMD_DO_SET_MODE, FORCE_DISARM, LANDED_STATE_ON_GROUND, VehicleState
 from gcs.links.mock import MockFleet
 from gcs.supervisor.loop import Supervisor
-from gcs.supervisor.mission import Phase
+from gcs.supervisor.mission import AIRBORNE_PHASES, Mission, Phase
+
+PX4_OFFBOARD = 0x00060000  # HEARTBEAT custom_mode
 
 DT = 0.02
 
@@ -149,10 +151,37 @@ def test_hold_on_shutdown_goes_to_airborne_uavs_only():
     _, fleet, supervisor = _supervisor()
     _run(supervisor, until=lambda t: supervisor.missions[1].phase is Phase.LANDED)
     before = len(fleet.commands)
+    airborne = {u for u, m in zip(supervisor.uav_ids, supervisor.missions) if m.phase in AIRBORNE_PHASES}
+    assert airborne and 2 not in airborne, _phases(supervisor)
     held = supervisor.hold_airborne()
     sent = fleet.commands[before:]
-    assert 2 not in held and set(held) == {c[1] for c in sent}
+    assert set(held) == airborne == {c[1] for c in sent}
     assert all(c[2] == CMD_DO_SET_MODE and c[3][1:3] == (4.0, 3.0) for c in sent)
+
+
+@pytest.mark.parametrize("over_pad, on_ground", [(True, False), (True, True), (False, False), (False, True)])
+def test_touchdown_is_declared_over_the_pad_only(over_pad, on_ground):
+    """A landing UAV 3 cm above its pad's height, at 0.1 m/s, for longer than ``landed_hold_s``
+    (and, in two cases, reporting ON_GROUND): touchdown (DISARM) over its pad, never beside it,
+    where it is held once ``landing_timeout_s`` has passed."""
+    cfg = load_config("configs/scenario2.yaml").supervisor
+    transitions = []
+    mission = Mission(1, cfg, lambda command, params: None, lambda uav, before, after, why: transitions.append(after))
+    mission.phase = Phase.READY
+    mission.switch_on(0.0)
+    state = VehicleState(1, 1, position=np.array([0.0, 0.0, 0.03]), velocity=np.zeros(3), armed=True,
+                         custom_mode=PX4_OFFBOARD, landed_state=LANDED_STATE_ON_GROUND if on_ground else 0)
+    t = 0.0
+    while t < cfg.landing_timeout_s + 1.0 and mission.phase is Phase.LANDING:
+        state.heartbeat_time = state.position_time = t
+        mission.update(state, t, True, over_pad, 0.03, 0.1)
+        t += DT
+    if over_pad:
+        assert mission.phase is Phase.DISARM and mission.reason == "touchdown"
+        assert t <= cfg.landed_hold_s + 2 * DT
+    else:
+        assert mission.phase is Phase.FAILED and "no touchdown" in mission.reason, mission.reason
+        assert Phase.DISARM not in transitions
 
 
 def test_no_unsafe_setpoint_reaches_the_link_when_telemetry_is_nan():
