@@ -64,12 +64,13 @@ def test_ctrl_c_exits_130_and_every_airborne_uav_is_commanded_to_hold_and_holds(
 
 @pytest.mark.slow
 def test_duration_elapsed_exits_3_and_every_airborne_uav_is_commanded_to_hold(tmp_path):
-    """``--duration 10`` (supervisor clock, 5 wall seconds at 2x): past take-off, short of touchdown."""
+    """``--duration 10`` (supervisor clock): past take-off, short of touchdown. At real-time pace,
+    which a simulator on busy cores keeps up with better than 2x."""
     config_path = loopback_config(tmp_path)
     run_dir = tmp_path / "run"
-    sim = start_sim(config_path, tmp_path / "sim.out", tmp_path / "sim.err", SPEED)
+    sim = start_sim(config_path, tmp_path / "sim.out", tmp_path / "sim.err", 1.0)
     try:
-        done = subprocess.run(CLI + ["supervise", str(config_path), "--run-dir", str(run_dir), "--speed", str(SPEED),
+        done = subprocess.run(CLI + ["supervise", str(config_path), "--run-dir", str(run_dir), "--speed", "1.0",
                                      "--duration", "10"], capture_output=True, text=True, timeout=120)
     finally:
         stop(sim)
