@@ -14,7 +14,8 @@ Two inputs:
     axis), its per-UAV values, where it happened and ``status_mismatches`` (ticks x UAVs whose
     status differs). The figures are redrawn from ``ticks.csv`` (with the run's ``summary.json``,
     or one recomputed without touchdowns). A ``flight.tlog`` in the folder is audited as below,
-    under ``tlog`` (its figures named ``log_*``).
+    under ``tlog`` (its figures named ``log_*``), unless it is empty (the MAVSDK and mocked links
+    write none).
 
 ``safeland replay FILE.tlog``
     Any MAVLink log in MAVProxy's tlog format (written by SafeLand, MAVProxy, QGroundControl or
@@ -185,7 +186,7 @@ def replay_run(run_dir: Path, config: Config, out_dir: Path | None = None, plots
     if plots:
         report.update(_redraw_plots(run_dir, ticks_path, config, out, figure_format))
     tlog_path = run_dir / TLOG_FILE
-    if tlog_path.is_file():
+    if tlog_path.is_file() and tlog_path.stat().st_size > 0:
         radius = max(u.radius_m for u in config.uavs)
         report["tlog"] = audit_log(tlog_path, out, _origin_of(config), "the run's config", 2.0 * radius,
                                    plots=plots, figure_format=figure_format)
