@@ -1,7 +1,7 @@
 """Barrier values and derivatives against finite differences."""
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from gcs.control.barriers import (LandingShape, landing_barrier, landing_hessian, landing_quadratic_form,
@@ -31,8 +31,7 @@ def _off_axis(e, shape=PAPER):
 @given(e=vec)
 def test_landing_gradient_matches_finite_differences(shape, e):
     e = np.array(e)
-    if not _off_axis(e, shape):
-        return
+    assume(_off_axis(e, shape))
     _, grad, _ = landing_barrier(e[None], shape)
     step = 1e-6
     numeric = np.array([(_h(e + step * unit, shape) - _h(e - step * unit, shape)) / (2 * step) for unit in np.eye(3)])
@@ -44,8 +43,7 @@ def test_landing_gradient_matches_finite_differences(shape, e):
 @given(e=vec)
 def test_landing_hessian_matches_finite_differences_of_gradient(shape, e):
     e = np.array(e)
-    if not _off_axis(e, shape):
-        return
+    assume(_off_axis(e, shape))
     step = 1e-6
     grad = lambda x: landing_barrier(x[None], shape)[1][0]
     numeric = np.stack([(grad(e + step * unit) - grad(e - step * unit)) / (2 * step) for unit in np.eye(3)], axis=1)
@@ -59,8 +57,7 @@ def test_landing_hessian_matches_finite_differences_of_gradient(shape, e):
 @given(e=vec, w=vec)
 def test_quadratic_form_equals_hessian_product(shape, e, w):
     e, w = np.array(e)[None], np.array(w)[None]
-    if not _off_axis(e[0], shape):
-        return
+    assume(_off_axis(e[0], shape))
     expected = w[0] @ landing_hessian(e, shape)[0] @ w[0]
     assert landing_quadratic_form(e, w, shape)[0] == pytest.approx(expected, abs=1e-9)
 
@@ -71,8 +68,7 @@ def test_quadratic_form_equals_hessian_product(shape, e, w):
 def test_landing_time_derivative_along_a_moving_pad(shape, p, pad0, pad_velocity):
     """dh_l/dt = -grad . p_d' (the paper's printed sign is wrong): compare with h(p - p_d(t))."""
     p, pad0, vd = map(np.array, (p, pad0, vd := pad_velocity))
-    if not _off_axis(p - pad0, shape):
-        return
+    assume(_off_axis(p - pad0, shape))
     dt = 1e-6
     numeric = (_h(p - (pad0 + vd * dt), shape) - _h(p - (pad0 - vd * dt), shape)) / (2 * dt)
     _, grad, _ = landing_barrier((p - pad0)[None], shape)
@@ -164,8 +160,7 @@ def test_order2_landing_row_is_the_second_derivative_of_h_under_the_lag_model(sh
     """Along p'' = (u - v)/tau with a pad moving at constant acceleration, the row's pieces are h''
     (where the row is the linear one: h >= 0 and psi = h' + k1 h >= 0, module docstring of rows)."""
     p0, v0, u, pad0, pad_v0 = map(np.array, (p0, v0, u, pad0, pad_v0))
-    if not _off_axis(p0 - pad0, shape):
-        return
+    assume(_off_axis(p0 - pad0, shape))
     tau, pad_a = 0.5, np.array([0.1, -0.2, 0.0])
     acc = (u - v0) / tau  # constant over the tiny window: p(t) = p0 + v0 t + acc t^2/2
     traj = lambda t: (p0 + v0 * t + 0.5 * acc * t * t, pad0 + pad_v0 * t + 0.5 * pad_a * t * t)

@@ -4,17 +4,19 @@ import dataclasses
 import daqp
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize, nnls
 
-from gcs.config import ControlConfig
-from gcs.control.filter import ONE_QP_UP_TO, SafetyFilter, per_axis_tau
+from gcs.config import ControlConfig, TouchdownConfig
+from gcs.control.filter import (LANDING_SLACK_WEIGHT_BESIDE_COLLISIONS, ONE_QP_UP_TO, SLACK_WEIGHT, SafetyFilter,
+                                per_axis_tau)
+from gcs.control.nominal import touchdown_zone
 from gcs.control.kept_pairs import kept_pair_rows, within_pair_candidate_radius
 from gcs.control.rows import (LawGains, candidate_points, candidate_radius, landing_rows, pair_candidate_radius,
                               pair_rows, rows_that_can_bind)
-from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_LANDING_RELAXED, STATUS_OK,
-                                  Snapshot)
+from gcs.control.snapshot import (STATUS_BRAKING, STATUS_COLLISIONS_RELAXED, STATUS_IDLE, STATUS_LANDING_RELAXED,
+                                  STATUS_OK, Snapshot)
 from gcs.control.split import project_one_halfspace_box
 from gcs.control.split import connected_labels
 
@@ -105,30 +107,194 @@ def _no_touchdown(snap):
     return snap.position[:, 2] - snap.pad_position[:, 2] >= 0.2
 
 
+OPTIMUM_EXAMPLES = 25
+#: of those, at least this many reach the optimality checks (every UAV ok) and the dense reference (it converged)
+OPTIMUM_LEAST = {"optimum": 15, "reference": 10}
+
+
 @pytest.mark.parametrize("order", [1, 2])
 @pytest.mark.parametrize("solver", ["daqp", "osqp"])
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 5))
-def test_filter_solution_is_the_qp_optimum(order, solver, seed, n):
-    rng = np.random.default_rng(seed)
-    snap = _random_snapshot(rng, n, spread=1.2)
-    if not _no_touchdown(snap).all():
-        return
-    control = _control(order=order, solver=solver)
-    tau = np.full(n, 0.5)
-    command = SafetyFilter(control, tau).step(snap)
-    A, lb = _all_rows(control, snap, tau)
-    u = command.velocity.ravel()
-    assert np.isfinite(u).all() and np.abs(u).max() <= SIGMA + 1e-9
-    if not (command.status == STATUS_OK).all():
+def test_filter_solution_is_the_qp_optimum(order, solver):
+    """Up to five UAVs: an all-ok command satisfies every row, is a KKT point of the QP and equals a
+    dense SLSQP solve to 1e-4; a command with a fallback is never given on a QP SLSQP finds feasible."""
+    reached = dict.fromkeys(OPTIMUM_LEAST, 0)
+
+    @settings(max_examples=OPTIMUM_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow],
+              database=None)
+    @given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 5))
+    def optimum(seed, n):
+        rng = np.random.default_rng(seed)
+        snap = _random_snapshot(rng, n, spread=1.2)
+        assume(_no_touchdown(snap).all())
+        control = _control(order=order, solver=solver)
+        tau = np.full(n, 0.5)
+        command = SafetyFilter(control, tau).step(snap)
+        A, lb = _all_rows(control, snap, tau)
+        u = command.velocity.ravel()
+        assert np.isfinite(u).all() and np.abs(u).max() <= SIGMA + 1e-9
         reference = _dense_reference(command.nominal.ravel(), A, lb, SIGMA)
-        assert not (reference.success and np.min(A @ reference.x - lb) > 1e-6), "filter gave up on a feasible QP"
-        return
-    assert np.min(A @ u - lb) >= -1e-6, "a row is violated"
-    assert _kkt_residual(u, command.nominal.ravel(), A, lb, SIGMA) < 1e-6, "not a KKT point"
-    reference = _dense_reference(command.nominal.ravel(), A, lb, SIGMA)
-    if reference.success:
-        np.testing.assert_allclose(u, reference.x, atol=1e-4)
+        if not (command.status == STATUS_OK).all():
+            assert not (reference.success and np.min(A @ reference.x - lb) > 1e-6), "filter gave up on a feasible QP"
+            return
+        assert np.min(A @ u - lb) >= -1e-6, "a row is violated"
+        assert _kkt_residual(u, command.nominal.ravel(), A, lb, SIGMA) < 1e-6, "not a KKT point"
+        reached["optimum"] += 1
+        if reference.success:
+            np.testing.assert_allclose(u, reference.x, atol=1e-4)
+            reached["reference"] += 1
+
+    optimum()
+    assert all(reached[k] >= least for k, least in OPTIMUM_LEAST.items()), reached
+
+
+def _reference_rows(control, snap, tau):
+    """The rows the filter promises, built here from the snapshot: (landing a (N, 3), lb (N,), used (N,))
+    and every pair (i, j, ci, cj, lb). Landing rows are used for controlled UAVs with a fresh pad,
+    off the pad's axis and outside their touchdown zone; pair radii grow by ``radius_margin_m``."""
+    b = control.barrier
+    gains = LawGains.of(control, per_axis_tau(tau))
+    landing = landing_rows(gains, snap.position, snap.velocity, snap.pad_position, snap.pad_velocity,
+                           snap.pad_acceleration)
+    zone = touchdown_zone(control.touchdown, snap.position - snap.pad_position, landing.axis_distance,
+                          snap.velocity - snap.pad_velocity, snap.touchdown)
+    used = snap.controlled & snap.landing & (landing.axis_distance >= b.axis_epsilon_m) & ~zone
+    i, j = np.triu_indices(snap.n_uavs, 1)
+    pairs = pair_rows(gains, snap.position, snap.velocity, snap.radius + b.radius_margin_m, snap.controlled, i, j)
+    return landing, used, pairs
+
+
+def _gaps(landing, pairs, u):
+    """Landing and pair row gaps ``left - lb`` at the commands ``u`` (N, 3)."""
+    return (np.einsum("ij,ij->i", landing.a, u) - landing.lb,
+            np.einsum("ij,ij->i", pairs.ci, u[pairs.i]) + np.einsum("ij,ij->i", pairs.cj, u[pairs.j]) - pairs.lb)
+
+
+def _violation_weights(used, pairs, among):
+    """Weights of the landing and pair rows in the collisions_relaxed fallback over the UAVs ``among``:
+    the collision rows they are in count fully, their landing rows as the filter weighs them beside."""
+    landing = np.where(used & among, LANDING_SLACK_WEIGHT_BESIDE_COLLISIONS / SLACK_WEIGHT, 0.0)
+    return landing, (among[pairs.i] | among[pairs.j]).astype(float)
+
+
+def _fallback_objective(landing, used, pairs, nominal, x, among):
+    """The collisions_relaxed fallback's objective, divided by its collision slack weight, over the UAVs
+    ``among`` (the others held at ``x``) with its gradient in their commands: each row's violation
+    squared, weighted (:func:`_violation_weights`), plus the distance to the nominal command squared."""
+    landing_weight, pair_weight = _violation_weights(used, pairs, among)
+    landing_gap, pair_gap = _gaps(landing, pairs, x)
+    landing_short, pair_short = np.minimum(landing_gap, 0.0), np.minimum(pair_gap, 0.0)
+    away = np.where(among[:, None], x - nominal, 0.0)
+    value = (np.sum(landing_weight * landing_short ** 2) + np.sum(pair_weight * pair_short ** 2)
+             + np.sum(away ** 2) / SLACK_WEIGHT)
+    gradient = (2.0 * landing_weight * landing_short)[:, None] * landing.a + 2.0 * away / SLACK_WEIGHT
+    np.add.at(gradient, pairs.i, (2.0 * pair_weight * pair_short)[:, None] * pairs.ci)
+    np.add.at(gradient, pairs.j, (2.0 * pair_weight * pair_short)[:, None] * pairs.cj)
+    return value, gradient
+
+
+def _lower_bound_over_box(value, gradient, x, sigma):
+    """A lower bound of a convex function's minimum over the box ``|y| <= sigma`` from its ``value``
+    and ``gradient`` at ``x`` (both over the free coordinates): ``f(y) >= f(x) + g . (y - x)``, least
+    at ``y = -sigma sign(g)``. It equals the minimum at the minimiser."""
+    return value - float(np.sum(gradient * x + sigma * np.abs(gradient)))
+
+
+def _fallback_certificates(landing, used, pairs, nominal, x, among, sigma):
+    """For the collisions_relaxed command ``x`` of the UAVs ``among``: (the fallback's objective at
+    ``x``, a lower bound of its minimum over the box, a lower bound of the least violation part
+    alone over the box). Both bounds are exact for convex functions (:func:`_lower_bound_over_box`):
+    the objective is squared hinges of affine gaps plus a squared distance."""
+    free = np.flatnonzero(among)
+    value, gradient = _fallback_objective(landing, used, pairs, nominal, x, among)
+    distance = np.sum((x[free] - nominal[free]) ** 2) / SLACK_WEIGHT
+    distance_gradient = 2.0 * (x[free] - nominal[free]) / SLACK_WEIGHT
+    least = _lower_bound_over_box(value, gradient[free], x[free], sigma)
+    least_violation = _lower_bound_over_box(value - distance, gradient[free] - distance_gradient, x[free], sigma)
+    return value, least, least_violation
+
+
+def _crowded_fleet(rng, n):
+    """``(snapshot, tau (N, 2))``: a random fleet (:func:`_fleet_near_touchdown` or
+    :func:`_random_snapshot`), in a third of the cases as it comes, in a third with some UAVs just
+    above their landing boundary and descending fast (landing rows that cannot hold: their pads
+    moved under them), in a third with a pair, away from the others, closing fast at less than a
+    metre with a slow lag, mostly one of them an obstacle (collision rows that cannot hold): every
+    status the filter has."""
+    snap = _fleet_near_touchdown(rng, n, 2) if rng.random() < 0.3 else _random_snapshot(
+        rng, n, spread=float(rng.uniform(0.6, 1.0) * np.sqrt(n)), controlled=rng.random(n) > 0.1)
+    position, velocity, pad = snap.position.copy(), snap.velocity.copy(), snap.pad_position.copy()
+    tau = rng.uniform(0.3, 0.9, (n, 2))
+    case = rng.integers(3)
+    if case == 1:
+        sinking = rng.random(n) < 0.2
+        pad[sinking] = position[sinking] - np.column_stack((rng.uniform(0.3, 0.8, (sinking.sum(), 2)),
+                                                            rng.uniform(0.05, 0.3, sinking.sum())))
+        velocity[sinking] = [0.0, 0.0, -2.0]
+    controlled = snap.controlled.copy()
+    if case == 2:
+        away = np.abs(position).max() + 3.0
+        gap, closing = rng.uniform(0.55, 0.8), rng.uniform(0.6, 1.2)
+        position[:2] = [[away, 0.0, 2.0], [away + gap, 0.0, 2.0]]
+        velocity[:2] = [[closing, 0.0, 0.0], [-closing, 0.0, 0.0]]
+        tau[:2] = rng.uniform(1.0, 1.6, (2, 2))
+        controlled[:2] = [True, rng.random() < 0.3]  # the second one, mostly, an obstacle
+    return dataclasses.replace(snap, position=position, velocity=velocity, pad_position=pad,
+                               controlled=controlled), tau
+
+
+EVERY_ROW_EXAMPLES = 60
+#: examples of the every-row property that reach its assertions, at least, and among them those with
+#: each status (order 1 never relaxes a collision row: moving apart at the box's limit satisfies it)
+#: each status must be reached this often; the order-1 landing row recovers within the box from any
+#: depth below its boundary (its saturating class-K function), so it is never relaxed
+EVERY_ROW_LEAST = {1: {"checked": EVERY_ROW_EXAMPLES, "ok": 15, "landing_relaxed": 0, "collisions_relaxed": 0},
+                   2: {"checked": EVERY_ROW_EXAMPLES, "ok": 4, "landing_relaxed": 10, "collisions_relaxed": 5}}
+
+
+@pytest.mark.parametrize("order, tau_fast_ratio", [(1, 1.0), (2, 1.0), (2, 0.28)])
+def test_every_row_its_status_promises_holds_at_fleet_scale(order, tau_fast_ratio):
+    """Up to 40 UAVs, against rows built here from the snapshot (every pair, no pruning): an ``ok``
+    UAV's landing row and every collision row of an ``ok`` or ``landing_relaxed`` UAV hold to 1e-6;
+    a ``collisions_relaxed`` UAV's rows cannot all hold in the box, and its command comes as near to
+    its collision rows as the box allows (the fallback's objective, collision violations first,
+    within 1e-3 of its minimum: convexity bounds both from below); ``braking`` and ``idle`` UAVs get zero; every
+    command is finite, inside the box."""
+    least = EVERY_ROW_LEAST[order]
+    reached = dict.fromkeys(least, 0)
+
+    @settings(max_examples=EVERY_ROW_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow],
+              database=None)
+    @given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 40))
+    def every_row_holds(seed, n):
+        rng = np.random.default_rng(seed)
+        snap, tau = _crowded_fleet(rng, n)
+        assume(np.min(np.linalg.norm(snap.position[:, None] - snap.position[None], axis=2)
+                      + 10.0 * np.eye(n)) > 0.5)  # h_s > 0 for every pair: the filter's invariant
+        control = _control(order=order, tau_fast_ratio=tau_fast_ratio, landing_shape="paper")
+        command = SafetyFilter(control, tau).step(snap)
+        u, status = command.velocity, command.status
+        assert np.isfinite(u).all() and np.abs(u).max() <= SIGMA + 1e-9
+        landing, used, pairs = _reference_rows(control, snap, tau)
+        landing_gap, pair_gap = _gaps(landing, pairs, u)
+        ok = snap.controlled & (status == STATUS_OK)
+        hard = ok | (snap.controlled & (status == STATUS_LANDING_RELAXED))
+        assert np.all(landing_gap[ok & used] >= -1e-6), "an ok UAV's landing row is violated"
+        assert np.all(pair_gap[hard[pairs.i] | hard[pairs.j]] >= -1e-6), "a hard collision row is violated"
+        stopped = (status == STATUS_BRAKING) | (status == STATUS_IDLE)
+        assert np.all(u[stopped] == 0.0)
+        relaxed = snap.controlled & (status == STATUS_COLLISIONS_RELAXED)
+        if relaxed.any():
+            value, least, least_violation = _fallback_certificates(landing, used, pairs, command.nominal, u,
+                                                                   relaxed, SIGMA)
+            assert least_violation > 0.0, "collisions relaxed though every row could hold"
+            assert value <= least * (1.0 + 1e-3) + 1e-9, "not the nearest the box allows to the collision rows"
+        reached["checked"] += 1
+        for name, code in (("ok", STATUS_OK), ("landing_relaxed", STATUS_LANDING_RELAXED),
+                           ("collisions_relaxed", STATUS_COLLISIONS_RELAXED)):
+            reached[name] += int((snap.controlled & (status == code)).any())
+
+    every_row_holds()
+    assert all(reached[k] >= at_least for k, at_least in least.items()), reached
 
 
 @pytest.mark.parametrize("order, tau_fast_ratio", LAWS)
@@ -145,7 +311,8 @@ def test_pruned_filter_equals_all_pairs_filter(order, tau_fast_ratio, seed, n):
     if (full.status[controlled] == STATUS_OK).all():
         np.testing.assert_array_equal(pruned.status, full.status)
         np.testing.assert_allclose(pruned.velocity, full.velocity, atol=1e-6)
-    else:  # the all-pairs QP fails as a whole; the split one only in the failing component
+    else:  # the all-pairs QP fails as a whole; the split one only in the failing component (its
+        # fallbacks: the every-row property)
         assert (pruned.status[controlled] != STATUS_OK).any()
 
 
@@ -378,8 +545,7 @@ def test_closed_form_projection_matches_dense_solve(target, a, b):
     and rounding may call the row infeasible: either answer is right there, a claimed solution
     must still hold."""
     target, a = np.array(target), np.array(a)
-    if np.abs(a).sum() < 1e-3:
-        return
+    assume(np.abs(a).sum() >= 1e-3)
     u, feasible = _project(target[None], a[None], np.array([b]))
     reach = SIGMA * np.abs(a).sum()
     reachable = reach >= b
@@ -421,17 +587,19 @@ def test_closed_form_projection_of_many_rows_matches_one_qp_each():
 
 def test_landing_row_dropped_on_the_pad_axis_of_the_paper_shape_kept_on_the_bowls():
     """On the axis of the paper's cone point the row is dropped (the nominal command goes through); the
-    bowl is smooth there and its row slows a UAV 16 cm above the pad (above its touchdown zone) that is told
-    to dive through it."""
+    bowl is smooth there and its row slows a UAV 16 cm above the pad (above a touchdown zone 10 cm high) that
+    is told to dive through it."""
     pad = np.array([[0.0, 0.0, 0.1]])
     snap = Snapshot.landing_fleet(0.0, np.array([[0.0, 0.0, 0.26]]), np.zeros((1, 3)), pad, np.zeros((1, 3)),
                                   np.array([0.25]))
     snap = dataclasses.replace(snap, target_position=pad - [0.0, 0.0, 2.0])
+    low_zone = TouchdownConfig(height_m=0.1, exit_height_m=0.1)
     for order in (1, 2):
         paper = SafetyFilter(_control(order=order, landing_shape="paper"), np.array([0.5])).step(snap)
         np.testing.assert_allclose(paper.velocity, np.clip(paper.nominal, -SIGMA, SIGMA))
         assert paper.active_rows == 0 and paper.velocity[0, 2] == -SIGMA
-        bowl = SafetyFilter(_control(order=order, landing_shape="bowl"), np.array([0.5])).step(snap)
+        bowl_control = _control(order=order, landing_shape="bowl").model_copy(update={"touchdown": low_zone})
+        bowl = SafetyFilter(bowl_control, np.array([0.5])).step(snap)
         assert bowl.active_rows == 1 and (bowl.status == STATUS_OK).all()
         expected = -10.0 * 0.16 if order == 1 else -0.5 * 9.0 * 0.16  # rho_l h; order 2: tau k1 k2 h
         assert bowl.velocity[0, 2] == pytest.approx(expected, abs=1e-6)
@@ -452,17 +620,24 @@ def test_nominal_turn_rotates_the_horizontal_tracking_command_clockwise():
         np.testing.assert_allclose(turned[0], [6.0 * np.cos(np.pi / 6) + 0.3, -6.0 * np.sin(np.pi / 6) - 0.2, -2.8])
 
 
-def test_collision_rows_stay_hard_when_landing_rows_are_infeasible():
-    """Two UAVs almost touching, one falling through its boundary (1 cm below it) faster than a 1.5 s lag can
-    turn it: landing relaxed, pair rows kept."""
-    position = np.array([[0.5, 0.0, 0.1 + np.exp(-1.0) - 0.01], [0.5, 0.3, 0.1 + np.exp(-1.0) - 0.01]])
+@pytest.mark.parametrize("order", [2])
+def test_collision_rows_stay_hard_when_landing_rows_are_infeasible(order):
+    """Two UAVs 0.6 m apart (radii 0.25 m), far below their landing boundaries and sinking: their
+    landing rows cannot hold in the box, the filter relaxes them and keeps the pair row, which the
+    command satisfies (built here from the snapshot). Order 2 only: the order-1 landing row recovers
+    within the box from any depth (its saturating class-K function), so it is never infeasible."""
+    position = np.array([[0.5, 0.0, -0.4], [0.5, 0.6, -0.4]])
     pad = np.array([[0.0, 0.0, 0.1], [5.0, 5.0, 0.1]])
     velocity = np.array([[0.0, 0.0, -2.0], [0.0, 0.0, -2.0]])
     snap = Snapshot.landing_fleet(0.0, position, velocity, pad, np.zeros((2, 3)), np.full(2, 0.25))
-    control = _control(order=2, landing_shape="paper")
-    command = SafetyFilter(control, np.full(2, 1.5)).step(snap)
-    assert np.isfinite(command.velocity).all() and np.abs(command.velocity).max() <= SIGMA
-    assert set(command.status.tolist()) <= {STATUS_LANDING_RELAXED, STATUS_COLLISIONS_RELAXED}
+    control, tau = _control(order=order, landing_shape="paper"), np.full(2, 0.5)
+    command = SafetyFilter(control, tau).step(snap)
+    assert np.isfinite(command.velocity).all() and np.abs(command.velocity).max() <= SIGMA + 1e-9
+    assert (command.status == STATUS_LANDING_RELAXED).all(), command.status
+    landing, used, pairs = _reference_rows(control, snap, tau)
+    landing_gap, pair_gap = _gaps(landing, pairs, command.velocity)
+    assert used.all() and (landing_gap < -1e-3).any(), "a landing row was broken"
+    assert pair_gap.min() >= -1e-6, "the pair row is broken"
 
 
 @pytest.mark.parametrize("solver", ["daqp", "osqp"])

@@ -3,11 +3,13 @@ import numpy as np
 import pytest
 
 from gcs.config import load_config
-from gcs.links.base import CMD_ARM_DISARM, CMD_DO_SET_MODE, FORCE_DISARM
+from gcs.links.base import CMD_ARM_DISARM, CMD_DO_SET_MODE, FORCE_DISARM, LANDED_STATE_ON_GROUND, VehicleState
 from gcs.links.mock import MockFleet
 from gcs.supervisor.loop import Supervisor
-from gcs.supervisor.mission import Phase
+from gcs.supervisor.mission import AIRBORNE_PHASES, Mission, PadView, Phase
 from gcs.supervisor.stale import stale_reach
+
+PX4_OFFBOARD = 0x00060000  # HEARTBEAT custom_mode
 
 DT = 0.02
 
@@ -28,6 +30,18 @@ def _run(supervisor, until=None, t0=0.0, t_max=40.0):
 
 def _phases(supervisor):
     return [m.phase for m in supervisor.missions]
+
+
+def _law_inputs(supervisor) -> list:
+    """Every snapshot the supervisor hands its filter from now on (appended as it does)."""
+    seen, step = [], supervisor.filter.step
+
+    def observed(snapshot):
+        seen.append(snapshot)
+        return step(snapshot)
+
+    supervisor.filter.step = observed
+    return seen
 
 
 def test_every_uav_lands_and_disarms(scenario="scenario2"):
@@ -79,18 +93,21 @@ def test_stale_uav_becomes_an_obstacle_with_a_growing_radius_then_holds_and_resu
     t = _run(supervisor, until=lambda t: supervisor.switch_on_time is not None and t > supervisor.switch_on_time + 1.0)
     fleet.pause_telemetry(2)
     t_stale = t
-    radii = []
+    law_inputs = _law_inputs(supervisor)
     while t < t_stale + 1.5:
         supervisor.tick(t)
-        states = [fleet.state(u) for u in (1, 2, 3)]
-        radii.append(supervisor._snapshot(t, states, np.array([True, False, True]), supervisor._pads(t)).radius[1])
         t += DT
+    stale = [snap for snap in law_inputs if not snap.controlled[1]]
+    assert len(stale) > len(law_inputs) // 2, "the law kept commanding the stale UAV"
+    assert not any(snap.controlled[1] for snap in law_inputs[len(law_inputs) - len(stale):])
+    radii = [snap.radius[1] for snap in stale]
     sigma = config.control.sigma_mps
     state = fleet.state(2)
     reach = stale_reach(state, supervisor._last_setpoint[1])
     assert 0.0 < reach < sigma * 1.5, "PX4's Hold failsafe bounds how far it can be"
     grown = min(sigma * (t - DT - state.position_time), reach)
     assert radii[-1] > radii[0] and radii[-1] == pytest.approx(0.25 + supervisor.uncertainty[1] + grown, rel=1e-6)
+    assert np.all([snap.position[1] == stale[0].position[1] for snap in stale]), "an obstacle at its last position"
     assert np.all(fleet.setpoint[1] == 0.0), "a stale UAV gets no command"
     fleet.pause_telemetry(2, False)
     t = _run(supervisor, until=lambda t: supervisor.missions[1].phase is Phase.RESUME, t0=t)
@@ -106,14 +123,14 @@ def test_stale_ugv_makes_its_uav_hold_above_the_last_known_pad(fault):
     (fleet.pause_ugv if fault == "pause" else fleet.drop_ugv_token)(1)  # UAV 1 lands on UGV 1
     start_pad = fleet.latest(1).position.copy()
     t_end = t + 6.0
+    law_inputs = _law_inputs(supervisor)
     while t < t_end:
         supervisor.tick(t)
         t += DT
     last_pad = fleet.latest(1).position  # the last state received (frozen when paused)
     if fault == "pause":
         np.testing.assert_array_equal(last_pad, start_pad)
-    states = [fleet.state(u) for u in (1, 2, 3)]
-    snapshot = supervisor._snapshot(t, states, np.ones(3, dtype=bool), supervisor._pads(t))
+    snapshot = law_inputs[-1]
     assert not snapshot.landing[0] and snapshot.landing[1:].all()
     np.testing.assert_allclose(snapshot.target_position[0], last_pad + [0, 0, config.supervisor.hold_height_m])
     assert supervisor.missions[0].phase is Phase.LANDING
@@ -123,15 +140,60 @@ def test_stale_ugv_makes_its_uav_hold_above_the_last_known_pad(fault):
     assert _phases(supervisor) == [Phase.LANDED] * 3
 
 
+@pytest.mark.parametrize("lag_s", [0.25, 0.5, 0.8])
+def test_every_uav_lands_apart_when_the_vehicles_lag_other_than_the_model(lag_s):
+    """The law assumes scenario 2's lag, tau_s [0.8, 0.5] s, starting up to 1 / 0.28 times faster
+    (``tau_fast_ratio``); the mocked vehicles lag 0.25, 0.5 or 0.8 s on every axis instead."""
+    config = load_config("configs/scenario2.yaml", ["control.barrier.tau_fast_ratio=0.28"])
+    fleet = MockFleet(config, tau_s=lag_s)
+    supervisor = Supervisor(config, fleet, fleet)
+    _run(supervisor, t_max=60.0)
+    assert _phases(supervisor) == [Phase.LANDED] * 3
+    assert supervisor.stats.min_separation_m >= 0.5, "two UAVs came closer than their radii"
+
+
 def test_hold_on_shutdown_goes_to_airborne_uavs_only():
     _, fleet, supervisor = _supervisor()
-    _run(supervisor, until=lambda t: supervisor.missions[1].phase is Phase.LANDED)
+    _run(supervisor, until=lambda t: supervisor.missions[1].phase is Phase.DISARM
+         and any(m.phase is Phase.LANDING for m in supervisor.missions))
     before = len(fleet.commands)
+    airborne = {u for u, m in zip(supervisor.uav_ids, supervisor.missions) if m.phase in AIRBORNE_PHASES}
+    assert airborne and 2 not in airborne, _phases(supervisor)
     held = supervisor.hold_airborne()
     sent = fleet.commands[before:]
-    assert 2 not in held and set(held) == {c[1] for c in sent}
+    assert set(held) == airborne == {c[1] for c in sent}
     assert all(c[2] == CMD_DO_SET_MODE and c[3][1:3] == (4.0, 3.0) for c in sent)
 
+
+@pytest.mark.parametrize("over_pad, on_ground", [(True, False), (True, True), (False, False), (False, True)])
+def test_touchdown_is_declared_over_the_pad_only(over_pad, on_ground):
+    """A landing UAV resting 3 cm above its pad's height: touchdown (DISARM) only when PX4 says
+    ON_GROUND and it is over its pad; ON_GROUND beside the pad is disarmed and reported failed
+    with the distance; without ON_GROUND it is held once ``landing_timeout_s`` has passed."""
+    config = load_config("configs/scenario2.yaml")
+    cfg, uav = config.supervisor, config.uavs[0]
+    transitions = []
+    mission = Mission(uav, config, lambda command, params: None, None,
+                      lambda uav_id, before, after, why: transitions.append((after, why)))
+    mission.phase = Phase.READY
+    mission.switch_on(0.0)
+    state = VehicleState(uav.id, 1, position=np.array([0.0, 0.0, 0.03]), velocity=np.zeros(3), armed=True,
+                         custom_mode=PX4_OFFBOARD, landed_state=LANDED_STATE_ON_GROUND if on_ground else 0)
+    pad = PadView(distance_m=0.05 if over_pad else 1.5, on_pad=over_pad)
+    t = 0.0
+    while t < cfg.landing_timeout_s + 1.0 and mission.phase is Phase.LANDING:
+        state.heartbeat_time = state.position_time = t
+        mission.update(state, t, True, pad, 0.1)
+        t += DT
+    reasons = " | ".join(why for _, why in transitions)
+    if over_pad and on_ground:
+        assert mission.phase is Phase.DISARM and mission.reason.startswith("touchdown"), reasons
+        assert t <= 3 * DT
+    elif on_ground:
+        assert mission.phase is Phase.DISARM and "from its pad centre" in mission.reason, reasons
+    else:
+        assert mission.phase is Phase.FAILED and "no touchdown" in mission.reason, reasons
+        assert all(after is not Phase.DISARM for after, _ in transitions)
 
 def test_no_unsafe_setpoint_reaches_the_link_when_telemetry_is_nan():
     _, fleet, supervisor = _supervisor()
@@ -237,7 +299,8 @@ def test_summary_counts_the_links_rejected_inputs(tmp_path):
     fleet.rejections = {"time stamp too old": 2}
     summary = supervisor.close(plots=False)
     assert summary["inputs"] == {"uav_dropped": {"1": 0, "2": 5, "3": 0}, "ugv_received": 40, "ugv_rejected": 2,
-                                 "ugv_rejected_why": {"time stamp too old": 2}, "setpoints_blocked": 0}
+                                 "ugv_rejected_why": {"time stamp too old": 2}, "setpoints_blocked": 0,
+                                 "setpoints_refused_by_link": 0}
 
 
 def test_a_vehicle_that_disarms_itself_before_take_off_is_armed_again_and_lands():

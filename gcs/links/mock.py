@@ -102,6 +102,7 @@ class MockFleet:
         self.setpoints_sent_to = np.zeros(n, dtype=int)
         self.estimate_offset = np.zeros((n, 3))
         self._kept_down = np.zeros(n, dtype=bool)
+        self.setpoints_refused = 0  # the mock raises on a non-finite setpoint instead
 
     # ----------------------------------------------------------------- faults
     def pause_telemetry(self, uav_id: int, paused: bool = True) -> None:

@@ -12,13 +12,17 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from gcs.config import dump_config, load_config
 from gcs.config import MavlinkConfig
+from gcs.links.base import CMD_DO_SET_MODE
 from gcs.logs.tlog import read_tlog
 from gcs.loopback import on_free_ports
+from gcs.supervisor.loop import HOLD_MODE_PARAMS
+from gcs.supervisor.mission import AIRBORNE_PHASES
 from support.paths import config_file
 from support.sim import RawGcs
 from support.waiting import GENEROUS_S, wait_until
@@ -111,10 +115,20 @@ def wait_for_exit(proc: subprocess.Popen, timeout_s: float = GENEROUS_S) -> int 
 SUPERVISOR_SYSTEM_ID = MavlinkConfig().system_id
 
 
-def sent_setpoints(tlog: Path) -> list[tuple[float, int, np.ndarray]]:
-    """Every velocity setpoint the ground station sent, from its tlog: (Unix time s, target system,
-    velocity world ENU m/s)."""
-    return [(t, m.target_system, np.array([m.vy, m.vx, -m.vz])) for t, m in read_tlog(tlog)
+class Setpoint(NamedTuple):
+    """One velocity setpoint as the ground station's tlog has it."""
+
+    unix_time_s: float
+    time_boot_ms: int
+    """the supervisor clock's time of the tick (ms, as the link stamps it)"""
+    target_system: int
+    velocity_enu: np.ndarray
+    """m/s"""
+
+
+def sent_setpoints(tlog: Path) -> list[Setpoint]:
+    """Every velocity setpoint the ground station sent, from its tlog."""
+    return [Setpoint(t, m.time_boot_ms, m.target_system, np.array([m.vy, m.vx, -m.vz])) for t, m in read_tlog(tlog)
             if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.get_srcSystem() == SUPERVISOR_SYSTEM_ID]
 
 
@@ -149,3 +163,21 @@ def wait_for_modes(ports: list[int], accept, timeout_s: float = GENEROUS_S) -> d
         for listener in listeners:
             listener.close()
     return modes
+
+
+def last_phases(run_dir: Path) -> dict[int, str]:
+    """Each UAV's phase at the end of the run, from ``events.jsonl``."""
+    return {e["uav"]: e["to"] for e in events(run_dir)}
+
+
+def airborne_at_end(run_dir: Path) -> set[int]:
+    """The UAVs whose last logged phase is an airborne one (the ones a stop must hold)."""
+    airborne = {phase.value for phase in AIRBORNE_PHASES}
+    return {uav for uav, phase in last_phases(run_dir).items() if phase in airborne}
+
+
+def holds_sent(run_dir: Path, since_unix_s: float = 0.0) -> set[int]:
+    """The target systems the ground station commanded to AUTO.LOITER (DO_SET_MODE, main mode AUTO,
+    sub mode LOITER) at or after ``since_unix_s``, from the run's tlog."""
+    return {target for t, target, command, params in sent_commands(run_dir / "flight.tlog")
+            if t >= since_unix_s and command == CMD_DO_SET_MODE and params[1:3] == HOLD_MODE_PARAMS[1:3]}
