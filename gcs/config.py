@@ -240,6 +240,94 @@ class FaultsConfig(LinkFaultsConfig):
     seed: int = 0
 
 
+class ErrorProcess(Strict):
+    """One axis of an estimate error: a second-order Gauss-Markov process, white noise through
+    ``e'' + 2 damping e' / tau_s + e / tau_s^2``, scaled to the stationary standard deviation
+    ``sigma`` (m, or m/s for a velocity error); ``tau_s`` (s) is the inverse of its natural
+    frequency. Smooth, as EKF2's errors are (its autocorrelation is 0.5 about ``1.5 tau_s`` on).
+    """
+
+    sigma: NonNegFloat
+    tau_s: PositiveFloat
+    damping: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 0.7
+
+
+class PositioningErrors(Strict):
+    """The estimate errors of one kind of positioning, world ENU (m, m/s, s).
+
+    Position error per axis: ``east``, ``north``, ``up`` plus the slow ``up_bias`` (the
+    barometer's drift, which EKF2 follows), less the lag (``lag_s`` horizontally, ``up_lag_s``
+    vertically) times the true velocity; velocity error per axis: ``*_velocity``. While the
+    vehicle rests on a surface the random parts shrink to ``rest_factor`` of their size (EKF2
+    at rest), with time constant 2 s.
+
+    The take-off drift (``drift_*``; GPS positioning only): from the arming of a take-off with
+    the vehicle on a surface, EKF2 ignores the barometer's negative innovations (ground effect)
+    and its altitude climbs at ``drift_mps`` (mean; ``drift_spread_mps`` between take-offs),
+    reached with time constant ``drift_tau_s``, for as long as the vehicle stays on the surface,
+    at most ``drift_window_s`` after the arming (EKF2's ground-effect timeout);
+    then the barometer pulls it back with time constant ``restore_tau_s``. A vehicle higher than
+    ``release_height_m`` above the surface below has the range finder's height: the drift then
+    decays with ``release_tau_s``. ``reported_eph_m`` / ``reported_epv_m`` are what PX4 reports
+    as its accuracy (ESTIMATOR_STATUS, ODOMETRY covariance), ``reported_epv_rest_m`` the
+    vertical one while disarmed: PX4 under-reports its altitude error.
+    """
+
+    east: ErrorProcess
+    north: ErrorProcess
+    up: ErrorProcess
+    up_bias: ErrorProcess
+    east_velocity: ErrorProcess
+    north_velocity: ErrorProcess
+    up_velocity: ErrorProcess
+    lag_s: NonNegFloat = 0.0
+    up_lag_s: NonNegFloat = 0.0
+    rest_factor: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 1.0
+    drift_mps: NonNegFloat = 0.0
+    drift_spread_mps: NonNegFloat = 0.0
+    drift_tau_s: PositiveFloat = 1.0
+    drift_window_s: NonNegFloat = 0.0
+    restore_tau_s: PositiveFloat = 7.0
+    release_height_m: NonNegFloat = 0.3
+    release_tau_s: PositiveFloat = 0.3
+    reported_eph_m: PositiveFloat = 0.29
+    reported_epv_m: PositiveFloat = 0.034
+    reported_epv_rest_m: PositiveFloat = 0.07
+
+
+#: fitted to genuine PX4 v1.17 SIH (docs/simulator.md)
+GPS_ERRORS = PositioningErrors(
+    east=ErrorProcess(sigma=0.17, tau_s=1.9), north=ErrorProcess(sigma=0.115, tau_s=2.2),
+    up=ErrorProcess(sigma=0.15, tau_s=2.6), up_bias=ErrorProcess(sigma=0.17, tau_s=60.0, damping=1.0),
+    east_velocity=ErrorProcess(sigma=0.29, tau_s=1.7), north_velocity=ErrorProcess(sigma=0.145, tau_s=1.7),
+    up_velocity=ErrorProcess(sigma=0.11, tau_s=1.0),
+    lag_s=0.17, up_lag_s=0.5, rest_factor=0.3,
+    drift_mps=0.25, drift_spread_mps=0.03, drift_tau_s=1.0, drift_window_s=10.0, restore_tau_s=7.0,
+    release_height_m=0.3, release_tau_s=0.3, reported_eph_m=0.29, reported_epv_m=0.034, reported_epv_rest_m=0.07)
+#: the README's motion-capture figures (2-8 cm); PX4's reported accuracy under vision is not measured
+EXTERNAL_VISION_ERRORS = PositioningErrors(
+    east=ErrorProcess(sigma=0.02, tau_s=1.0), north=ErrorProcess(sigma=0.02, tau_s=1.0),
+    up=ErrorProcess(sigma=0.035, tau_s=1.0), up_bias=ErrorProcess(sigma=0.0, tau_s=60.0, damping=1.0),
+    east_velocity=ErrorProcess(sigma=0.03, tau_s=0.5), north_velocity=ErrorProcess(sigma=0.03, tau_s=0.5),
+    up_velocity=ErrorProcess(sigma=0.03, tau_s=0.5),
+    reported_eph_m=0.03, reported_epv_m=0.035, reported_epv_rest_m=0.035)
+
+
+class EstimatorConfig(Strict):
+    """The simulator's model of PX4's estimate (EKF2): every position and velocity a simulated
+    vehicle reports (GLOBAL_POSITION_INT, LOCAL_POSITION_NED, ODOMETRY, ALTITUDE, VFR_HUD, ...)
+    and flies on is the truth plus these errors, per ``uavs[k].positioning``: ``gps`` (fitted to
+    genuine PX4 on GPS and barometer: tens of centimetres, see docs/simulator.md) or
+    ``external_vision`` (motion capture: centimetres). ``enabled: false`` reports the truth (the
+    paper's assumption). ``seed`` makes the errors repeatable.
+    """
+
+    enabled: bool = True
+    seed: int = 0
+    gps: PositioningErrors = GPS_ERRORS
+    external_vision: PositioningErrors = EXTERNAL_VISION_ERRORS
+
+
 class SimConfig(Strict):
     """The bundled simulator and the offline harness.
 
@@ -260,6 +348,7 @@ class SimConfig(Strict):
     duration_s: PositiveFloat = 20.0
     command_latency_s: NonNegFloat = 0.0
     faults: FaultsConfig = FaultsConfig()
+    estimator: EstimatorConfig = EstimatorConfig()
     gcs_port: Annotated[int, Field(ge=1, le=65535)] | None = 14550
 
 

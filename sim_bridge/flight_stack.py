@@ -127,7 +127,10 @@ class Px4VelocityLoop:
         inf = math.inf
         # per-axis bounds (x, y unbounded here: their limits act on the horizontal norm)
         self._sp_low, self._sp_high = np.array([-inf, -inf, -g.z_vel_max_down_mps]), np.array([inf, inf, g.z_vel_max_up_mps])
-        self._acc_low, self._acc_high = np.array([-inf, -inf, self.acc_z_min]), np.array([inf, inf, self.acc_z_max])
+        self._acc_low = np.tile([-inf, -inf, self.acc_z_min], (count, 1))
+        self._acc_high = np.array([inf, inf, self.acc_z_max])
+        self._idle = np.zeros(count, dtype=bool)
+        self._any_idle = False
         self._integral_low, self._integral_high = np.array([-inf, -inf, -gravity_mps2]), np.array([inf, inf, gravity_mps2])
         # tracking anti-windup gain per axis (none on z, whose integrator stops instead) and the
         # threshold on excess * error below which an axis keeps integrating (always for x, y)
@@ -156,6 +159,14 @@ class Px4VelocityLoop:
         self.integral[mask] = 0.0
         self._fresh |= mask
         self._any_fresh = bool(self._fresh.any())
+
+    def set_takeoff_phase(self, idle: np.ndarray, flying: np.ndarray) -> None:
+        """PX4's take-off handling per vehicle ((N,) bool each): ``idle`` vehicles get the least thrust
+        and their integrators held at zero (PX4 before its take-off ramp, or in flight with ground
+        contact); only ``flying`` ones keep MPC_THR_MIN, the others may go down to zero thrust."""
+        self._acc_low[:, 2] = np.where(flying, self.acc_z_min, -self.gravity)
+        self._idle[:] = idle
+        self._any_idle = bool(idle.any())
 
     def acceleration(self, velocity_sp: np.ndarray, velocity: np.ndarray, dt: float) -> np.ndarray:
         """Acceleration command (N, 3), m/s^2, world ENU, from setpoint and measured velocity (m/s); updates the integrators.
@@ -186,6 +197,13 @@ class Px4VelocityLoop:
         acc, demanded = self._acc, self._demanded
         self._pid(error, velocity, out=demanded)
         self._saturate(demanded, out=acc)
+        if self._any_idle:
+            idle = self._idle
+            acc[idle, :2] = 0.0
+            acc[idle, 2] = self._acc_low[idle, 2]
+            demanded[idle] = acc[idle]
+            error[idle] = 0.0
+            self.integral[idle] = 0.0
 
         # anti-windup: x, y integrate the error less the clipped excess (zero when unclipped),
         # z stops integrating while saturated in the direction of its error

@@ -39,6 +39,7 @@ from pymavlink.generator.mavcrc import mcrf4xx as _mcrf4xx
 from gcs.config import SigningKey
 from sim_bridge.clock import SimClock
 from sim_bridge.faults import FaultyLink, LinkFaults
+from sim_bridge.land_detector import RANGE_VALID_M
 from sim_bridge.px4_modes import (
     ACCEPTED,
     DENIED,
@@ -178,52 +179,56 @@ class GeodeticFrame:
 class FleetTelemetry:
     """Everything the UAVs report at one instant, computed for all N at once.
 
-    Built from the world's read-outs after each tick. ``rows[i]`` is UAV ``i``'s record as a
-    list of Python floats (per-vehicle message building is then cheap), its columns named by
-    the class attributes: positions relative to the boot position (the local NED origin, m),
-    velocities (m/s) in NED, body rates (rad/s) in FRD, Euler angles (rad, NED/FRD), thrust
-    (fraction of full), resting (1.0 or 0.0) and clearance (m). ``boot_enu`` (N, 3) holds
-    each UAV's boot position in world ENU.
+    Built from the world's read-outs and the estimate's errors after each tick. ``rows[i]`` is
+    UAV ``i``'s record as a list of Python floats (per-vehicle message building is then cheap),
+    its columns named by the class attributes: the *estimated* positions relative to the boot
+    position (the local NED origin, m) and velocities (m/s) in NED, the true positions relative
+    to the boot position, body rates (rad/s) in FRD, Euler angles (rad, NED/FRD), thrust (PX4's
+    normalized collective thrust setpoint), the true clearance (m, what the range finder
+    measures), the norm of the roll and pitch rates (rad/s), of the specific force (m/s^2), and
+    the estimated clearance (m). ``boot_enu`` (N, 3) holds each UAV's boot position in world ENU.
     """
 
-    POS, TRUE_POS, VEL, SURFACE_VEL, RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
-    ROLL, YAW, PITCH, THRUST, RESTING, CLEARANCE = 15, 16, 17, 18, 19, 20
-    #: the ENU / FLU vector columns 0..14 -> NED / FRD: source columns and signs
-    _VECTOR_ORDER = np.array([1, 0, 2, 4, 3, 5, 7, 6, 8, 10, 9, 11, 12, 13, 14])
-    _VECTOR_SIGNS = np.array([1.0, 1.0, -1.0] * 4 + [1.0, -1.0, -1.0])
+    POS, TRUE_POS, VEL, RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+    ROLL, YAW, PITCH, THRUST, CLEARANCE, TILT_RATE, SPECIFIC_FORCE, EST_CLEARANCE = 12, 13, 14, 15, 16, 17, 18, 19
+    #: the ENU / FLU vector columns 0..11 -> NED / FRD: source columns and signs
+    _VECTOR_ORDER = np.array([1, 0, 2, 4, 3, 5, 7, 6, 8, 9, 10, 11])
+    _VECTOR_SIGNS = np.array([1.0, 1.0, -1.0] * 3 + [1.0, -1.0, -1.0])
 
     def __init__(self, origin: tuple[float, float, float], boot_enu: np.ndarray, noise_m: np.ndarray,
-                 rng: np.random.Generator, max_thrust_N: float):
+                 rng: np.random.Generator, hover_thrust: float):
         self.origin = origin
         self.frame = GeodeticFrame(origin)
         self.boot_enu = boot_enu.copy()
         self.noise_m = noise_m
         self._noisy = bool(noise_m.any())
         self.rng = rng
-        self.max_thrust_N = max_thrust_N
+        self.hover_thrust = hover_thrust
         self.boot_geodetic = np.stack(self.frame.to_geodetic(boot_enu), axis=1)
         n = len(boot_enu)
-        self._enu = enu = np.zeros((n, 15))
-        self._block = block = np.zeros((n, 21))
+        self._enu = enu = np.zeros((n, 12))
+        self._block = block = np.zeros((n, 20))
         # column views of the two blocks (_col_*), named for what update() writes into them
         self._col_reported, self._col_true, self._col_velocity = enu[:, 0:3], enu[:, 3:6], enu[:, 6:9]
-        self._col_surface_velocity, self._col_rates = enu[:, 9:12], enu[:, 12:15]
-        self._col_vectors, self._col_roll_yaw = block[:, :15], block[:, 15:17]
-        self._col_pitch, self._col_thrust, self._col_resting, self._col_clearance = block[:, 17], block[:, 18], block[:, 19], block[:, 20]
-        self._surface_vel = np.zeros((0, 3))
+        self._col_rates = enu[:, 9:12]
+        self._col_vectors, self._col_roll_yaw = block[:, :12], block[:, 12:14]
+        self._col_pitch, self._col_thrust, self._col_clearance = block[:, 14], block[:, 15], block[:, 16]
+        self._col_tilt_rate, self._col_force, self._col_est_clearance = block[:, 17], block[:, 18], block[:, 19]
+        self._gravity = np.zeros(3)
         self.rows: list[list[float]] = []
 
-    def update(self, world, pad_enu: np.ndarray, pad_radius: np.ndarray, ugv_vel_enu: np.ndarray) -> None:
-        """Read the world (positions, attitude, contact) and refresh :attr:`rows`.
+    def update(self, world, pad_enu: np.ndarray, pad_radius: np.ndarray, position_error: np.ndarray,
+               velocity_error: np.ndarray) -> None:
+        """Read the world (positions, attitude, thrust) and the estimate's errors (N, 3), world ENU
+        (m, m/s), and refresh :attr:`rows`.
 
         Geodetic positions (:meth:`geodetic`), quaternions (:meth:`quaternions`) and IMU values
         (:meth:`imu`) are computed on first use after each update: not every tick sends them.
         """
         p = world.uav_position
-        contact = world.contact
-        reported = p
+        reported = p + position_error
         if self._noisy:
-            reported = p + self.rng.standard_normal(p.shape) * self.noise_m[:, None]
+            reported += self.rng.standard_normal(p.shape) * self.noise_m[:, None]
         rot = world.uav_rotation.take(_NED_ROWS, axis=1)
         rot *= _NED_FRD_SIGNS
         rot += 0.0  # zeros +0.0, as the matrix products gave them (the sign of a zero pitch shows on the wire)
@@ -231,13 +236,9 @@ class FleetTelemetry:
         self._geodetic = self._quaternions = self._imu = None
         np.subtract(reported, self.boot_enu, self._col_reported)
         np.subtract(p, self.boot_enu, self._col_true)
-        self._col_velocity[...] = world.uav_velocity
-        # the surface a UAV rests on by its contact index: pads, then the ground and "airborne" (both still)
-        if len(self._surface_vel) != len(ugv_vel_enu) + 2:
-            self._surface_vel = np.zeros((len(ugv_vel_enu) + 2, 3))
-        self._surface_vel[:-2] = ugv_vel_enu
-        self._surface_vel.take(contact, axis=0, out=self._col_surface_velocity)
-        self._col_rates[...] = world.uav_body_rates
+        np.add(world.uav_velocity, velocity_error, self._col_velocity)
+        rates = self._col_rates
+        rates[...] = world.uav_body_rates
         np.multiply(self._enu.take(self._VECTOR_ORDER, axis=1), self._VECTOR_SIGNS, self._col_vectors)
         flat = rot.reshape(-1, 9)
         np.arctan2(flat[:, 7:2:-4], flat[:, 8::-8], self._col_roll_yaw)  # roll (r21, r22), yaw (r10, r00)
@@ -246,12 +247,17 @@ class FleetTelemetry:
         np.maximum(pitch, -1.0, out=pitch)
         np.arcsin(pitch, pitch)
         np.negative(pitch, pitch)
+        self._gravity[2] = g = world.params.gravity_mps2
         thrust = self._col_thrust
-        np.divide(world.thrust_N, self.max_thrust_N, thrust)
+        np.multiply(np.linalg.norm(world.acceleration_command + self._gravity, axis=1), self.hover_thrust / g, thrust)
+        thrust *= world.armed
         np.minimum(thrust, 1.0, out=thrust)
-        np.maximum(thrust, 0.0, out=thrust)
-        np.not_equal(contact, -2, self._col_resting)
-        self._col_clearance[...] = _clearance(p, pad_enu, pad_radius)
+        np.hypot(rates[:, 0], rates[:, 1], self._col_tilt_rate)
+        self._col_force[...] = np.linalg.norm(world.uav_acceleration + self._gravity, axis=1)
+        clearance = self._col_clearance
+        clearance[...] = _clearance(p, pad_enu, pad_radius)
+        np.add(clearance, position_error[:, 2], self._col_est_clearance)
+        np.maximum(self._col_est_clearance, 0.0, out=self._col_est_clearance)
         self.rows = self._block.tolist()
 
     def geodetic(self) -> tuple[list[int], list[int], list[float]]:
@@ -280,10 +286,11 @@ class FleetTelemetry:
         return self._imu
 
     def state(self, i: int) -> VehicleState:
-        """The commander's (noise-free) view of UAV ``i``."""
+        """What UAV ``i``'s PX4 sees of itself: its estimate, thrust, rates and range finder."""
         row = self.rows[i]
-        return VehicleState(tuple(row[self.TRUE_POS]), tuple(row[self.VEL]), row[self.YAW],
-                            row[self.RESTING] > 0.5, tuple(row[self.SURFACE_VEL]), row[self.CLEARANCE])
+        return VehicleState(tuple(row[self.POS]), tuple(row[self.VEL]), row[self.YAW], row[self.THRUST],
+                            row[self.TILT_RATE], row[self.SPECIFIC_FORCE], row[self.EST_CLEARANCE],
+                            row[self.CLEARANCE] > RANGE_VALID_M)
 
     def yaw(self, i: int) -> float:
         """UAV ``i``'s yaw, rad (NED: from north towards east)."""

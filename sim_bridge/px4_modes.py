@@ -17,12 +17,15 @@ What it reproduces, from a genuine PX4 v1.17 SITL (``shared/reference/px4-sih-pr
 - Offboard loss: COM_OF_LOSS_T (+ PX4's ~0.085 s latency) after the last setpoint,
   "Failsafe activated" and AUTO.RTL
   (in the air; AUTO.LAND on the ground), status 5 until the user picks a mode again.
-- Take-off: COM_SPOOLUP_TIME of idle after arming, then PX4's ramp of the upward speed limit
-  from -g/MPC_Z_VEL_P_ACC over MPC_TKO_RAMP_T; IN_AIR a third of the ramp in.
-- Land detector: resting (on the ground or a pad) with small velocity relative to the surface
-  for LAND_DETECT_S -> ON_GROUND; COM_DISARM_LAND later "Disarmed by landing", and a
-  temporary mode (LAND, TAKEOFF, RTL) gives way to the mode from before it. COM_DISARM_PRFLT
-  after arming without take-off: auto disarm.
+- Take-off and landing are PX4's (:mod:`sim_bridge.land_detector`): COM_SPOOLUP_TIME of idle
+  after arming, then the ramp of the upward speed limit over MPC_TKO_RAMP_T once a climb is
+  wanted; the land detector judges from the thrust setpoint and the *estimated* velocity, so
+  IN_AIR comes as soon as the thrust rises (the vehicle may still stand on the ground) and
+  ON_GROUND only after a commanded descent with low thrust; COM_DISARM_LAND later "Disarmed by
+  landing", and a temporary mode (LAND, TAKEOFF, RTL) gives way to the mode from before it.
+  COM_DISARM_PRFLT after arming without take-off: auto disarm.
+
+The commander sees what PX4 sees: the estimate (:class:`VehicleState`), never the truth.
 """
 from __future__ import annotations
 
@@ -31,6 +34,8 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 
 import numpy as np
+
+from sim_bridge.land_detector import LandDetector, LandInputs, TakeoffHandling, TakeoffState
 
 NAN = float("nan")
 G = 9.80665
@@ -45,8 +50,8 @@ SEV_CRITICAL, SEV_INFO = 2, 6
 #: how long after COM_OF_LOSS_T the offboard-loss failsafe fires (s): genuine PX4 said
 #: "Failsafe activated" 1.03..1.10 s after the last setpoint (commander and failsafe latency)
 FAILSAFE_LATENCY_S = 0.085
-#: resting with small relative velocity this long (s) -> ON_GROUND (PX4 took 1.4..3.3 s)
-LAND_DETECT_S = 2.0
+#: a climb setpoint faster than this (m/s) asks an AUTO mode to take off (FlightTask::_checkTakeoff)
+AUTO_TAKEOFF_CLIMB_MPS = 0.3
 #: horizontal distance (m) to home at which RTL starts to land
 RTL_ARRIVED_M = 0.5
 #: take-off is done when this close (m) to the take-off altitude
@@ -96,6 +101,8 @@ def default_params(system_id: int) -> dict[str, tuple[float, int]]:
         "MPC_XY_CRUISE": 5.0, "MPC_XY_P": 0.95, "MPC_Z_P": 1.0, "MPC_Z_V_AUTO_UP": 3.0,
         "MPC_Z_V_AUTO_DN": 1.5, "MPC_TKO_SPEED": 1.5, "MPC_TKO_RAMP_T": 3.0, "COM_SPOOLUP_TIME": 1.0,
         "COM_FAIL_ACT_T": 5.0, "COM_DISARM_LAND": 2.0, "COM_DISARM_PRFLT": 10.0,
+        "MPC_THR_MIN": 0.12, "MPC_THR_MAX": 1.0, "LNDMC_Z_VEL_MAX": 0.25, "LNDMC_XY_VEL_MAX": 1.5,
+        "LNDMC_ROT_MAX": 20.0, "LNDMC_TRIG_TIME": 1.0, "LNDMC_ALT_GND": 2.0,
         "MIS_TAKEOFF_ALT": 2.5, "RTL_RETURN_ALT": 30.0, "RTL_DESCEND_ALT": 10.0, "RTL_CONE_ANG": 45.0,
     }
     integer = {
@@ -123,29 +130,38 @@ class OffboardSetpoint:
 
 @dataclass
 class VehicleState:
-    """What the commander sees of the vehicle at one instant (local NED, SI units).
+    """What PX4's commander and land detector see of the vehicle at one instant (SI units).
 
-    ``resting``: the vehicle stands on the ground or a pad; ``surface_vel`` is that surface's
-    velocity (the pad's, zero on the ground); ``clearance`` is the height (m) of the vehicle
-    above the surface below it (what PX4's distance sensor reads).
+    ``pos``, ``vel``: the *estimated* local NED position (m) and velocity (m/s); ``yaw`` rad NED;
+    ``thrust``: the normalized collective thrust setpoint the velocity loop gave last;
+    ``tilt_rate``: norm of the roll and pitch rates (rad/s); ``specific_force``: norm of the
+    accelerometer's specific force (m/s^2); ``clearance``: the estimated height above the
+    surface below (m); ``range_valid``: the range finder reads a valid distance (it does not on
+    the ground).
     """
 
     pos: tuple[float, float, float]
     vel: tuple[float, float, float]
     yaw: float
-    resting: bool
-    surface_vel: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    thrust: float = 0.0
+    tilt_rate: float = 0.0
+    specific_force: float = G
     clearance: float = 0.0
+    range_valid: bool = False
 
 
 @dataclass
 class Guidance:
     """The commander's output for the flight stack: a local NED velocity setpoint (m/s), a
-    yaw setpoint (rad NED) and whether the motors run (``armed``)."""
+    yaw setpoint (rad NED), whether the motors run (``armed``), whether PX4 commands no thrust
+    and holds its integrators (``idle``: before the take-off ramp, or in flight with ground
+    contact) and whether it flies (``flying``: thrust at least MPC_THR_MIN)."""
 
     vel: tuple[float, float, float]
     yaw: float
     armed: bool
+    idle: bool = False
+    flying: bool = True
 
 
 @dataclass
@@ -175,12 +191,7 @@ class Px4Commander:
     statustexts: list[tuple[int, str]] = field(default_factory=list)
     _t_armed: float = NAN
     _t_landed: float = NAN
-    _t_contact: float = NAN
-    _t_airborne: float = NAN
     _took_off: bool = False
-    _takeoff: str = "disarmed"  # disarmed, spoolup, ready, rampup, flight
-    _ramp: float = 0.0
-    _t_ramp: float = NAN
     _t_prev: float = NAN
     _dt: float = 0.0
     _ever_setpoint: bool = False
@@ -191,6 +202,11 @@ class Px4Commander:
     _takeoff_z: float = NAN
     _rtl: _Rtl = field(default_factory=_Rtl)
     _state: VehicleState | None = None
+    _trajectory_vz: float = NAN
+
+    def __post_init__(self):
+        self.land_detector = LandDetector(self.params)
+        self.takeoff_handling = TakeoffHandling()
 
     # ------------------------------------------------------------------ parameters
     def p(self, name: str) -> float:
@@ -282,7 +298,6 @@ class Px4Commander:
         self.armed = True
         self._t_armed = t
         self._took_off = False
-        self._takeoff = "spoolup"
         if self._state is not None:
             self.home = self._state.pos
         self._say(SEV_INFO, "Armed by external command")
@@ -354,7 +369,6 @@ class Px4Commander:
     def _disarm(self, text: str) -> None:
         self.armed = False
         self.failsafe = False
-        self._takeoff = "disarmed"
         self._say(SEV_INFO, text)
         if self._mode_after_disarm is not None:
             self.mode, self._mode_after_disarm = self._mode_after_disarm, None
@@ -368,11 +382,14 @@ class Px4Commander:
         if self._hold is None:
             self._hold, self._hold_yaw = state.pos, state.yaw
         self._failsafe_checks(t, state)
-        climb = self._guidance(t, state)
-        self._update_takeoff(t, dt, climb)
-        self._land_detector(t, state)
+        wanted = self._guidance(t, state)
+        self._trajectory_vz = self._trajectory_descent(wanted)
+        takeoff = self.takeoff_handling
+        takeoff.update(t, self.armed, self.landed, self._want_takeoff(t, state, wanted), self.p("COM_SPOOLUP_TIME"))
+        up = takeoff.up_limit(dt, self._speed_up(), -G / self.p("MPC_Z_VEL_P_ACC"), self.p("MPC_TKO_RAMP_T"))
+        self._land(t, state)
         self._auto_disarm(t)
-        return self._finish(climb, state)
+        return self._finish(wanted, up)
 
     def _failsafe_checks(self, t: float, state: VehicleState) -> None:
         if self.armed and self.mode == Mode.OFFBOARD and self._signal_lost(t - FAILSAFE_LATENCY_S):
@@ -440,63 +457,54 @@ class Px4Commander:
             return self.p("MPC_LAND_CRWL")
         return self.p("MPC_LAND_SPEED")
 
-    def _update_takeoff(self, t: float, dt: float, g: Guidance) -> None:
-        """PX4's TakeoffHandling: spool-up, then ramp the upward speed limit."""
+    def _want_takeoff(self, t: float, state: VehicleState, wanted: Guidance) -> bool:
+        """Does the mode ask for a climb (PX4: OFFBOARD any upward setpoint younger than 1 s, the AUTO
+        flight tasks a climb faster than 0.3 m/s; never AUTO.LAND)?"""
+        if not self.armed or self.mode == Mode.AUTO_LAND:
+            return False
+        if self.mode == Mode.OFFBOARD:
+            sp = self.setpoint
+            if sp is None or t - sp.t >= 1.0:
+                return False
+            return sp.vel[2] < 0.0 or sp.pos[2] < state.pos[2]  # NaN compares false
+        return -wanted.vel[2] > AUTO_TAKEOFF_CLIMB_MPS
+
+    def _speed_up(self) -> float:
+        """The mode's upward speed limit (m/s) that the take-off ramp leads to."""
+        if self.mode == Mode.OFFBOARD:
+            return self.p("MPC_Z_VEL_MAX_UP")
+        if self.mode == Mode.AUTO_TAKEOFF:
+            return self.p("MPC_TKO_SPEED")
+        return self.p("MPC_Z_V_AUTO_UP")
+
+    def _trajectory_descent(self, wanted: Guidance) -> float:
+        """The vertical speed of PX4's trajectory setpoint (m/s NED, NaN when the mode commands none)."""
         if not self.armed:
-            self._takeoff = "disarmed"
-            return
-        if self._takeoff == "spoolup" and t - self._t_armed >= self.p("COM_SPOOLUP_TIME"):
-            self._takeoff = "ready"
-        if self._takeoff == "ready" and self.landed and -g.vel[2] > 0.3 and self.mode != Mode.AUTO_LAND:
-            self._takeoff, self._ramp, self._t_ramp = "rampup", 0.0, t
-        if self._takeoff == "rampup":
-            ramp_t = self.p("MPC_TKO_RAMP_T")
-            self._ramp = 1.0 if ramp_t <= dt else min(1.0, self._ramp + dt / ramp_t)
-            if self._ramp >= 1.0:
-                self._takeoff = "flight"
-        if self._takeoff == "flight" and self.landed:
-            self._takeoff = "ready"
+            return NAN
+        if self.mode == Mode.OFFBOARD and self.setpoint is not None:
+            return self.setpoint.vel[2]
+        return wanted.vel[2]
 
-    def _up_limit(self, g: Guidance) -> float:
-        """Largest upward speed (m/s) the take-off state allows (negative: pushes down)."""
-        vz_init = -G / self.p("MPC_Z_VEL_P_ACC")
-        desired = self.p("MPC_TKO_SPEED")
-        if self._takeoff in ("disarmed", "spoolup", "ready"):
-            return vz_init
-        if self._takeoff == "rampup":
-            return vz_init + self._ramp * (desired - vz_init)
-        return math.inf
-
-    def _land_detector(self, t: float, state: VehicleState) -> None:
-        rel = [state.vel[i] - state.surface_vel[i] for i in range(3)]
-        if self.landed:
-            ramping = self._takeoff == "rampup" and t - self._t_ramp >= self.p("MPC_TKO_RAMP_T") / 3.0
-            if not state.resting and math.isnan(self._t_airborne):
-                self._t_airborne = t
-            elif state.resting:
-                self._t_airborne = NAN
-            lifted = not state.resting and t - self._t_airborne > 0.3 and state.clearance > 0.2
-            if ramping or lifted:
-                self.landed = False
-                self._took_off = True
-                self._t_contact = NAN
-                if self.armed:
-                    self._say(SEV_INFO, "Takeoff detected")
+    def _land(self, t: float, state: VehicleState) -> None:
+        """Run the land detector on what PX4 sees; announce take-off and landing."""
+        takeoff = self.takeoff_handling
+        inputs = LandInputs(self.armed, state.thrust, state.vel, self._trajectory_vz, state.tilt_rate,
+                            state.specific_force, state.clearance, state.range_valid,
+                            takeoff.state == TakeoffState.RAMPUP, takeoff.flying_s(t))
+        landed = self.land_detector.update(t, inputs)
+        if landed == self.landed:
             return
-        calm = state.resting and abs(rel[2]) < 0.25 and math.hypot(rel[0], rel[1]) < 1.5
-        if not calm or self._takeoff == "rampup":
-            self._t_contact = NAN
-            return
-        if math.isnan(self._t_contact):
-            self._t_contact = t
-        if t - self._t_contact >= LAND_DETECT_S:
-            self.landed = True
+        self.landed = landed
+        if landed:
             self._t_landed = t
-            self._t_airborne = NAN
             if self.armed:
                 self._say(SEV_INFO, "Landing detected")
             if self.mode == Mode.AUTO_TAKEOFF:
                 self._takeoff_z = NAN
+        else:
+            self._took_off = self.armed
+            if self.armed:
+                self._say(SEV_INFO, "Takeoff detected")
 
     def _auto_disarm(self, t: float) -> None:
         if not self.armed or not self.landed:
@@ -506,14 +514,16 @@ class Px4Commander:
         elif not self._took_off and t - self._t_armed >= self.p("COM_DISARM_PRFLT") > 0.0:
             self._disarm("Disarmed by auto preflight disarming")
 
-    def _finish(self, g: Guidance, state: VehicleState) -> Guidance:
+    def _finish(self, g: Guidance, up: float) -> Guidance:
+        """The setpoint PX4's position controller flies: the upward speed limited to ``up`` (m/s; the
+        take-off ramp's), and no thrust while idle (before the ramp, or in flight with ground contact)."""
         if not self.armed:
-            return Guidance((0.0, 0.0, 0.0), g.yaw, False)
-        vx, vy, vz = g.vel
-        up = min(-vz, self._up_limit(g))
-        if self._takeoff != "flight" and self.landed:
-            vx = vy = 0.0
-        return Guidance((vx, vy, -up), g.yaw, True)
+            return Guidance((0.0, 0.0, 0.0), g.yaw, False, idle=True, flying=False)
+        takeoff = self.takeoff_handling
+        flying = takeoff.state == TakeoffState.FLIGHT
+        idle = takeoff.idle or (flying and self.land_detector.ground_contact.state)
+        vx, vy, vz = (0.0, 0.0, g.vel[2]) if idle else g.vel
+        return Guidance((vx, vy, max(vz, -up)), g.yaw, True, idle=idle, flying=flying)
 
 
 def _clip(x: float, lo: float, hi: float) -> float:

@@ -28,12 +28,14 @@ import numpy as np
 
 from gcs.config import Config, ConfigError, SigningKey, SigningKeyError, load_config, parse_config
 from sim_bridge.clock import SimClock, parse_speed
+from sim_bridge.estimator import EstimatorErrors
 from sim_bridge.faults import FaultPlan, FaultSpecError
 from sim_bridge.flight_stack import AttitudeGains, Px4VelocityGains
 from sim_bridge.mavlink_vehicle import GCS_PORT, OFFBOARD_PORT_BASE, FleetTelemetry, MavlinkVehicle, enu_to_ned
+from sim_bridge.land_detector import TakeoffState
 from sim_bridge.px4_modes import Px4Commander, Px4VelocityResponse, default_params
 from sim_bridge.ugv_endpoints import UgvRover, UgvZenohPublisher
-from sim_bridge.world import World
+from sim_bridge.world import AIRBORNE, World
 
 log = logging.getLogger(__name__)
 
@@ -44,9 +46,12 @@ TICK_S = 0.01
 #: times slower); yaw stiffer than RotorS's 0.035/0.01 (1.3 rad/s, damping 0.2, settling in
 #: ~16 s) to settle in about 2 s as PX4 does (3.2 rad/s, damping 0.63 with Izz = 0.02 kg m^2)
 ROTORS_ATTITUDE_GAINS = AttitudeGains((1.0, 1.0, 0.2), (0.22, 0.22, 0.08))
-#: the PX4 velocity PID with MPC_XY_VEL_P_ACC 2.2 and MPC_Z_VEL_I_ACC 1.0 (defaults 1.8, 2.0):
-#: with the Pelican and Px4VelocityResponse it gives the step response of PX4 on SIH
-SIM_VELOCITY_GAINS = Px4VelocityGains(xy_p=2.2, z_i=1.0)
+#: thrust produced per thrust asked: genuine PX4 on SIH hovers at 0.52 where MPC_THR_HOVER is 0.5
+THRUST_EFFICIENCY = 0.5 / 0.52
+#: the PX4 velocity PID with MPC_XY_VEL_P_ACC 2.2 (default 1.8): with the Pelican and
+#: Px4VelocityResponse it gives the step response of PX4 on SIH; MPC_Z_VEL_I_ACC at PX4's 2.0, which
+#: winds its integrator down during the take-off ramp as genuine PX4 does (lift-off times)
+SIM_VELOCITY_GAINS = Px4VelocityGains(xy_p=2.2)
 _URL_PORT = re.compile(r"^udp(?:in)?:[^:]*:(\d+)$")
 
 
@@ -92,7 +97,9 @@ class SimServer:
                               f"{1.0 / TICK_S:g} Hz (its tick), got {config.sim.physics_hz:g}")
         self.config = config
         self.world = w = World(config, velocity_loop="px4", px4_gains=SIM_VELOCITY_GAINS,
-                               attitude_gains=ROTORS_ATTITUDE_GAINS)
+                               attitude_gains=ROTORS_ATTITUDE_GAINS, ground_handling="px4",
+                               thrust_efficiency=THRUST_EFFICIENCY)
+        self.estimator = EstimatorErrors(config.sim.estimator, [u.positioning for u in config.uavs])
         self.clock = SimClock(w.t, speed)
         origin = (config.origin.lat_deg, config.origin.lon_deg, config.origin.alt_m)
         self.pad_radius = np.array([g.pad_radius_m for g in config.ugvs])
@@ -105,8 +112,8 @@ class SimServer:
         self.ticks = 0
         self.physics_wall_s = 0.0
         noise = np.array([faults.for_link("uav", u.id).noise_m for u in config.uavs])
-        max_thrust = 4.0 * w.params.k_thrust * w.params.max_rotor_speed_radps ** 2
-        self.telemetry = FleetTelemetry(origin, w.uav_position, noise, np.random.default_rng([faults.seed, 7]), max_thrust)
+        self.telemetry = FleetTelemetry(origin, w.uav_position, noise, np.random.default_rng([faults.seed, 7]),
+                                        SIM_VELOCITY_GAINS.thr_hover)
         gcs = [("127.0.0.1", gcs_port)] if gcs_port else []
         try:
             if only != "ugvs":
@@ -125,7 +132,7 @@ class SimServer:
         except Exception:
             self.close()
             raise
-        self.telemetry.update(w, w.ugv_position, self.pad_radius, w.ugv_velocity)
+        self._update_telemetry()
         for v in self.vehicles:
             v.tel = self.telemetry
             self._readable.register(v.sock, selectors.EVENT_READ, v)
@@ -145,7 +152,8 @@ class SimServer:
         t = w.t
         pads, pad_v = w.ugv_position, w.ugv_velocity
         if self.vehicles:
-            self.telemetry.update(w, pads, self.pad_radius, pad_v)
+            self._step_estimator()
+            self._update_telemetry(pads)
         wait = self.clock.wait_time(t)
         if wait > 0.0:
             time.sleep(wait)
@@ -163,16 +171,34 @@ class SimServer:
         for rover in self.rovers:
             rover.step(t, pads[rover.index], pad_v[rover.index])
 
+    def _step_estimator(self) -> None:
+        """Advance the estimate's errors: the take-off drift starts when PX4 takes off from a surface."""
+        w, est = self.world, self.estimator
+        if not est.enabled:
+            return
+        taking_off = np.array([TakeoffState.DISARMED < v.commander.takeoff_handling.state < TakeoffState.FLIGHT
+                               for v in self.vehicles])
+        clearance = np.array([row[FleetTelemetry.CLEARANCE] for row in self.telemetry.rows])
+        est.step(TICK_S, w.armed, taking_off, w.contact != AIRBORNE, clearance, w.bodies.velocity)
+        w.set_velocity_error(est.velocity_error)
+
+    def _update_telemetry(self, pads: np.ndarray | None = None) -> None:
+        w, est = self.world, self.estimator
+        self.telemetry.update(w, w.ugv_position if pads is None else pads, self.pad_radius, est.position_error,
+                              est.velocity_error)
+
     def _control(self, t: float) -> None:
         """Every commander's guidance -> the world's velocity and yaw setpoints (and arming)."""
         w, tel = self.world, self.telemetry
         armed = w.armed.tolist()
         changed = []
-        velocities, yaws = [], []
+        velocities, yaws, idle, flying = [], [], [], []
         for v in self.vehicles:  # one per UAV, in world order
             k = v.index
             g = v.guidance = v.commander.update(t, tel.state(k))
             velocities.append(g.vel)
+            idle.append(g.idle)
+            flying.append(g.flying)
             yaws.append(g.yaw if math.isfinite(g.yaw) else tel.yaw(k))
             if g.armed != armed[k]:
                 changed.append(k)
@@ -183,6 +209,7 @@ class SimServer:
             self.shaper.reset(mask)
         vel_enu = enu_to_ned(np.array(velocities))  # the axis swap and z flip are their own inverse
         w.set_velocity_setpoints(self.shaper.apply(vel_enu, TICK_S), np.pi / 2.0 - np.array(yaws))
+        w.set_takeoff_phase(np.array(idle), np.array(flying))
 
     def run(self, duration_s: float | None = None, should_stop: Callable[[], bool] = lambda: False) -> None:
         """Tick until ``duration_s`` simulated seconds have passed (None: forever) or ``should_stop()``."""

@@ -15,9 +15,11 @@ A disarmed UAV has its motors off; in the air it falls. The attitude controller 
 ``flight_stack_hz`` (default 250 Hz, PX4's attitude rate) on the physics grid (so every
 substep at the default 200 Hz physics, whose 5 ms step is as close as that grid comes), the
 velocity loop at ``velocity_loop_hz`` (default 100 Hz, PX4's position-control rate) on the
-attitude controller's steps; while a UAV
-rests on a surface its velocity-loop integrators are held at zero, as PX4's land detector
-does.
+attitude controller's steps. With ``ground_handling="resting"`` (the offline harness) a UAV's
+velocity-loop integrators are held at zero while it rests on a surface; with ``"px4"`` (the
+MAVLink simulator) PX4's take-off handling decides instead (:meth:`World.set_takeoff_phase`), and
+the velocity loop tracks the *estimated* velocity, truth plus :meth:`World.set_velocity_error`,
+as PX4's controller flies on its EKF2's estimate.
 
 Contact: the ground is the plane ``z = 0``; each UGV's pad is a horizontal disc of radius
 ``pad_radius_m`` at its pad-centre height. A UAV is a point (its feet) for contact. When it
@@ -37,6 +39,7 @@ kernel waits for it.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -127,6 +130,12 @@ class World:
         Rate of the velocity loop, Hz: it runs on every ``round(attitude rate / velocity_loop_hz)``-th
         attitude step (at least every one), its acceleration command held in between, as PX4's
         ``mc_pos_control`` runs on each EKF2 local position, at 100 Hz.
+    ground_handling : {"resting", "px4"}
+        Who holds the velocity loop's integrators on the ground (see the module docstring).
+    thrust_efficiency : float
+        Thrust the rotors produce per thrust the attitude controller asks for: below 1 the
+        vehicle hovers above the flight stack's hover thrust, as genuine PX4 on SIH does (it
+        needs 0.52 where MPC_THR_HOVER says 0.5), and its integrator makes up the rest.
 
     Attributes
     ----------
@@ -144,6 +153,8 @@ class World:
         attitude_gains: AttitudeGains | None = None,
         flight_stack_hz: float = 250.0,
         velocity_loop_hz: float = 100.0,
+        ground_handling: str = "resting",
+        thrust_efficiency: float = 1.0,
     ):
         sim = config.sim
         self.config = config
@@ -153,6 +164,9 @@ class World:
             raise ValueError(f"dynamics must be 'kinematic' or 'quadrotor', got {self.dynamics!r}")
         if self.velocity_loop not in ("paper", "px4"):
             raise ValueError(f"velocity_loop must be 'paper' or 'px4', got {self.velocity_loop!r}")
+        if ground_handling not in ("resting", "px4") or (ground_handling == "px4" and self.velocity_loop != "px4"):
+            raise ValueError(f"ground_handling must be 'resting', or 'px4' with the px4 velocity loop, got {ground_handling!r}")
+        self._reset_resting = ground_handling == "resting"
         self.params = params or PelicanParams()
         self.dt = 1.0 / sim.physics_hz
         self._decimation = max(1, round(sim.physics_hz / flight_stack_hz))
@@ -182,7 +196,8 @@ class World:
         else:
             self._velocity_loop = Px4VelocityLoop(n, px4_gains, self.params.gravity_mps2)
         gains = attitude_gains or AttitudeGains(tuple(sim.attitude.k_r), tuple(sim.attitude.k_w))
-        self._attitude = GeometricAttitudeController(n, self.params, gains)
+        controller_params = dataclasses.replace(self.params, mass_kg=self.params.mass_kg * thrust_efficiency)
+        self._attitude = GeometricAttitudeController(n, controller_params, gains)
 
         self._armed = np.zeros(n, dtype=bool)
         # per UAV in the kernels' layout: acceleration command, armed gain, the attitude controller's last wrench
@@ -192,6 +207,9 @@ class World:
         self._thrust_cmd = self._commands[:, flight_kernels.WRENCH]
         self._moment_cmd = self._commands[:, flight_kernels.WRENCH + 1:flight_kernels.WRENCH + 4]
         self._velocity_sp = np.zeros((n, 3))
+        self._velocity_error = np.zeros((n, 3))
+        self._estimated_velocity = np.zeros((n, 3))
+        self._has_velocity_error = False
         self._yaw_sp = np.zeros(n)
         self._contact = np.full(n, AIRBORNE, dtype=int)
         self._offset = np.zeros((n, 3))
@@ -297,6 +315,21 @@ class World:
         yaw[index] = yaw_rad
         self._set_yaw(yaw)
 
+    def set_velocity_error(self, error_enu: np.ndarray) -> None:
+        """The estimate's velocity error (N, 3), m/s world ENU: the velocity loop tracks truth plus it."""
+        self._velocity_error[:] = error_enu
+        self._has_velocity_error = True
+
+    def set_takeoff_phase(self, idle: np.ndarray, flying: np.ndarray) -> None:
+        """PX4's take-off handling per UAV (``ground_handling="px4"``): see
+        :meth:`sim_bridge.flight_stack.Px4VelocityLoop.set_takeoff_phase`."""
+        self._velocity_loop.set_takeoff_phase(idle, flying)
+
+    @property
+    def acceleration_command(self) -> np.ndarray:
+        """The velocity loop's last acceleration command (N, 3), m/s^2 world ENU (gravity not included)."""
+        return self._acc_cmd.copy()
+
     def _set_yaw(self, yaw: np.ndarray) -> None:
         self._yaw_sp[:] = yaw
         if self.dynamics == "kinematic":
@@ -338,9 +371,12 @@ class World:
         while count > 0:
             phase = self._steps % period
             if phase == 0:
-                if self._rest_armed and self.velocity_loop == "px4":
+                if self._rest_armed and self.velocity_loop == "px4" and self._reset_resting:
                     self._velocity_loop.reset(self._resting)
-                self._acc_cmd[:] = self._velocity_loop.track(b.velocity, self._velocity_dt)
+                velocity = b.velocity
+                if self._has_velocity_error:
+                    velocity = np.add(velocity, self._velocity_error, self._estimated_velocity)
+                self._acc_cmd[:] = self._velocity_loop.track(velocity, self._velocity_dt)
             resting = self._rest_index.size > 0
             span = 1 if resting else min(count, period - phase)
             if resting and self._rest_index.size == self.n_uav and not self._rest_armed and not b.spinning():
