@@ -16,10 +16,14 @@ from sim_bridge.px4_modes import (
     VehicleState,
     default_params,
 )
+from sim_bridge.land_detector import TakeoffState
 
 NAN = float("nan")
-GROUND = VehicleState((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, resting=True)
-AIR = VehicleState((0.0, 0.0, -3.0), (0.0, 0.0, 0.0), 0.0, resting=False, clearance=3.0)
+#: on the ground, motors idle (PX4's range finder reads nothing valid there)
+GROUND = VehicleState((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, thrust=0.0)
+#: on the ground, throttled up (a take-off ramp before lift-off)
+SPINNING = VehicleState((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, thrust=0.3)
+AIR = VehicleState((0.0, 0.0, -3.0), (0.0, 0.0, 0.0), 0.0, thrust=0.5, clearance=3.0, range_valid=True)
 
 
 def commander() -> Px4Commander:
@@ -45,11 +49,12 @@ def run(c: Px4Commander, t0: float, t1: float, state: VehicleState, stream: floa
 
 
 def fly(c: Px4Commander) -> float:
-    """Arm in OFFBOARD and be in the air (landed cleared by the take-off ramp)."""
+    """Arm in OFFBOARD, take off (the thrust rising on the ground clears landed) and be in the air."""
     t, _ = run(c, 0.0, 1.5, GROUND, stream=0.0)
     assert c.set_mode(t, Mode.OFFBOARD) == ACCEPTED
     assert c.arm(t) == ACCEPTED
-    t, _ = run(c, t, t + 3.0, GROUND, stream=-1.0)
+    t, _ = run(c, t, t + 1.5, GROUND, stream=-1.0)
+    t, _ = run(c, t, t + 1.5, SPINNING, stream=-1.0)
     assert not c.landed
     t, _ = run(c, t, t + 1.0, AIR, stream=0.0)
     return t
@@ -81,22 +86,41 @@ def test_offboard_after_stream_sets_stabilize_flag():
     assert (c.base_mode, c.system_status(t)) == (145, 4)
 
 
-def test_takeoff_waits_for_spoolup_then_ramps_and_reports_in_air_a_third_in():
+def test_takeoff_idles_through_spoolup_then_ramps_the_upward_limit():
     c = commander()
     t, _ = run(c, 0.0, 1.5, GROUND, stream=0.0)
     c.set_mode(t, Mode.OFFBOARD)
     c.arm(t)
     _, g = run(c, t, t + 0.5, GROUND, stream=-1.0)
-    assert g.vel[2] > 2.0  # spooling up: the upward limit still pushes down (-g / MPC_Z_VEL_P_ACC)
-    t, _ = run(c, t + 0.5, t + 1.0, GROUND, stream=-1.0)
+    assert g.idle and not g.flying and g.vel[2] > 2.0  # spooling up: no thrust, the limit pushes down
+    t, g = run(c, t + 0.5, t + 1.5, GROUND, stream=-1.0)
+    assert c.takeoff_handling.state == TakeoffState.RAMPUP and not g.idle and not g.flying
+    assert -2.45 < -g.vel[2] < 0.0  # the upward limit part way from -g / MPC_Z_VEL_P_ACC to MPC_Z_VEL_MAX_UP
+    _, g = run(c, t, t + 3.0, AIR, stream=-1.0)
+    assert g.flying and g.vel[2] == -1.0
+
+
+def test_in_air_as_soon_as_the_thrust_rises_while_still_on_the_ground():
+    """Genuine PX4: "Takeoff detected" and IN_AIR ~2 s after arming, seconds before lift-off."""
+    c = commander()
+    t, _ = run(c, 0.0, 1.5, GROUND, stream=0.0)
+    c.set_mode(t, Mode.OFFBOARD)
+    c.arm(t)
+    t, _ = run(c, t, t + 1.5, GROUND, stream=-1.0)
     assert c.landed
-    texts_before = [s for _, s in c.pop_statustexts()]
-    assert "Armed by external command\t" in texts_before
-    t, g = run(c, t, t + 1.1, GROUND, stream=-1.0)
+    assert "Armed by external command\t" in [s for _, s in c.pop_statustexts()]
+    run(c, t, t + 0.05, SPINNING, stream=-1.0)
     assert not c.landed and c.landed_state == LANDED_IN_AIR
     assert "Takeoff detected\t" in [s for _, s in c.pop_statustexts()]
-    _, g = run(c, t, t + 2.5, AIR, stream=-1.0)
-    assert g.vel[2] == -1.0
+
+
+def test_ramp_restarts_when_landed_again_before_lifting():
+    c = commander()
+    t, _ = run(c, 0.0, 1.5, GROUND, stream=0.0)
+    c.set_mode(t, Mode.OFFBOARD)
+    c.arm(t)
+    t, _ = run(c, t, t + 5.0, GROUND, stream=-1.0)  # the thrust never rose: still landed, the ramp done
+    assert c.landed and c.takeoff_handling.state == TakeoffState.RAMPUP and c.takeoff_handling.progress < 0.5
 
 
 def test_offboard_loss_in_air_is_failsafe_rtl_after_com_of_loss_t():
@@ -140,35 +164,72 @@ def test_offboard_in_air_needs_a_setpoint_younger_than_com_of_loss_t():
     assert c.set_mode(t + 1.3, Mode.OFFBOARD) == TEMPORARILY_REJECTED
 
 
-def test_land_detects_touchdown_disarms_and_restores_mode_before_land():
+def test_land_detects_touchdown_in_three_stages_disarms_and_restores_mode_before_land():
     c = commander()
     t = fly(c)
     assert c.land(t) == ACCEPTED
     assert c.landed_state == LANDED_LANDING and c.base_mode == 157
     _, g = run(c, t, t + 1.0, AIR)
     assert g.vel[2] == c.p("MPC_LAND_SPEED")
-    low = VehicleState((0.0, 0.0, -0.5), (0.0, 0.0, 0.3), 0.0, resting=False, clearance=0.5)
+    low = VehicleState((0.0, 0.0, -0.5), (0.0, 0.0, 0.3), 0.0, thrust=0.45, clearance=0.5, range_valid=True)
     _, g = run(c, t + 1.0, t + 1.1, low)
     assert g.vel[2] == c.p("MPC_LAND_CRWL")
     t_contact = t + 1.1
-    t, _ = run(c, t_contact, t_contact + 1.9, GROUND)
+    touched = VehicleState((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, thrust=0.1)  # the descent setpoint cut the thrust
+    t, _ = run(c, t_contact, t_contact + 0.95, touched)
+    assert not c.land_detector.ground_contact.state  # LNDMC_TRIG_TIME / 3, three times as long without a valid range
+    t, g = run(c, t, t + 0.1, touched)
+    assert c.land_detector.ground_contact.state and g.idle  # ground contact in flight: no thrust
+    t, _ = run(c, t, t + 1.9, touched)
     assert not c.landed
-    t, _ = run(c, t, t + 0.2, GROUND)
+    t, _ = run(c, t, t + 0.1, touched)
     assert c.landed and c.armed
-    t, _ = run(c, t, t + 2.1, GROUND)
+    t, _ = run(c, t, t + 2.1, touched)
     assert not c.armed
     texts = [s for _, s in c.pop_statustexts()]
     assert "Landing detected\t" in texts and texts[-1] == "Disarmed by landing\t"
     assert (c.custom_mode, c.base_mode, c.system_status(t)) == (0x00060000, 17, 0)
 
 
-def test_land_detector_uses_velocity_relative_to_the_pad():
+def test_resting_still_with_thrust_up_is_not_landed():
+    """PX4 judges from thrust: a vehicle standing on the ground with its thrust up stays IN_AIR."""
     c = commander()
     t = fly(c)
-    c.land(t)
-    pad = VehicleState((0.0, 0.0, -1.0), (0.5, 0.0, 0.0), 0.0, resting=True, surface_vel=(0.5, 0.0, 0.0))
-    t, _ = run(c, t, t + 2.1, pad)
-    assert c.landed
+    standing = VehicleState((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, thrust=0.45)
+    run(c, t, t + 20.0, standing, stream=0.0)
+    assert not c.landed and c.armed
+
+
+def test_gentle_descent_setpoint_on_the_ground_is_never_landed():
+    """Ground contact needs a commanded descent of at least 1.1 LNDMC_Z_VEL_MAX (0.275 m/s), even with low thrust."""
+    c = commander()
+    t = fly(c)
+    low = VehicleState((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, thrust=0.15)
+    run(c, t, t + 15.0, low, stream=0.15)
+    assert not c.landed and c.armed
+
+
+def test_commanded_into_the_ground_in_offboard_lands_and_disarms_where_it_is():
+    c = commander()
+    t = fly(c)
+    low = VehicleState((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, thrust=0.1)
+    t, _ = run(c, t, t + 3.1, low, stream=0.5)
+    assert c.landed and c.mode == Mode.OFFBOARD
+    run(c, t, t + 2.1, low, stream=0.5)
+    assert not c.armed
+    texts = [s for _, s in c.pop_statustexts()]
+    assert "Landing detected\t" in texts and texts[-1] == "Disarmed by landing\t"
+
+
+def test_land_detector_judges_the_vehicles_own_horizontal_speed():
+    """A pad moving at 0.5 m/s lands (under LNDMC_XY_VEL_MAX 1.5 m/s); at 2 m/s it never does."""
+    for speed, lands in ((0.5, True), (2.0, False)):
+        c = commander()
+        t = fly(c)
+        c.land(t)
+        pad = VehicleState((0.0, 0.0, -1.0), (speed, 0.0, 0.0), 0.0, thrust=0.1)
+        run(c, t, t + 3.1, pad)
+        assert c.landed == lands
 
 
 def test_disarm_in_air_needs_force():
@@ -201,7 +262,7 @@ def test_takeoff_command_climbs_to_mis_takeoff_alt_then_holds():
     assert c.takeoff(0.1) == ACCEPTED and c.mode == Mode.AUTO_TAKEOFF
     t, g = run(c, 0.1, 2.0, GROUND)
     assert g.vel[2] > 0.0  # spool-up and early ramp: still pressed down
-    at_alt = VehicleState((0.0, 0.0, -2.45), (0.0, 0.0, 0.0), 0.0, resting=False, clearance=2.45)
+    at_alt = VehicleState((0.0, 0.0, -2.45), (0.0, 0.0, 0.0), 0.0, thrust=0.5, clearance=2.45, range_valid=True)
     run(c, t, t + 2.0, at_alt)
     assert c.mode == Mode.AUTO_LOITER
 
