@@ -262,9 +262,11 @@ class PositioningErrors(Strict):
 
     Position error per axis: ``east``, ``north``, ``up`` plus the slow ``up_bias`` (the
     barometer's drift, which EKF2 follows), less the lag (``lag_s`` horizontally, ``up_lag_s``
-    vertically) times the true velocity; velocity error per axis: ``*_velocity``. While the
-    vehicle rests on a surface the random parts shrink to ``rest_factor`` of their size (EKF2
-    at rest), with time constant 2 s.
+    vertically) times the true velocity. The velocity error is the rate of change of the
+    position error (lag aside), as in EKF2, whose position integrates its velocity between
+    fixes: a controller that holds its estimated position still holds it. While the vehicle
+    rests on a surface the random parts shrink to ``rest_factor`` of their size (EKF2 at rest),
+    with time constant 2 s.
 
     The take-off drift (``drift_*``; GPS positioning only): from the arming of a take-off with
     the vehicle on a surface, EKF2 ignores the barometer's negative innovations (ground effect)
@@ -282,9 +284,6 @@ class PositioningErrors(Strict):
     north: ErrorProcess
     up: ErrorProcess
     up_bias: ErrorProcess
-    east_velocity: ErrorProcess
-    north_velocity: ErrorProcess
-    up_velocity: ErrorProcess
     lag_s: NonNegFloat = 0.0
     up_lag_s: NonNegFloat = 0.0
     rest_factor: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 1.0
@@ -304,8 +303,6 @@ class PositioningErrors(Strict):
 GPS_ERRORS = PositioningErrors(
     east=ErrorProcess(sigma=0.17, tau_s=1.9), north=ErrorProcess(sigma=0.115, tau_s=2.2),
     up=ErrorProcess(sigma=0.15, tau_s=2.6), up_bias=ErrorProcess(sigma=0.17, tau_s=60.0, damping=1.0),
-    east_velocity=ErrorProcess(sigma=0.29, tau_s=1.7), north_velocity=ErrorProcess(sigma=0.145, tau_s=1.7),
-    up_velocity=ErrorProcess(sigma=0.11, tau_s=1.0),
     lag_s=0.17, up_lag_s=0.5, rest_factor=0.3,
     drift_mps=0.25, drift_spread_mps=0.03, drift_tau_s=1.0, drift_window_s=10.0, restore_tau_s=7.0,
     release_height_m=0.3, release_tau_s=0.3, reported_eph_m=0.29, reported_epv_m=0.034, reported_epv_rest_m=0.07)
@@ -313,8 +310,6 @@ GPS_ERRORS = PositioningErrors(
 EXTERNAL_VISION_ERRORS = PositioningErrors(
     east=ErrorProcess(sigma=0.02, tau_s=1.0), north=ErrorProcess(sigma=0.02, tau_s=1.0),
     up=ErrorProcess(sigma=0.035, tau_s=1.0), up_bias=ErrorProcess(sigma=0.0, tau_s=60.0, damping=1.0),
-    east_velocity=ErrorProcess(sigma=0.03, tau_s=0.5), north_velocity=ErrorProcess(sigma=0.03, tau_s=0.5),
-    up_velocity=ErrorProcess(sigma=0.03, tau_s=0.5),
     reported_eph_m=0.03, reported_epv_m=0.035, reported_epv_rest_m=0.035)
 
 

@@ -13,8 +13,11 @@ vehicle is 0.3 m up, the range finder's height resets it. So a client that judge
 climb by the estimate sees 0.4 m and more before anything left the ground.
 
 A UAV positioned by ``external_vision`` (motion capture relayed as ODOMETRY) has only random
-errors of the ``external_vision`` sizes (centimetres). All errors are world ENU (m, m/s);
-:meth:`EstimatorErrors.step` advances them by one tick.
+errors of the ``external_vision`` sizes (centimetres). The velocity error is the rate of change
+of the position error (the lag aside): EKF2's position integrates its velocity between fixes,
+so a controller that holds its estimated position still holds it, while the truth wanders by
+the position error. All errors are world ENU (m, m/s); :meth:`EstimatorErrors.step` advances
+them by one tick.
 """
 from __future__ import annotations
 
@@ -25,7 +28,7 @@ import numpy as np
 from gcs.config import EstimatorConfig, PositioningErrors
 
 #: the random processes per UAV, in column order
-PROCESSES = ("east", "north", "up", "up_bias", "east_velocity", "north_velocity", "up_velocity")
+PROCESSES = ("east", "north", "up", "up_bias")
 #: time constant (s) of the random errors' growth on leaving a surface and shrinking on resting
 REST_TAU_S = 2.0
 
@@ -44,6 +47,8 @@ class EstimatorErrors:
     ----------
     position_error, velocity_error : ndarray, shape (N, 3)
         Estimate minus truth, world ENU (m, m/s); zero when ``config.enabled`` is false.
+    reported : list of PositioningErrors
+        Per UAV, the error model of its positioning (``reported_*`` is what PX4 says of it).
     """
 
     def __init__(self, config: EstimatorConfig, positioning: list[str]):
@@ -117,6 +122,7 @@ class EstimatorErrors:
         moving = active | restoring
         position[moving] += velocity[moving] * dt
         position[released] *= np.maximum(0.0, 1.0 - dt / d["release_tau_s"][released])
+        velocity[released] = -position[released] / d["release_tau_s"][released]
         started[released | ~armed] = math.nan
 
     def _compose(self, true_velocity: np.ndarray) -> None:
@@ -124,5 +130,5 @@ class EstimatorErrors:
         np.multiply(x[:, 0:3], gain, self.position_error)
         self.position_error[:, 2] += x[:, 3] + self._drift_position
         self.position_error -= self._lag * true_velocity
-        np.multiply(x[:, 4:7], gain, self.velocity_error)
-        self.velocity_error[:, 2] += self._drift_velocity
+        np.multiply(self._v[:, 0:3], gain, self.velocity_error)
+        self.velocity_error[:, 2] += self._v[:, 3] + self._drift_velocity

@@ -36,7 +36,7 @@ import pymap3d
 from pymavlink.dialects.v20 import development as mavlink
 from pymavlink.generator.mavcrc import mcrf4xx as _mcrf4xx
 
-from gcs.config import SigningKey
+from gcs.config import GPS_ERRORS, PositioningErrors, SigningKey
 from sim_bridge.clock import SimClock
 from sim_bridge.faults import FaultyLink, LinkFaults
 from sim_bridge.land_detector import RANGE_VALID_M
@@ -107,7 +107,11 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "SYSTEM_TIME": 1.0, "BATTERY_STATUS": 0.5, "CURRENT_MODE": 0.5, "HOME_POSITION": 0.5,
     "VIBRATION": 0.5,
 }
-MSG_IDS: dict[str, int] = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
+#: streams PX4 sends only on request (MAV_CMD_SET_MESSAGE_INTERVAL): name -> rate (Hz) of an
+#: interval of 0. HIL_STATE_QUATERNION is SIH's ground truth (``time_usec`` 0, as PX4 sends it).
+REQUESTED_RATES_HZ: dict[str, float] = {"HIL_STATE_QUATERNION": 50.0}
+MSG_IDS: dict[str, int] = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
+                           for name in (*DEFAULT_RATES_HZ, *REQUESTED_RATES_HZ)}
 MSG_IDS["AUTOPILOT_VERSION"] = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 
 
@@ -186,14 +190,15 @@ class FleetTelemetry:
     to the boot position, body rates (rad/s) in FRD, Euler angles (rad, NED/FRD), thrust (PX4's
     normalized collective thrust setpoint), the true clearance (m, what the range finder
     measures), the norm of the roll and pitch rates (rad/s), of the specific force (m/s^2), and
-    the estimated clearance (m). ``boot_enu`` (N, 3) holds each UAV's boot position in world ENU.
+    the estimated clearance (m); the true velocities (NED, m/s) beside the estimated ones.
+    ``boot_enu`` (N, 3) holds each UAV's boot position in world ENU.
     """
 
-    POS, TRUE_POS, VEL, RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
-    ROLL, YAW, PITCH, THRUST, CLEARANCE, TILT_RATE, SPECIFIC_FORCE, EST_CLEARANCE = 12, 13, 14, 15, 16, 17, 18, 19
-    #: the ENU / FLU vector columns 0..11 -> NED / FRD: source columns and signs
-    _VECTOR_ORDER = np.array([1, 0, 2, 4, 3, 5, 7, 6, 8, 9, 10, 11])
-    _VECTOR_SIGNS = np.array([1.0, 1.0, -1.0] * 3 + [1.0, -1.0, -1.0])
+    POS, TRUE_POS, VEL, TRUE_VEL, RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
+    ROLL, YAW, PITCH, THRUST, CLEARANCE, TILT_RATE, SPECIFIC_FORCE, EST_CLEARANCE = 15, 16, 17, 18, 19, 20, 21, 22
+    #: the ENU / FLU vector columns 0..14 -> NED / FRD: source columns and signs
+    _VECTOR_ORDER = np.array([1, 0, 2, 4, 3, 5, 7, 6, 8, 10, 9, 11, 12, 13, 14])
+    _VECTOR_SIGNS = np.array([1.0, 1.0, -1.0] * 4 + [1.0, -1.0, -1.0])
 
     def __init__(self, origin: tuple[float, float, float], boot_enu: np.ndarray, noise_m: np.ndarray,
                  rng: np.random.Generator, hover_thrust: float):
@@ -206,14 +211,14 @@ class FleetTelemetry:
         self.hover_thrust = hover_thrust
         self.boot_geodetic = np.stack(self.frame.to_geodetic(boot_enu), axis=1)
         n = len(boot_enu)
-        self._enu = enu = np.zeros((n, 12))
-        self._block = block = np.zeros((n, 20))
+        self._enu = enu = np.zeros((n, 15))
+        self._block = block = np.zeros((n, 23))
         # column views of the two blocks (_col_*), named for what update() writes into them
         self._col_reported, self._col_true, self._col_velocity = enu[:, 0:3], enu[:, 3:6], enu[:, 6:9]
-        self._col_rates = enu[:, 9:12]
-        self._col_vectors, self._col_roll_yaw = block[:, :12], block[:, 12:14]
-        self._col_pitch, self._col_thrust, self._col_clearance = block[:, 14], block[:, 15], block[:, 16]
-        self._col_tilt_rate, self._col_force, self._col_est_clearance = block[:, 17], block[:, 18], block[:, 19]
+        self._col_true_velocity, self._col_rates = enu[:, 9:12], enu[:, 12:15]
+        self._col_vectors, self._col_roll_yaw = block[:, :15], block[:, 15:17]
+        self._col_pitch, self._col_thrust, self._col_clearance = block[:, 17], block[:, 18], block[:, 19]
+        self._col_tilt_rate, self._col_force, self._col_est_clearance = block[:, 20], block[:, 21], block[:, 22]
         self._gravity = np.zeros(3)
         self.rows: list[list[float]] = []
 
@@ -232,11 +237,13 @@ class FleetTelemetry:
         rot = world.uav_rotation.take(_NED_ROWS, axis=1)
         rot *= _NED_FRD_SIGNS
         rot += 0.0  # zeros +0.0, as the matrix products gave them (the sign of a zero pitch shows on the wire)
-        self._world, self._rot, self._reported = world, rot, reported
-        self._geodetic = self._quaternions = self._imu = None
+        self._world, self._rot, self._reported, self._true = world, rot, reported, p
+        self._geodetic = self._true_geodetic = self._quaternions = self._imu = None
         np.subtract(reported, self.boot_enu, self._col_reported)
         np.subtract(p, self.boot_enu, self._col_true)
-        np.add(world.uav_velocity, velocity_error, self._col_velocity)
+        velocity = world.uav_velocity
+        self._col_true_velocity[...] = velocity
+        np.add(velocity, velocity_error, self._col_velocity)
         rates = self._col_rates
         rates[...] = world.uav_body_rates
         np.multiply(self._enu.take(self._VECTOR_ORDER, axis=1), self._VECTOR_SIGNS, self._col_vectors)
@@ -269,6 +276,15 @@ class FleetTelemetry:
             self._geodetic = (np.rint(lat, lat).astype(np.int64).tolist(), np.rint(lon, lon).astype(np.int64).tolist(),
                               alt.tolist())
         return self._geodetic
+
+    def true_geodetic(self) -> tuple[list[int], list[int], list[int]]:
+        """True positions as (lat 1e-7 deg, lon 1e-7 deg, alt mm AMSL): SIH's ground truth."""
+        if self._true_geodetic is None:
+            lat, lon, alt = self.frame.to_geodetic(self._true)
+            self._true_geodetic = (np.rint(lat * 1e7).astype(np.int64).tolist(),
+                                   np.rint(lon * 1e7).astype(np.int64).tolist(),
+                                   np.rint(alt * 1000.0).astype(np.int64).tolist())
+        return self._true_geodetic
 
     def quaternions(self) -> list[list[float]]:
         """Attitude quaternions (w, x, y, z), body FRD to NED."""
@@ -471,12 +487,16 @@ class MavlinkVehicle:
     signing : SigningKey, optional
         With a key, every frame sent is signed and unsigned or wrongly signed frames received
         are dropped and counted (``stats.rx_bad_signature``).
+    accuracy : PositioningErrors, optional
+        The vehicle's positioning: ESTIMATOR_STATUS reports its ``reported_*`` accuracies (default:
+        GPS, as PX4 on GPS and barometer).
     """
 
     def __init__(self, index: int, sysid: int, commander: Px4Commander, destinations: list[tuple[str, int]],
                  clock: SimClock, faults: LinkFaults, rng: np.random.Generator, bind_host: str = "127.0.0.1",
-                 signing: SigningKey | None = None):
+                 signing: SigningKey | None = None, accuracy: PositioningErrors = GPS_ERRORS):
         self.index = index
+        self.accuracy = accuracy
         self.sysid = sysid
         self.commander = commander
         self.clock = clock
@@ -735,7 +755,7 @@ class MavlinkVehicle:
         if interval_us < 0:
             stream.period = 0.0
         elif interval_us == 0:
-            stream.period = 1.0 / DEFAULT_RATES_HZ[stream.name]
+            stream.period = 1.0 / (DEFAULT_RATES_HZ.get(stream.name) or REQUESTED_RATES_HZ[stream.name])
         else:
             stream.period = max(interval_us * 1e-6, 0.001)
         stream.next_t = t
@@ -877,7 +897,7 @@ class MavlinkVehicle:
         """Every PX4 stream at its default rate; each builder gives its message's fields in encode order."""
         clock, c = self.clock, self.commander
         T = FleetTelemetry
-        POS, VEL, RATES, ROLL, PITCH, YAW = T.POS, T.VEL, T.RATES, T.ROLL, T.PITCH, T.YAW
+        POS, VEL, TRUE_VEL, RATES, ROLL, PITCH, YAW = T.POS, T.VEL, T.TRUE_VEL, T.RATES, T.ROLL, T.PITCH, T.YAW
         THRUST, CLEARANCE = T.THRUST, T.CLEARANCE
 
         def heartbeat(t, i):
@@ -988,7 +1008,9 @@ class MavlinkVehicle:
                     int(volts * 1000), centiamps, remaining, 0, 0, 0, 0, 0, 0)
 
         def estimator_status(t, i):
-            return (self._us, 0x3FF, 0.01, 0.01, 0.01, 0.01, 0.01, 0.0, 0.3, 0.5)
+            a = self.accuracy
+            vertical = a.reported_epv_m if c.armed else a.reported_epv_rest_m
+            return (self._us, 0x3FF, 0.01, 0.01, 0.01, 0.01, 0.01, 0.0, a.reported_eph_m, vertical)
 
         def mission_current(t, i):
             return (0, 0, mavlink.MISSION_STATE_NO_MISSION, 0)
@@ -1040,9 +1062,18 @@ class MavlinkVehicle:
         def vibration(t, i):
             return (self._us, 0.01, 0.01, 0.01, 0, 0, 0)
 
+        def hil_state_quaternion(t, i):
+            tel = self.tel
+            row = tel.rows[i]
+            lat_e7, lon_e7, alt_mm = tel.true_geodetic()
+            v, r = row[TRUE_VEL], row[RATES]
+            return (0, tel.quaternions()[i], r[0], r[1], r[2], lat_e7[i], lon_e7[i], alt_mm[i],
+                    _cm(v[0]), _cm(v[1]), _cm(v[2]), 0, 0, 0, 0, 0)
+
         builders = locals()
-        return [_Stream(name, MSG_IDS[name], 1.0 / hz, t0, builders[name.lower()], self.framer.encoder(name))
-                for name, hz in DEFAULT_RATES_HZ.items()]
+        rates = [(name, 1.0 / hz) for name, hz in DEFAULT_RATES_HZ.items()] + [(name, 0.0) for name in REQUESTED_RATES_HZ]
+        return [_Stream(name, MSG_IDS[name], period, t0, builders[name.lower()], self.framer.encoder(name))
+                for name, period in rates]
 
     def _home_geodetic(self) -> tuple[float, float, float]:
         """Home (lat deg, lon deg, alt m AMSL), recomputed only when the commander moves home."""

@@ -123,7 +123,8 @@ class SimServer:
                                              home_amsl_m=float(self.telemetry.boot_geodetic[k, 2]))
                     self.vehicles.append(MavlinkVehicle(
                         k, sysid, commander, [("127.0.0.1", uav_port(uav, port_base))] + gcs, self.clock,
-                        faults.for_link("uav", uav.id), faults.rng("uav", uav.id), signing=self.signing))
+                        faults.for_link("uav", uav.id), faults.rng("uav", uav.id), signing=self.signing,
+                        accuracy=self.estimator.reported[k]))
             if only != "uavs":
                 self.zenoh = UgvZenohPublisher(config.zenoh, config.ugvs, faults, np.random.default_rng([faults.seed, 11]),
                                                start_t=w.t)
