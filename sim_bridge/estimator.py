@@ -72,6 +72,7 @@ class EstimatorErrors:
         self._lag = np.array([[r.lag_s, r.lag_s, r.up_lag_s] for r in rows]).reshape(n, 3)
         self._rest_factor = np.array([r.rest_factor for r in rows])
         self._gain = self._rest_factor.copy()
+        self._gain_rate = np.zeros(n)
         self._drifts = np.array([p == "gps" for p in positioning]) & np.array([r.drift_mps > 0.0 for r in rows], dtype=bool)
         self._drift = {name: np.array([getattr(r, name) for r in rows]) for name in (
             "drift_mps", "drift_spread_mps", "drift_tau_s", "drift_window_s", "restore_tau_s", "release_height_m",
@@ -99,7 +100,8 @@ class EstimatorErrors:
         noise = self._rng.standard_normal(self._x.shape)
         self._v += (self._drive * math.sqrt(dt)) * noise - (self._damping * self._v + self._stiffness * self._x) * dt
         self._x += self._v * dt
-        self._gain += (np.where(armed & ~resting, 1.0, self._rest_factor) - self._gain) * (dt / REST_TAU_S)
+        self._gain_rate = (np.where(armed & ~resting, 1.0, self._rest_factor) - self._gain) / REST_TAU_S
+        self._gain += self._gain_rate * dt
         self._step_drift(dt, armed, taking_off, resting, clearance_m)
         self._compose(true_velocity)
 
@@ -131,4 +133,5 @@ class EstimatorErrors:
         self.position_error[:, 2] += x[:, 3] + self._drift_position
         self.position_error -= self._lag * true_velocity
         np.multiply(self._v[:, 0:3], gain, self.velocity_error)
+        self.velocity_error += x[:, 0:3] * self._gain_rate[:, None]
         self.velocity_error[:, 2] += self._v[:, 3] + self._drift_velocity

@@ -147,14 +147,19 @@ def fly(work: Path, fleet: Px4Fleet, config: dict, timeout_s: float = 240.0, on_
     finally:
         stop(supervisor)
         stop(ugvs)
+    return Flight(status=status, run_dir=run_dir, config=data, truth=fleet.truth_arrays(), pads=pads,
+                  stderr=tail(work / "supervise.err", 6000), phases=supervisor_phases(work))
+
+
+def supervisor_phases(work: Path) -> dict[int, str]:
+    """Each UAV's last phase as the supervisor printed it ("UAV k: phase ...") in ``work``."""
     phases = {}
     for line in (work / "supervise.out").read_text().splitlines() + (work / "supervise.err").read_text().splitlines():
         if line.startswith("UAV ") and ":" in line:
             uav, rest = line[4:].split(":", 1)
             if uav.isdigit():
                 phases[int(uav)] = rest.strip().split(" ")[0]
-    return Flight(status=status, run_dir=run_dir, config=data, truth=fleet.truth_arrays(), pads=pads,
-                  stderr=tail(work / "supervise.err", 6000), phases=phases)
+    return phases
 
 
 @dataclass
