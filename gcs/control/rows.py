@@ -5,7 +5,7 @@ a pair row ``c_i . u_i + c_j . u_j >= lb_ij``. World ENU, SI units.
 
 Order 1 (the paper, ``eq:cbf_form``)::
 
-    landing:  grad h_l . u_k >= -rho_l h_l + grad h_l . p_d'
+    landing:  grad h_l . u_k >= -a_l(h_l) + grad h_l . p_d'
     pair:     2 r . (u_i - u_j) >= -rho_s h_s,   r = p_i - p_j
 
 Order 2 (lag-aware: velocity loop ``v' = (u - v)/tau``, ``h'' + (k1 + k2) h' + k1 k2 h >= 0``)::
@@ -15,16 +15,18 @@ Order 2 (lag-aware: velocity loop ``v' = (u - v)/tau``, ``h'' + (k1 + k2) h' + k
 
 so ``a_k = grad / tau_k`` and ``c_i = 2 r / tau_i``, ``c_j = -2 r / tau_j``.
 
-A lag known only within a range (order 2): a real velocity loop is not one first-order lag. PX4's
-rises to about 0.8 of a step within half a second, then creeps to the rest, so a unit-gain fit
-(``tau``, the slow side) understates how fast a command takes effect at first. The law assumes
-the true lag is ``s tau`` for some ``s`` in ``[tau_fast_ratio, 1]``, common to the fleet. Write a
-row as ``L(u) / s >= -rest`` with ``L(u) = c . (u - v)`` (the command's part of ``h''`` for
-``s = 1``) and ``rest`` everything else in ``h'' + (k1 + k2) h' + k1 k2 h``. It holds for every
-such ``s`` exactly when ``L(u) >= -s* rest`` with ``s* = tau_fast_ratio`` if ``rest > 0`` (the
-vehicle may close faster than the model says: closing commands are limited by the fast side)
-and ``s* = 1`` otherwise (it may turn away more slowly: the slow side is the worst case). The
-row stays linear in ``u``: ``lb = c . v - s* rest``.
+Recovery (landing rows): a UAV may start well below its boundary (on another UGV, on the ground
+far from its pad: ``h_l = -1 m`` under a bowl of 1 m clearance), and a linear rate would then ask
+for ``rho_l |h_l| = 10 m/s``, far outside the box: the QP would be infeasible. So the landing
+rows use an extended class-K function that is linear above zero and saturates below it,
+:func:`recovery` ``a(x) = g x`` for ``x >= 0``, ``cap tanh(g x / cap)`` for ``x < 0`` (C2 at 0,
+strictly increasing, so the boundary stays forward invariant and attracts from below). Order 1
+uses it with gain ``rho_l`` and cap ``v_rec`` (``recovery_speed``): a UAV far below its boundary
+is asked to climb at ``v_rec`` relative to its pad. Order 2 is written ``psi' + k2 psi >= 0``
+with ``psi = h' + a_1(h)``, ``a_1`` of gain ``k1`` and cap ``v_1 = min(v_rec, sigma / (2 k2
+tau_z))``; for ``h >= 0`` it is exactly the row above. A UAV resting far below its boundary is
+then asked for ``tau_z k2 v_1 <= sigma / 2`` at first and, as it climbs, for at most
+``max(v_z, sigma / 2)``: inside the box (``v_rec <= sigma / 2``, a config check).
 
 A UAV that is not controlled (an obstacle) has no decision variable: order 1 assumes it keeps
 its measured velocity, order 2 that its acceleration is zero; its coefficients are zero and its
@@ -45,7 +47,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from gcs.control.barriers import (landing_profile, landing_quadratic_form_from_profile, landing_value_and_gradient,
+from gcs.control.barriers import (LandingShape, landing_gradient, landing_profile, landing_quadratic_form_from_profile,
                                   pair_barrier, pair_difference, row_dot, row_l1)
 
 
@@ -56,11 +58,11 @@ class LawGains:
     ``tau`` (N, 3) is each UAV's velocity-loop time constant per world axis x, y, z in seconds
     (order 2 only): the model is ``v_k' = (u_k - v_k) / tau_k`` axis by axis. The true lag may be
     as short as ``tau_fast_ratio * tau`` (in ``(0, 1]``; see the module docstring).
+    ``recovery_speed`` (m/s) caps the climb asked of a UAV below its landing boundary.
     """
 
     order: int
-    alpha: float
-    beta: float
+    shape: LandingShape
     rho_l: float
     rho_s: float
     k1: float
@@ -68,11 +70,25 @@ class LawGains:
     sigma: float
     tau: np.ndarray
     tau_fast_ratio: float = 1.0
+    recovery_speed: float = 1.0
+
+    @classmethod
+    def of(cls, control, tau: np.ndarray) -> "LawGains":
+        """The gains of a ``control`` config (:class:`gcs.config.ControlConfig`) for lags ``tau`` (N, 3), s."""
+        barrier = control.barrier
+        return cls(order=barrier.order, shape=LandingShape.of(barrier), rho_l=barrier.rho_l, rho_s=barrier.rho_s,
+                   k1=barrier.k1, k2=barrier.k2, sigma=control.sigma_mps, tau=tau,
+                   tau_fast_ratio=barrier.tau_fast_ratio, recovery_speed=barrier.recovery_speed_mps)
 
     @cached_property
     def inv_tau(self) -> np.ndarray:
         """``1 / tau`` (N, 3), 1/s."""
         return 1.0 / self.tau
+
+    @cached_property
+    def order2_recovery_speed(self) -> np.ndarray:
+        """``v_1 = min(v_rec, sigma / (2 k2 tau_z))`` (N,), m/s: the order-2 rows' recovery cap (module docstring)."""
+        return np.minimum(self.recovery_speed, self.sigma * 0.5 * self.inv_tau[:, 2] / self.k2)
 
     @cached_property
     def tau_min(self) -> float:
@@ -118,18 +134,31 @@ def landing_rows_relative(gains: LawGains, relative_position: np.ndarray, relati
                           velocity: np.ndarray, pad_velocity: np.ndarray, pad_acceleration: np.ndarray) -> LandingRows:
     """:func:`landing_rows` from ``e = p - p_d`` and ``v - p_d'`` (N, 3), which the caller also needs."""
     e = relative_position
-    d, scaled_decay, c = landing_profile(e, gains.alpha, gains.beta)
-    h, grad = landing_value_and_gradient(e, d, scaled_decay, c)
+    profile = landing_profile(e, gains.shape)
+    h, grad = profile.h, landing_gradient(e, profile)
     if gains.order == 1:
-        lb = row_dot(grad, pad_velocity) - gains.rho_l * h
-        return LandingRows(h=h, axis_distance=d, a=grad, lb=lb)
-    # rest = h'' without L(u) + (k1 + k2) h' + k1 k2 h, with h' = grad . (v - p_d')
+        lb = row_dot(grad, pad_velocity) - recovery(h, gains.rho_l, gains.recovery_speed)
+        return LandingRows(h=h, axis_distance=profile.d, a=grad, lb=lb)
+    # rest = h'' without L(u) + a_1'(h) h' + k2 psi, psi = h' + a_1(h), h' = grad . (v - p_d')
     a = grad * gains.inv_tau
-    curvature = landing_quadratic_form_from_profile(e, relative_velocity, d, scaled_decay, c, gains.alpha)
-    rest = curvature + gains.k1 * gains.k2 * h + row_dot(grad, (gains.k1 + gains.k2) * relative_velocity
-                                                         - pad_acceleration)
+    h_dot = row_dot(grad, relative_velocity)
+    cap = gains.order2_recovery_speed
+    curvature = landing_quadratic_form_from_profile(e, relative_velocity, profile)
+    rest = (curvature - row_dot(grad, pad_acceleration) + recovery_slope(h, gains.k1, cap) * h_dot
+            + gains.k2 * (h_dot + recovery(h, gains.k1, cap)))
     lb = lag_robust_bound(row_dot(a, velocity), rest, gains.tau_fast_ratio)
-    return LandingRows(h=h, axis_distance=d, a=a, lb=lb)
+    return LandingRows(h=h, axis_distance=profile.d, a=a, lb=lb)
+
+
+def recovery(x: np.ndarray, gain: float, cap: np.ndarray | float) -> np.ndarray:
+    """The landing rows' class-K function (module docstring): ``gain x`` above 0, ``cap tanh(gain x / cap)`` below."""
+    return np.where(x >= 0.0, gain * x, cap * np.tanh(gain * np.minimum(x, 0.0) / cap))
+
+
+def recovery_slope(x: np.ndarray, gain: float, cap: np.ndarray | float) -> np.ndarray:
+    """The derivative of :func:`recovery` in ``x``: ``gain`` above 0, ``gain (1 - tanh^2)`` below."""
+    squashed = np.tanh(gain * np.minimum(x, 0.0) / cap)
+    return gain * (1.0 - squashed * squashed)
 
 
 def pair_rows(gains: LawGains, position: np.ndarray, velocity: np.ndarray, radius: np.ndarray,
