@@ -123,5 +123,8 @@ def fly_sim(work: Path, config: dict, timeout_s: float = 240.0, supervisor_cli: 
         stop(supervisor)
         stop(sim)
         truth.close()
-    return Flight(status=status, run_dir=run_dir, config=data, truth=truth.arrays(), pads=pads,
+    by_system = truth.arrays()
+    systems = {u.id: u.mavlink.system_id or u.id for u in parsed.uavs}
+    return Flight(status=status, run_dir=run_dir, config=data,
+                  truth={uav: by_system[system] for uav, system in systems.items() if system in by_system}, pads=pads,
                   stderr=tail(work / "supervise.err", 6000), phases=supervisor_phases(work))
