@@ -300,11 +300,12 @@ class PositioningErrors(Strict):
     rests on a surface the random parts shrink to ``rest_factor`` of their size (EKF2 at rest),
     with time constant 2 s.
 
-    The take-off drift (``drift_*``; GPS positioning only): from the arming of a take-off with
-    the vehicle on a surface, EKF2 ignores the barometer's negative innovations (ground effect)
+    The take-off drift (``drift_*``; GPS positioning only): from the start of PX4's take-off
+    ramp with the vehicle on a surface, EKF2 ignores the barometer's negative innovations (ground effect)
     and its altitude climbs at ``drift_mps`` (mean; ``drift_spread_mps`` between take-offs),
-    reached with time constant ``drift_tau_s``, for as long as the vehicle stays on the surface,
-    at most ``drift_window_s`` after the arming (EKF2's ground-effect timeout);
+    reached with time constant ``drift_tau_s``, for as long as the vehicle stays lower than
+    ``release_height_m`` above the surface,
+    at most ``drift_window_s`` after the ramp's start (EKF2's ground-effect timeout);
     then the barometer pulls it back with time constant ``restore_tau_s``. A vehicle higher than
     ``release_height_m`` above the surface below has the range finder's height: the drift then
     decays with ``release_tau_s``. ``reported_eph_m`` / ``reported_epv_m`` are what PX4 reports
@@ -335,8 +336,8 @@ class PositioningErrors(Strict):
 GPS_ERRORS = PositioningErrors(
     east=ErrorProcess(sigma=0.17, tau_s=1.9), north=ErrorProcess(sigma=0.115, tau_s=2.2),
     up=ErrorProcess(sigma=0.15, tau_s=2.6), up_bias=ErrorProcess(sigma=0.17, tau_s=60.0, damping=1.0),
-    lag_s=0.17, up_lag_s=0.5, rest_factor=0.3,
-    drift_mps=0.25, drift_spread_mps=0.03, drift_tau_s=1.0, drift_window_s=10.0, restore_tau_s=7.0,
+    lag_s=0.17, up_lag_s=0.2, rest_factor=0.3,
+    drift_mps=0.2, drift_spread_mps=0.05, drift_tau_s=1.0, drift_window_s=10.0, restore_tau_s=7.0,
     release_height_m=0.3, release_tau_s=0.3, reported_eph_m=0.29, reported_epv_m=0.034, reported_epv_rest_m=0.07)
 #: the README's motion-capture figures (2-8 cm); PX4's reported accuracy under vision is not measured
 EXTERNAL_VISION_ERRORS = PositioningErrors(

@@ -4,13 +4,16 @@ Genuine PX4 (v1.17, SIH) flies on and reports an estimate, not the truth. Measur
 ground truth (``docs/simulator.md`` has the figures, the command and the fit), the errors of a
 GPS-positioned vehicle are smooth (second-order Gauss-Markov, :class:`gcs.config.ErrorProcess`)
 per axis, larger east than north, with a slow altitude bias that is there from boot, a lag
-behind the true motion (0.17 s horizontally, 0.5 s vertically), and one large systematic error:
-the *take-off drift*. From the arming of a take-off with the vehicle on a surface, EKF2's
-altitude climbs at about 0.33 m/s while the vehicle stands still (it ignores the barometer's
-negative innovations in ground effect), for as long as it stands, at most about 10 s (EKF2's
-ground-effect timeout; then the barometer pulls it back over several seconds); once the
-vehicle is 0.3 m up, the range finder's height resets it. So a client that judges the
-climb by the estimate sees 0.4 m and more before anything left the ground.
+behind the true motion (0.17 s horizontally, 0.2 s vertically), and one large systematic error:
+the *take-off drift*. From the start of PX4's take-off ramp with the vehicle on a surface,
+EKF2's altitude climbs at about 0.2 m/s while the vehicle stands still or hovers just above the
+surface (it ignores the barometer's negative innovations in ground effect), for as long as it
+stays below 0.3 m, at most about 10 s (EKF2's ground-effect timeout; then the barometer pulls it back over several seconds);
+once the vehicle is 0.3 m up, the range finder's height resets it. Genuine PX4 taking off at
+1 m/s leaves the ground about 2 s into its ramp with its estimate up to 0.5 m high; at 0.6 m/s
+the drift's upward velocity eats most of the climb command, the vehicle stands for seconds, and
+a client that judges the climb by the estimate sees 0.4 m and more before anything left the
+ground.
 
 A UAV positioned by ``external_vision`` (motion capture relayed as ODOMETRY) has only random
 errors of the ``external_vision`` sizes (centimetres). The velocity error is the rate of change
@@ -89,8 +92,8 @@ class EstimatorErrors:
              true_velocity: np.ndarray) -> None:
         """Advance every error by ``dt`` s.
 
-        Per UAV (N,): ``armed``; ``taking_off``: PX4's take-off handling is past disarmed and
-        before flight (spool-up, ready or ramp-up); ``resting``: the UAV stands on a surface;
+        Per UAV (N,): ``armed``; ``taking_off``: PX4's take-off handling ramps its thrust up
+        (``TakeoffState.RAMPUP``); ``resting``: the UAV stands on a surface;
         ``clearance_m``: its true height above the surface below (m); ``true_velocity`` (N, 3):
         world ENU (m/s), for the lag.
         """
@@ -116,7 +119,7 @@ class EstimatorErrors:
             self._drift_rate[new] = np.maximum(0.0, d["drift_mps"][new] + d["drift_spread_mps"][new] * draws)
         released = clearance_m > d["release_height_m"]
         with np.errstate(invalid="ignore"):
-            active = resting & (self._t - started < d["drift_window_s"])
+            active = ~released & (self._t - started < d["drift_window_s"])
         position, velocity = self._drift_position, self._drift_velocity
         velocity += (np.where(active, self._drift_rate, 0.0) - velocity) * (dt / d["drift_tau_s"])
         restoring = ~active & ~released

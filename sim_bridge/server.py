@@ -177,7 +177,7 @@ class SimServer:
         w, est = self.world, self.estimator
         if not est.enabled:
             return
-        taking_off = np.array([TakeoffState.DISARMED < v.commander.takeoff_handling.state < TakeoffState.FLIGHT
+        taking_off = np.array([v.commander.takeoff_handling.state == TakeoffState.RAMPUP
                                for v in self.vehicles])
         clearance = np.array([row[FleetTelemetry.CLEARANCE] for row in self.telemetry.rows])
         est.step(TICK_S, w.armed, taking_off, w.contact != AIRBORNE, clearance, w.bodies.velocity)

@@ -51,9 +51,9 @@ def _drift_only() -> EstimatorConfig:
 
 def test_takeoff_drift_lifts_the_estimate_of_a_vehicle_standing_still_until_it_is_up():
     errors = EstimatorErrors(_drift_only(), ["gps"])
-    position, velocity = _fly(errors, 3.0, taking_off=True, resting=True, clearance=0.0)
-    # EKF2 ignores the barometer in ground effect: 0.4 m and more within 3 s while nothing moved
-    assert position[-1, 0, 2] >= 0.4
+    position, velocity = _fly(errors, 4.0, taking_off=True, resting=True, clearance=0.0)
+    # EKF2 ignores the barometer in ground effect: 0.5 m and more within 4 s while nothing moved
+    assert position[-1, 0, 2] >= 0.5
     assert velocity[-1, 0, 2] == pytest.approx(GPS_ERRORS.drift_mps, rel=0.1)
     position, _ = _fly(errors, 1.5, taking_off=False, resting=False, clearance=0.5)
     assert abs(position[-1, 0, 2]) <= 0.05  # the range finder's height resets it once up
@@ -63,7 +63,7 @@ def test_takeoff_drift_ends_after_the_ground_effect_window_and_the_barometer_pul
     errors = EstimatorErrors(_drift_only(), ["gps"])
     position, _ = _fly(errors, GPS_ERRORS.drift_window_s + 0.5, taking_off=True, resting=True, clearance=0.0)
     peak = position[:, 0, 2].max()
-    assert peak >= 1.5
+    assert peak >= 1.5 * GPS_ERRORS.drift_mps * GPS_ERRORS.drift_window_s / 2
     position, _ = _fly(errors, 3 * GPS_ERRORS.restore_tau_s, taking_off=True, resting=True, clearance=0.0)
     assert position[-1, 0, 2] <= 0.1 * peak
 

@@ -49,10 +49,12 @@ def _of(got, name):
 def test_gps_takeoff_estimate_climbs_while_the_vehicle_stands_and_px4_says_in_air(vehicle):
     server, gcs = vehicle
     climb = _arm_climbing(server, gcs, 0.6)
-    got = fly(server, gcs, 4.0, climb)
+    got = fly(server, gcs, 0.1, climb)
+    at_arming = -_of(got, "LOCAL_POSITION_NED")[-1].z
+    got = fly(server, gcs, 5.0, climb)
     estimate = -_of(got, "LOCAL_POSITION_NED")[-1].z
-    assert server.world.uav_position[0, 2] < 0.02  # truly still on the ground
-    assert estimate >= 0.35  # what a client judging the climb by altitude takes for a take-off
+    assert server.world.uav_position[0, 2] < 0.05  # truly still on (or just above) the ground
+    assert estimate - at_arming >= 0.4  # what a client judging the climb by altitude takes for a take-off
     assert _of(got, "EXTENDED_SYS_STATE")[-1].landed_state == MAV_LANDED_STATE_IN_AIR
     got = fly(server, gcs, 6.0, climb)
     assert server.world.uav_position[0, 2] > 1.0  # it does leave the ground at 0.6 m/s, late

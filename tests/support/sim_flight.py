@@ -128,3 +128,30 @@ def fly_sim(work: Path, config: dict, timeout_s: float = 240.0, supervisor_cli: 
     return Flight(status=status, run_dir=run_dir, config=data,
                   truth={uav: by_system[system] for uav, system in systems.items() if system in by_system}, pads=pads,
                   stderr=tail(work / "supervise.err", 6000), phases=supervisor_phases(work))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m support.sim_flight FOLDER [--seed K]`` (from ``tests/``): the genuine-PX4 test
+    bed's static-pad GPS swap on ``safeland sim`` with estimator seed ``K``, its verdict in FOLDER."""
+    import argparse
+
+    from support.px4_flight import Verdict, px4_scenario, write_verdict
+    from test_px4_sitl import HOMES_EAST_M, SWAP_PADS_EAST_M
+
+    parser = argparse.ArgumentParser(prog="python -m support.sim_flight")
+    parser.add_argument("folder", type=Path)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    args.folder.mkdir(parents=True, exist_ok=True)
+    config = px4_scenario(HOMES_EAST_M, SWAP_PADS_EAST_M)
+    config["sim"]["estimator"] = {"seed": args.seed}
+    flight = fly_sim(args.folder, config)
+    verdict = Verdict.of(flight)
+    write_verdict(args.folder, flight, verdict)
+    flight.pads.close()
+    print(f"supervisor exit {flight.status}, phases {flight.phases}; {verdict.line()}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
