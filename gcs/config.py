@@ -12,6 +12,7 @@ with ``t = 0`` at controller switch-on.
 from __future__ import annotations
 
 import math
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -184,6 +185,23 @@ class MavlinkEndpoint(Strict):
     url: str | None = None
     sim_port: Annotated[int, Field(ge=1, le=65535)] | None = None
     local_origin_enu: FiniteVec3 | None = None
+
+    @field_validator("url")
+    @classmethod
+    def _connection_string(cls, url: str | None) -> str | None:
+        if url is None or _SERIAL_DEVICE.match(url):
+            return url
+        match = _NETWORK_URL.match(url)
+        if match is None or not 1 <= int(match.group(2)) <= 65535:
+            raise ValueError(f"{url!r} is not a connection string: expected udpin:HOST:PORT, udpout:HOST:PORT, "
+                             "udp:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT (PORT 1-65535) or a serial device "
+                             "such as /dev/ttyACM0")
+        return url
+
+
+_NETWORK_URL = re.compile(r"^(udpin|udpout|udp|udpbcast|tcpin|tcp):[^:\s]*:(\d{1,5})$")
+_SERIAL_DEVICE = re.compile(r"^(/dev/\S+|COM\d+)$")
+"""pymavlink connection strings the links open (``mavutil.mavlink_connection``)."""
 
 
 class UgvConfig(Strict):
@@ -482,7 +500,12 @@ class SupervisorConfig(Strict):
     ``link``: ``pymavlink`` (default) or ``mavsdk``. ``ugv_source``: ``zenoh`` (default) or
     ``mavlink`` (the UGVs' GLOBAL_POSITION_INT). Data older than ``telemetry_timeout_s`` (UAVs)
     or ``ugv_timeout_s`` (UGVs) is stale. ``hold_height_m``: height above a stale pad's last
-    known position at which its UAV waits. Commands wait ``command_timeout_s`` for their
+    known position at which its UAV waits. ``approach_height_m``: the nominal command tracks a
+    point this high above its pad until the UAV is in its touchdown zone, so that the UAV comes
+    over the pad first and then descends vertically (0, the default, tracks the pad itself as the
+    paper does; with GPS positioning, whose altitude may be 0.8 m off, a UAV following the
+    landing boundary down would meet the ground before it reaches the pad's axis: set it, with
+    ``control.touchdown.height_m`` above it, see docs/px4.md). Commands wait ``command_timeout_s`` for their
     COMMAND_ACK and are sent at most ``command_attempts`` times. ``speed`` runs the supervisor's
     clock that many times faster than the wall clock (to pair with ``safeland sim --speed``).
 
@@ -512,6 +535,7 @@ class SupervisorConfig(Strict):
     telemetry_timeout_s: PositiveFloat = 0.5
     ugv_timeout_s: PositiveFloat = 0.5
     hold_height_m: PositiveFloat = 1.5
+    approach_height_m: NonNegFloat = 0.0
     preflight_timeout_s: PositiveFloat = 30.0
     px4_params: dict[Annotated[str, Field(pattern=r"^[A-Z0-9_]{1,16}$")], Finite] = {"COM_OBL_RC_ACT": 5.0}
     max_offboard_loss_s: PositiveFloat = 2.0
@@ -703,15 +727,25 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
     """
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
+        with open(path, encoding="utf-8") as stream:  # the stream's name goes into YAML's error marks
+            data = yaml.safe_load(stream)
     except OSError as error:
         raise ConfigError(f"{path}: cannot read: {error.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (not UTF-8)") from None
     except yaml.YAMLError as error:
-        raise ConfigError(f"{path}: not valid YAML: {error}") from None
+        raise ConfigError(f"{path}: not valid YAML: {_yaml_problem(error)}") from None
     if isinstance(data, dict):
         for assignment in overrides or []:
             apply_override(data, assignment, str(path))
     return parse_config(data, str(path))
+
+
+def _yaml_problem(error: yaml.YAMLError) -> str:
+    """A YAML error as one line: where (line and column, from 1) and what."""
+    mark = getattr(error, "problem_mark", None)
+    problem = getattr(error, "problem", None) or str(error).splitlines()[0]
+    return problem if mark is None else f"line {mark.line + 1}, column {mark.column + 1}: {problem}"
 
 
 def with_overrides(config: Config, overrides: list[str], source: str = "--set") -> Config:
@@ -734,7 +768,11 @@ def apply_override(data: dict, assignment: str, source: str) -> None:
     for depth, key in enumerate(keys[:-1]):
         node = _child(node, key, keys[: depth + 1], source, create=True)
     last = keys[-1]
-    value = yaml.safe_load(text)
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{source}: override {assignment!r}: the value is not valid YAML: "
+                          f"{_yaml_problem(error)}") from None
     if isinstance(node, list):
         node[_index(node, last, keys, source)] = value
     elif isinstance(node, dict):

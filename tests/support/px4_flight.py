@@ -29,6 +29,14 @@ from support.live import CLI, events, start_sim, stop, tail
 from support.px4_sitl import Px4Fleet, east_of
 
 ORIGIN = (47.397742, 8.545594, 488.0)
+#: how high above its pad a UAV transits (m): PX4's GPS altitude may be 0.8 m off, motion capture's cm
+TRANSIT_CLEARANCE_M = {"gps": 1.5, "external_vision": 1.0}
+#: the final approach per positioning (docs/px4.md): under GPS a UAV comes over its pad at
+#: APPROACH_HEIGHT_M (its altitude may be 0.8 m off) and descends vertically from there, in a touchdown
+#: zone whose exit is wide, as a GPS estimate of a vehicle resting on its pad wanders by half a metre
+#: within seconds; motion capture flies the defaults
+APPROACH_HEIGHT_M = {"gps": 1.0, "external_vision": 0.0}
+TOUCHDOWN = {"gps": {"height_m": 1.15, "exit_radius_m": 1.0, "exit_height_m": 1.5}, "external_vision": {}}
 #: SIH keeps its home in 32-bit floats: the vehicles really boot this far north of it (m)
 SIH_HOME_NORTH_M = 0.13
 TRUTH_GRID_S = 0.02
@@ -49,8 +57,11 @@ def px4_scenario(homes_east_m: list[float], pads_east_m: list[float], pad_veloci
     uavs = [{"id": k + 1, "target_ugv": k + 1, "start": [x, SIH_HOME_NORTH_M, 0.0], "radius_m": 0.25,
              "tau_s": [1.5, 0.35], "positioning": positioning} for k, x in enumerate(homes_east_m)]
     return {"name": "px4-sitl", "origin": {"lat_deg": lat, "lon_deg": lon, "alt_m": alt},
-            "control": {"barrier": {"order": 2, "tau_fast_ratio": 0.28}},
-            "sim": {"gcs_port": None}, "supervisor": supervisor, "ugvs": ugvs, "uavs": uavs}
+            "control": {"barrier": {"order": 2, "tau_fast_ratio": 0.28, "landing_shape": "bowl",
+                                    "clearance_m": TRANSIT_CLEARANCE_M[positioning]},
+                        "touchdown": TOUCHDOWN[positioning]},
+            "sim": {"gcs_port": None},
+            "supervisor": {"approach_height_m": APPROACH_HEIGHT_M[positioning], **supervisor}, "ugvs": ugvs, "uavs": uavs}
 
 
 def homes(homes_east_m: list[float]) -> list[tuple[float, float, float]]:
@@ -137,7 +148,7 @@ def fly(work: Path, fleet: Px4Fleet, config: dict, timeout_s: float = 240.0, on_
     try:
         ugvs = start_sim(path, work / "ugvs.out", work / "ugvs.err", 1.0, "--only", "ugvs")
         with open(work / "supervise.out", "w") as out, open(work / "supervise.err", "w") as err:
-            supervisor = subprocess.Popen(CLI + ["-v", "supervise", str(path), "--run-dir", str(run_dir)],
+            supervisor = subprocess.Popen(CLI + ["-v", "supervise", str(path), "--out", str(run_dir)],
                                           stdout=out, stderr=err)
         if on_start is not None:
             on_start(supervisor)
