@@ -24,7 +24,10 @@ CLEARANCE_FLOOR_M = 0.2
 def _fly(tmp_path, config):
     with Px4Fleet(homes(HOMES_EAST_M), tmp_path / "px4", origin=(47.397742, 8.545594, 488.0)) as fleet:
         flight = fly(tmp_path, fleet, config)
-    verdict = Verdict.of(flight)
+    try:
+        verdict = Verdict.of(flight)
+    finally:
+        flight.pads.close()  # an open Zenoh session keeps the test process from exiting
     write_verdict(tmp_path, flight, verdict)
     print(verdict.line())
     return flight, verdict

@@ -13,8 +13,10 @@ pytestmark = pytest.mark.slow
 
 def test_three_gps_vehicles_swap_ends_and_land_on_static_pads_on_the_simulator(tmp_path):
     flight = fly_sim(tmp_path, px4_scenario(HOMES_EAST_M, SWAP_PADS_EAST_M))
-    verdict = Verdict.of(flight)
+    try:
+        verdict = Verdict.of(flight)
+    finally:
+        flight.pads.close()  # an open Zenoh session keeps the test process from exiting
     write_verdict(tmp_path, flight, verdict)
-    flight.pads.close()
     print(verdict.line())
     _assert_landed_safely(flight, verdict, GPS_TOUCHDOWN_M)

@@ -146,9 +146,11 @@ def main(argv: list[str] | None = None) -> int:
     config = px4_scenario(HOMES_EAST_M, SWAP_PADS_EAST_M)
     config["sim"]["estimator"] = {"seed": args.seed}
     flight = fly_sim(args.folder, config)
-    verdict = Verdict.of(flight)
+    try:
+        verdict = Verdict.of(flight)
+    finally:
+        flight.pads.close()
     write_verdict(args.folder, flight, verdict)
-    flight.pads.close()
     print(f"supervisor exit {flight.status}, phases {flight.phases}; {verdict.line()}")
     return 0
 
