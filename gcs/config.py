@@ -116,22 +116,47 @@ class TouchdownConfig(Strict):
         return self
 
 
+class VehicleClassConfig(Strict):
+    """The vehicles the law is kept safe for (order 2; ``docs/lag-class.md``).
+
+    ``tau_max_s`` (s): every UAV's velocity loop is a first-order lag ``v' = (u - v) / tau``, the same
+    ``tau`` on every axis and for every UAV, anywhere in ``[0, tau_max_s]`` (0: a kinematic vehicle).
+    When set, the order-2 rows are built for ``tau_max_s`` and each is also held to the order-1 row on
+    the command (``gcs.control.rows``); the UAVs' ``tau_s`` and ``barrier.tau_fast_ratio`` are then not
+    used by the law. ``None``: the law models each UAV's ``tau_s`` (with ``tau_fast_ratio``). Dead time
+    is not part of the class (``docs/lag-class.md``).
+    """
+
+    tau_max_s: PositiveFloat | None = None
+
+
 class ControlConfig(Strict):
     """The supervisor's law: nominal tracking, safety filter, rate.
 
     ``nominal_turn_deg``: the tracking command ``kp (p_target - p)`` is turned clockwise (seen from
     above) by this angle in its horizontal plane, so that UAVs meeting head-on pass each other
-    (``gcs.control.nominal``); 0 is the paper's command.
+    (``gcs.control.nominal``); 0 is the paper's command. ``climb_band_m`` (m): a UAV more than this
+    below its landing boundary gets no horizontal tracking command (it climbs first, as the rows ask),
+    and the full one from the boundary up, linearly in between; 0 is the paper's command.
     """
 
     rate_hz: PositiveFloat = 50.0
     kp: PositiveFloat = 2.0
     nominal_turn_deg: Annotated[float, Field(ge=0.0, le=45.0, allow_inf_nan=False)] = 15.0
+    climb_band_m: NonNegFloat = 0.05
     sigma_mps: PositiveFloat = 2.0
     solver: Literal["daqp", "osqp"] = "daqp"
     pruning: bool = True
     barrier: BarrierConfig = BarrierConfig()
     touchdown: TouchdownConfig = TouchdownConfig()
+    vehicle_class: VehicleClassConfig = VehicleClassConfig()
+
+    @model_validator(mode="after")
+    def _vehicle_class_on_the_lag_aware_law(self) -> "ControlConfig":
+        if self.vehicle_class.tau_max_s is not None and (self.barrier.order != 2 or self.barrier.tau_fast_ratio != 1.0):
+            raise ValueError("vehicle_class.tau_max_s needs barrier.order 2 and barrier.tau_fast_ratio 1 "
+                             "(the class covers every lag in [0, tau_max_s])")
+        return self
 
     @model_validator(mode="after")
     def _recovery_inside_the_box(self) -> "ControlConfig":
@@ -219,6 +244,10 @@ class UgvConfig(Strict):
     mavlink: MavlinkEndpoint = MavlinkEndpoint()
 
 
+#: a motion-capture body name: one Zenoh key chunk, no wildcards or separators
+MOCAP_BODY_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
+
+
 class UavConfig(Strict):
     """One UAV: where it starts, which UGV it must land on, its safety radius and lag.
 
@@ -226,8 +255,11 @@ class UavConfig(Strict):
     (world ENU, m) is used. ``tau_s`` is the velocity-loop time constant of the lag-aware law
     (s): one number, or ``[horizontal, vertical]`` (identify it with ``safeland identify``).
     ``positioning`` is how the vehicle knows where it is: ``gps`` (PX4's EKF2 on GPS and the
-    barometer, errors of tens of centimetres) or ``external_vision`` (motion capture relayed to
-    PX4 as ODOMETRY, centimetres).
+    barometer, errors of tens of centimetres; the supervisor reads GLOBAL_POSITION_INT) or
+    ``external_vision`` (motion capture relayed to PX4 as ODOMETRY, centimetres; the supervisor
+    reads LOCAL_POSITION_NED, which is then in the motion-capture frame, the world frame; see
+    docs/positioning.md). ``mocap_body`` is the UAV's rigid-body name on the motion-capture key
+    space (default ``uav<id>``).
     """
 
     id: Annotated[int, Field(ge=1)]
@@ -237,13 +269,22 @@ class UavConfig(Strict):
     radius_m: PositiveFloat = 0.25
     tau_s: PositiveFloat | tuple[PositiveFloat, PositiveFloat] = 0.5
     positioning: Literal["gps", "external_vision"] = "gps"
+    mocap_body: Annotated[str, Field(pattern=MOCAP_BODY_PATTERN)] | None = None
     mavlink: MavlinkEndpoint = MavlinkEndpoint()
 
     @model_validator(mode="after")
     def _one_start(self) -> "UavConfig":
         if (self.start is None) == (self.start_on_ugv is None):
             raise ValueError("give exactly one of 'start' or 'start_on_ugv'")
+        if self.positioning == "external_vision" and self.mavlink.local_origin_enu is not None:
+            raise _FieldError("mavlink.local_origin_enu", "an external_vision UAV's local frame is the "
+                              "motion-capture frame, the world frame: leave local_origin_enu out")
         return self
+
+    @property
+    def body(self) -> str:
+        """Its rigid-body name on the motion-capture key space (``mocap_body``, else ``uav<id>``)."""
+        return self.mocap_body or f"uav{self.id}"
 
 
 PositiveVec3 = tuple[PositiveFloat, PositiveFloat, PositiveFloat]
@@ -483,13 +524,14 @@ class PositionUncertaintyConfig(Strict):
     Horizontally ``max(scale * pos_horiz_accuracy, floor[0])``, vertically
     ``max(scale * pos_vert_accuracy, floor[1])`` from PX4's ESTIMATOR_STATUS, combined as the
     length of the two. The floors are per positioning mode: PX4 reports its accuracy as about
-    the median error and under-reports the vertical one, so the floors are the 95th percentile
-    of the errors measured on genuine PX4 (docs/px4.md). A UAV whose uncertainty is above
+    the median error and under-reports the vertical one, so the floors are the largest errors
+    measured on genuine PX4 (docs/px4.md): under GPS 0.7 m horizontally and 1.1 m vertically (the
+    altitude of a vehicle resting on the ground or taking off). A UAV whose uncertainty is above
     ``max_m`` at pre-flight is refused.
     """
 
     scale: PositiveFloat = 2.5
-    gps_floor_m: tuple[NonNegFloat, NonNegFloat] = (0.65, 0.8)
+    gps_floor_m: tuple[NonNegFloat, NonNegFloat] = (0.7, 1.1)
     external_vision_floor_m: tuple[NonNegFloat, NonNegFloat] = (0.06, 0.08)
     max_m: PositiveFloat = 1.5
 
@@ -552,6 +594,23 @@ class SupervisorConfig(Strict):
     latency_margin: bool = True
     latency_margin_max_m: NonNegFloat = 0.2
     uncertainty: PositionUncertaintyConfig = PositionUncertaintyConfig()
+
+
+class MocapConfig(Strict):
+    """Motion capture for ``external_vision`` UAVs (``gcs.mocap`` defines the key space).
+
+    The supervisor subscribes to every such UAV's body and relays its newest pose to the vehicle
+    as ODOMETRY at most ``relay_hz`` times a second, each pose once; a pose that arrived more
+    than ``timeout_s`` ago (supervisor clock, s) is stale and never relayed. Its Zenoh session
+    is the supervisor's (``zenoh``) and also connects to ``connect``: the endpoints where
+    motion-capture bridges listen in peer mode (in client mode they reach it through the
+    router). ``publish_hz``: the rate of the simulator's motion capture (its own truth).
+    """
+
+    timeout_s: PositiveFloat = 0.1
+    relay_hz: Annotated[float, Field(ge=1.0, le=500.0, allow_inf_nan=False)] = 50.0
+    publish_hz: Annotated[float, Field(ge=1.0, le=500.0, allow_inf_nan=False)] = 50.0
+    connect: list[str] = []
 
 
 ZenohRole = Literal["ugv", "supervisor", "router"]
@@ -648,6 +707,7 @@ class Config(Strict):
     zenoh: ZenohConfig = ZenohConfig()
     supervisor: SupervisorConfig = SupervisorConfig()
     mavlink: MavlinkConfig = MavlinkConfig()
+    mocap: MocapConfig = MocapConfig()
     ugvs: list[UgvConfig] = Field(min_length=1)
     uavs: list[UavConfig] = Field(min_length=1)
 
@@ -675,7 +735,18 @@ class Config(Strict):
                     f"UGV {uav.target_ugv} is already the pad of UAV {targets[uav.target_ugv]}: one UAV per pad",
                 )
             targets[uav.target_ugv] = uav.id
+        bodies: dict[str, int] = {}
+        for k, uav in enumerate(self.uavs):
+            if uav.positioning != "external_vision":
+                continue
+            if uav.body in bodies:
+                raise _FieldError(f"uavs.{k}.mocap_body", f"body {uav.body!r} is already UAV {bodies[uav.body]}'s")
+            bodies[uav.body] = uav.id
         return self
+
+    def external_vision_uavs(self) -> list[UavConfig]:
+        """The UAVs positioned by motion capture, in config order."""
+        return [u for u in self.uavs if u.positioning == "external_vision"]
 
     def uav_index(self) -> dict[int, int]:
         """Map UAV id to its array index (config order)."""

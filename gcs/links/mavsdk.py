@@ -39,6 +39,9 @@ and over at least :data:`SILENT_POLLS` polls (so that one long stall of the loop
 resend covers, does not count), the link calls ``Offboard.stop()``: MAVSDK's resend stops and
 PX4 switches to HOLD (AUTO.LOITER), where the pymavlink link would leave it to PX4's own failsafe.
 
+Not served: motion capture (``external_vision`` UAVs; ``safeland supervise`` refuses them with this
+link).
+
 Commands (the supervisor's COMMAND_LONGs) become MAVSDK calls:
 
 - DO_SET_MODE main mode 6 (OFFBOARD): ``Offboard.start()``; main 4 sub 3 (AUTO.LOITER):

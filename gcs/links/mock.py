@@ -94,6 +94,8 @@ class MockFleet:
         self._refusals: dict[tuple[int, int], int] = {}
         self._latest_ugv: dict[int, UgvObservation] = {}
         self.commands: list[tuple[float, int, int, tuple[float, ...]]] = []
+        self.odometry: list[tuple[float, int, object]] = []
+        """``(now, uav_id, pose)`` of every motion-capture pose relayed to the UAVs"""
         self.received = self.rejected = 0  # UGV states (the mock never rejects one)
         self.rejections: dict[str, int] = {}
         self.setpoints_sent = 0
@@ -246,6 +248,10 @@ class MockFleet:
         self.setpoint_time[k] = now
         self.setpoints_sent += 1
         self.setpoints_sent_to[k] += 1
+
+    def send_odometry(self, uav_id: int, pose, now: float) -> None:
+        """Kept in :attr:`odometry` as ``(now, uav_id, pose)``; the mock's positions stay its own."""
+        self.odometry.append((now, uav_id, pose))
 
     def send_command(self, uav_id: int, command: int, params: tuple[float, ...], now: float) -> None:
         k = self.uav_ids.index(uav_id)

@@ -12,8 +12,8 @@
   seen from above; circles at the start, squares at switch-on, stars at touchdown, triangles
   at the end (``fig:sce_2_traj_3d``).
 - ``landing_barrier_error_frame``: each UAV's path in its pad's error frame, horizontal
-  distance ``d`` to the pad axis against height ``e_z`` above the pad, with the boundary
-  ``e_z = f(d)`` (``control.barrier.landing_shape``; the paper's is a 2-D cut of ``fig:lcbf_3d``).
+  distance ``d`` to the pad axis against height ``e_z`` above the pad, with the configured
+  boundary ``e_z = f(d)`` (``control.barrier.landing_shape``; the paper's is a 2-D cut of ``fig:lcbf_3d``).
 
 World ENU frame, metres, seconds since controller switch-on. Every time axis, and the paths,
 end a little after the last touchdown (:func:`gcs.report.canvas.time_window`); the run goes on

@@ -24,6 +24,8 @@ tick:
      the radii until no command is feasible: such a link is the stale-telemetry failsafe's job;
    - the nominal command tracks a point ``approach_height_m`` above each UAV's pad until the UAV is
      in its touchdown zone, then the pad itself;
+   - a UAV that has come to rest in its final descent (:mod:`gcs.supervisor.contact`) tracks its
+     pad's motion from where it rests instead of the pad's centre;
    - a UAV whose UGV state is stale, or whose UGV's liveliness token is gone, stops descending:
      its landing row is dropped and it tracks a point ``hold_height_m`` above the pad's last
      known position until fresh state returns;
@@ -31,7 +33,9 @@ tick:
 4. sends the setpoints (zero before switch-on and while holding); nothing non-finite or outside
    the box ever goes out;
 5. then, off the latency path: lets the UAV link send its periodic traffic and log the setpoints
-   (:meth:`~gcs.links.base.UavLink.after_setpoints`), counts the filter's fallbacks, records the tick
+   (:meth:`~gcs.links.base.UavLink.after_setpoints`), relays motion capture to the
+   ``external_vision`` UAVs (:mod:`gcs.supervisor.mocap_relay`; also at each take-in between
+   ticks), counts the filter's fallbacks, records the tick
    (``ticks.csv``, ``snapshots.jsonl``), advances every UAV's mission
    (:mod:`gcs.supervisor.mission`), flushes every log (:meth:`RunRecorder.flush`) and, when
    the loop drives the garbage collector (:mod:`gcs.supervisor.garbage`), collects.
@@ -56,7 +60,9 @@ from gcs.config import Config
 from gcs.control.filter import SafetyFilter
 from gcs.control.snapshot import Command, Snapshot
 from gcs.links.base import CMD_DO_SET_MODE, SEVERITY_WARNING, UavLink, UgvSource
+from gcs.supervisor.contact import GroundContact
 from gcs.supervisor.garbage import TickGarbage
+from gcs.supervisor.mocap_relay import MocapRelay
 from gcs.supervisor.mission import AIRBORNE_PHASES, HOLD_MODE_PARAMS, STREAMING_PHASES, Mission, PadView, Phase
 from gcs.supervisor.stale import stale_reach
 from gcs.supervisor.uncertainty import floors, position_uncertainty
@@ -107,8 +113,9 @@ class Supervisor:
     """Lands every UAV of ``config`` through ``uavs`` with UGV states from ``ugvs``."""
 
     def __init__(self, config: Config, uavs: UavLink, ugvs: UgvSource, recorder=None,
-                 garbage: TickGarbage | None = None):
+                 garbage: TickGarbage | None = None, mocap: MocapRelay | None = None):
         self.config = config
+        self.mocap = mocap
         self.garbage = garbage
         self.cfg = config.supervisor
         self.uavs = uavs
@@ -131,6 +138,7 @@ class Supervisor:
         self._statustexts_seen = [0.0] * len(self.uav_ids)
         self.switch_on_time: float | None = None
         self.in_touchdown = np.zeros(len(self.uav_ids), dtype=bool)
+        self.contact = GroundContact(len(self.uav_ids))
         self._was_fresh = np.zeros(len(self.uav_ids), dtype=bool)
         self._started_at: float | None = None
         self.stats = SupervisorStats()
@@ -173,6 +181,10 @@ class Supervisor:
                           for s in states])
         self.horizontal_uncertainty, self.uncertainty = position_uncertainty(
             states, self._uncertainty_floor, self.cfg.uncertainty.scale, self.cfg.uncertainty.max_m)
+        if self.mocap is not None:  # an estimate that far from motion capture is at least that uncertain
+            horizontal, total = self.mocap.disagreement(self.uav_ids, states, now)
+            np.maximum(self.horizontal_uncertainty, horizontal, out=self.horizontal_uncertainty)
+            np.maximum(self.uncertainty, total, out=self.uncertainty)
         command = snapshot = None
         velocity = np.zeros((len(states), 3))
         pads = self._pads(now)
@@ -186,6 +198,8 @@ class Supervisor:
         self._send_setpoints(now, velocity)
         sent = time.perf_counter()
         self.uavs.after_setpoints(now)
+        if self.mocap is not None:
+            self.mocap.relay(now)
         if command is not None:
             self._count(command, snapshot)
             if self.recorder is not None:
@@ -219,6 +233,8 @@ class Supervisor:
             if delay > lead:
                 self.uavs.wait(delay - lead)
                 self.ugvs.poll(clock())
+                if self.mocap is not None:
+                    self.mocap.relay(clock())
                 delay = (t - clock()) / speed
         if delay > 0:
             time.sleep(delay)
@@ -250,7 +266,9 @@ class Supervisor:
         reach = np.array([stale_reach(s, self._last_setpoint[k]) for k, s in enumerate(states)])
         grown = np.where(fresh, self._latency_margin(states, measured), np.minimum(sigma * age, reach))
         radius = self.radius + self.uncertainty + grown
+        resting = self.contact.update(now, self.in_touchdown & flying & fresh, velocity[:, 2] - pad_velocity[:, 2])
         approach = np.where(self.in_touchdown[:, None], pad_position, pad_position + self._approach_offset)
+        approach[resting, :2] = position[resting, :2]
         target_position = np.where(pad_fresh[:, None], approach, pad_position + self._hold_offset)
         target_velocity = np.where(pad_fresh[:, None], pad_velocity, 0.0)
         return Snapshot(
@@ -382,9 +400,12 @@ class Supervisor:
 
     def input_counts(self) -> dict[str, object]:
         """The ``inputs`` block of summary.json: what the links dropped or rejected, what was blocked."""
-        return {"uav_dropped": {str(u): self.uavs.state(u).dropped for u in self.uav_ids},
-                "ugv_received": self.ugvs.received, "ugv_rejected": self.ugvs.rejected,
-                "ugv_rejected_why": dict(self.ugvs.rejections), "setpoints_blocked": self.stats.unsafe_setpoints_blocked}
+        counts = {"uav_dropped": {str(u): self.uavs.state(u).dropped for u in self.uav_ids},
+                  "ugv_received": self.ugvs.received, "ugv_rejected": self.ugvs.rejected,
+                  "ugv_rejected_why": dict(self.ugvs.rejections), "setpoints_blocked": self.stats.unsafe_setpoints_blocked}
+        if self.mocap is not None:
+            counts["mocap"] = self.mocap.counts()
+        return counts
 
     def hold_airborne(self) -> list[int]:
         """Command every airborne UAV to hold (AUTO.LOITER); returns their ids."""

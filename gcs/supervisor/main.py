@@ -2,8 +2,8 @@
 
 Connects to each UAV (``uavs[k].mavlink.url``, default PX4 SITL's ``udpin:0.0.0.0:14540+k``)
 with pymavlink (or MAVSDK with ``supervisor.link: mavsdk``), takes UGV states from Zenoh
-(``supervisor.ugv_source``), and runs the control loop at ``control.rate_hz`` on a monotonic
-clock (``supervisor.speed`` times faster to pair with an accelerated ``safeland sim``).
+(``supervisor.ugv_source``), relays motion capture to the ``external_vision`` UAVs, and runs the
+control loop at ``control.rate_hz`` on a monotonic clock (``supervisor.speed`` times faster to pair with an accelerated ``safeland sim``).
 
 Exit status: 0 once every UAV has landed and disarmed and no two UAVs came closer than the
 sum of their radii (as the supervisor measured them); 1 if a UAV failed or a pair came too
@@ -29,6 +29,7 @@ from gcs.report.verdict import FAILED, separation_failures
 from gcs.supervisor.garbage import TickGarbage
 from gcs.supervisor.loop import Supervisor
 from gcs.supervisor.mission import Phase
+from gcs.supervisor.mocap_relay import MocapRelay
 from gcs.supervisor.recorder import RunRecorder
 
 log = logging.getLogger(__name__)
@@ -81,6 +82,27 @@ def open_links(config: Config, recorder: RunRecorder, clock: Callable[[], float]
     return uavs, ugvs
 
 
+def mocap_link_problem(config: Config) -> str | None:
+    """Why the config's UAV link cannot serve its ``external_vision`` UAVs, or None."""
+    vision = [u.id for u in config.external_vision_uavs()]
+    if vision and config.supervisor.link == "mavsdk":
+        return (f"supervisor.link mavsdk does not relay motion capture to the external_vision UAVs {vision}: "
+                f"use supervisor.link pymavlink, or positioning gps")
+    return None
+
+
+def open_mocap(config: Config, uavs, clock: Callable[[], float]) -> MocapRelay | None:
+    """The motion-capture relay of the ``external_vision`` UAVs (None when there are none)."""
+    problem = mocap_link_problem(config)
+    if problem is not None:
+        raise ValueError(problem)
+    if not config.external_vision_uavs():
+        return None
+    from gcs.links.zenoh_mocap import ZenohMocapSource
+
+    return MocapRelay(config, ZenohMocapSource(config, clock), uavs)
+
+
 def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
               on_tick=None) -> tuple[int, Supervisor]:
     """Run the supervisor until every UAV is landed or failed; returns (exit status, supervisor)."""
@@ -90,7 +112,7 @@ def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
     recorder = RunRecorder(run_dir, config)
     (run_dir / "clock.json").write_text(json.dumps(clock.anchor()) + "\n")
     garbage = TickGarbage()
-    uavs = ugvs = supervisor = None
+    uavs = ugvs = mocap = supervisor = None
     status = 1
 
     def _stop(signum, _frame):
@@ -102,7 +124,8 @@ def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
             uavs, ugvs = open_links(config, recorder, clock, signing)
         except OSError as error:  # a port taken, a device missing: the message names it
             raise InputError(f"cannot open the vehicle links: {error}") from None
-        supervisor = Supervisor(config, uavs, ugvs, recorder=recorder, garbage=garbage)
+        mocap = open_mocap(config, uavs, clock)
+        supervisor = Supervisor(config, uavs, ugvs, recorder=recorder, garbage=garbage, mocap=mocap)
         period = 1.0 / config.control.rate_hz
         garbage.start()
         next_tick = clock()
@@ -129,7 +152,7 @@ def supervise(config: Config, run_dir: Path, duration_s: float | None = None,
             held = supervisor.hold_airborne()
             if held:
                 log.warning("holding UAVs %s (AUTO.LOITER)", held)
-        for link in (uavs, ugvs):
+        for link in (uavs, ugvs, mocap.source if mocap is not None else None):
             if link is not None:
                 link.close()
         if supervisor is not None:
@@ -157,6 +180,9 @@ def run(args: argparse.Namespace) -> int:
     run_dir = args.out or Path("runs") / f"supervise-{datetime.now():%Y%m%d-%H%M%S}"
     if run_dir.exists() and any(run_dir.iterdir()):
         raise InputError(f"{run_dir} already holds a run; choose another --out")
+    problem = mocap_link_problem(config)
+    if problem is not None:
+        raise InputError(problem)
     if config.mavlink.signing.key_file:
         SigningKey.load(config.mavlink.signing.key_file)  # a bad key stops here, before any link opens
     status, supervisor = supervise(config, run_dir, duration_s=args.duration)

@@ -37,7 +37,8 @@ SIM_READY_TIMEOUT_S = 60.0
 
 class SimTruth:
     """Binds the simulator's GCS port, asks every vehicle heard there for HIL_STATE_QUATERNION
-    and keeps each sample with its receive time (``time.monotonic()``), world ENU about ``origin``."""
+    and keeps each sample with its receive time (``time.monotonic()``), world ENU about ``origin``,
+    and every HEARTBEAT's arming and mode beside it, as :class:`support.px4_sitl.TruthRecorder` does."""
 
     def __init__(self, port: int, origin: tuple[float, float, float]):
         self.origin = origin
@@ -68,6 +69,9 @@ class SimTruth:
                                                         mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
                                                         TRUTH_INTERVAL_US, 0, 0, 0, 0, 0)
                     self._sock.sendto(ask.pack(self._mav), sender)
+                if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                    self.tracks.setdefault(system, TruthTrack()).modes.append(
+                        (now, bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode))
                 if msg.get_msgId() != mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
                     continue
                 e, n, u = pymap3d.geodetic2enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, lat0, lon0, alt0)
@@ -85,11 +89,13 @@ class SimTruth:
         self._sock.close()
 
 
-def fly_sim(work: Path, config: dict, timeout_s: float = 240.0, supervisor_cli: list[str] | None = None) -> Flight:
+def fly_sim(work: Path, config: dict, timeout_s: float = 240.0, supervisor_cli: list[str] | None = None,
+            out_option: str = "--out") -> Flight:
     """Fly ``config`` (from :func:`support.px4_flight.px4_scenario`) on ``safeland sim`` at real time.
 
     ``supervisor_cli`` replaces the command that runs the supervisor (default: this checkout's
-    ``safeland``), e.g. another checkout's, to fly an older supervisor on this simulator.
+    ``safeland``), e.g. another checkout's, to fly an older supervisor on this simulator;
+    ``out_option`` is its option for the run folder (``--run-dir`` before ``--out``).
     """
     data = json.loads(json.dumps(config))
     ports = distinct_free_ports(len(data["uavs"]) + 1)
@@ -113,7 +119,7 @@ def fly_sim(work: Path, config: dict, timeout_s: float = 240.0, supervisor_cli: 
         if not ready or sim.poll() is not None:
             raise RuntimeError(f"safeland sim not ready:\n{tail(work / 'sim.err')}")
         with open(work / "supervise.out", "w") as out, open(work / "supervise.err", "w") as err:
-            supervisor = subprocess.Popen((supervisor_cli or CLI) + ["-v", "supervise", str(path), "--run-dir", str(run_dir)],
+            supervisor = subprocess.Popen((supervisor_cli or CLI) + ["-v", "supervise", str(path), out_option, str(run_dir)],
                                           stdout=out, stderr=err)
         try:
             status = supervisor.wait(timeout_s)
@@ -124,9 +130,10 @@ def fly_sim(work: Path, config: dict, timeout_s: float = 240.0, supervisor_cli: 
         stop(sim)
         truth.close()
     by_system = truth.arrays()
-    systems = {u.id: u.mavlink.system_id or u.id for u in parsed.uavs}
+    systems = {u.id: u.mavlink.system_id or u.id for u in parsed.uavs if (u.mavlink.system_id or u.id) in by_system}
     return Flight(status=status, run_dir=run_dir, config=data,
-                  truth={uav: by_system[system] for uav, system in systems.items() if system in by_system}, pads=pads,
+                  truth={uav: by_system[system] for uav, system in systems.items()},
+                  modes={uav: list(truth.tracks[system].modes) for uav, system in systems.items()}, pads=pads,
                   stderr=tail(work / "supervise.err", 6000), phases=supervisor_phases(work))
 
 
