@@ -184,7 +184,7 @@ def test_offboard_flight_never_sends_nan(sim):
             value = getattr(m, name)
             values = value if isinstance(value, (list, tuple)) else [value]
             assert all(not (isinstance(v, float) and not math.isfinite(v)) for v in values), (m.get_type(), name)
-    assert of(got, "LOCAL_POSITION_NED")[-1].z < -0.5
+    assert server.world.uav_position[0, 2] > 0.1  # it left the ground (by truth: the estimate is GPS-like)
 
 
 def test_bench_sim_reports_a_real_time_factor():

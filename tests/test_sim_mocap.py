@@ -22,7 +22,7 @@ def sim():
     uav_ports = free_ports(2)
     config = parse_config({
         "zenoh": {"listen": [f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"]},
-        "sim": {"gcs_port": None},
+        "sim": {"gcs_port": None, "estimator": {"enabled": False}},  # frames only: estimates are the truth
         "ugvs": [{"id": 1, "start": [1.0, 2.0, 0.1]}, {"id": 2, "start": [4.0, 2.0, 0.1]}],
         "uavs": [{"id": 1, "target_ugv": 2, "start": [-1.5, 3.0, 0.0], "positioning": "external_vision",
                   "mocap_body": "alpha", "mavlink": {"sim_port": uav_ports[0]}},
