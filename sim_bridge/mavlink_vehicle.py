@@ -37,9 +37,10 @@ import pymap3d
 from pymavlink.dialects.v20 import development as mavlink
 from pymavlink.generator.mavcrc import mcrf4xx as _mcrf4xx
 
-from gcs.config import SigningKey
+from gcs.config import GPS_ERRORS, PositioningErrors, SigningKey
 from sim_bridge.clock import SimClock
 from sim_bridge.faults import FaultyLink, LinkFaults
+from sim_bridge.land_detector import RANGE_VALID_M
 from sim_bridge.px4_modes import (
     ACCEPTED,
     DENIED,
@@ -107,7 +108,11 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "SYSTEM_TIME": 1.0, "BATTERY_STATUS": 0.5, "CURRENT_MODE": 0.5, "HOME_POSITION": 0.5,
     "VIBRATION": 0.5,
 }
-MSG_IDS: dict[str, int] = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
+#: streams PX4 sends only on request (MAV_CMD_SET_MESSAGE_INTERVAL): name -> rate (Hz) of an
+#: interval of 0. HIL_STATE_QUATERNION is SIH's ground truth (``time_usec`` 0, as PX4 sends it).
+REQUESTED_RATES_HZ: dict[str, float] = {"HIL_STATE_QUATERNION": 50.0}
+MSG_IDS: dict[str, int] = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
+                           for name in (*DEFAULT_RATES_HZ, *REQUESTED_RATES_HZ)}
 MSG_IDS["AUTOPILOT_VERSION"] = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 
 
@@ -179,24 +184,27 @@ class GeodeticFrame:
 class FleetTelemetry:
     """Everything the UAVs report at one instant, computed for all N at once.
 
-    Built from the world's read-outs after each tick. ``rows[i]`` is UAV ``i``'s record as a
-    list of Python floats (per-vehicle message building is then cheap), its columns named by
-    the class attributes: positions relative to the boot position (the local NED origin, m),
-    velocities (m/s) in NED, body rates (rad/s) in FRD, Euler angles (rad, NED/FRD), thrust
-    (fraction of full), resting (1.0 or 0.0) and clearance (m). ``boot_enu`` (N, 3) holds
-    each UAV's boot position in world ENU; ``local_origin_enu`` (N, 3) the origins of their local
-    frames (default: the boot positions, PX4's EKF origin under GPS; the world origin for a UAV
-    under motion capture).
+    Built from the world's read-outs and the estimate's errors after each tick. ``rows[i]`` is
+    UAV ``i``'s record as a list of Python floats (per-vehicle message building is then cheap),
+    its columns named by the class attributes: the *estimated* positions relative to the boot
+    position (the local NED origin, m) and velocities (m/s) in NED, the true positions relative
+    to the boot position, body rates (rad/s) in FRD, Euler angles (rad, NED/FRD), thrust (PX4's
+    normalized collective thrust setpoint), the true clearance (m, what the range finder
+    measures), the norm of the roll and pitch rates (rad/s), of the specific force (m/s^2), and
+    the estimated clearance (m); the true velocities (NED, m/s) beside the estimated ones.
+    ``boot_enu`` (N, 3) holds each UAV's boot position in world ENU; ``local_origin_enu`` (N, 3)
+    the origins of their local frames (default: the boot positions, PX4's EKF origin under GPS;
+    the world origin for a UAV under motion capture).
     """
 
-    POS, TRUE_POS, VEL, SURFACE_VEL, RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
-    ROLL, YAW, PITCH, THRUST, RESTING, CLEARANCE = 15, 16, 17, 18, 19, 20
+    POS, TRUE_POS, VEL, TRUE_VEL, RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
+    ROLL, YAW, PITCH, THRUST, CLEARANCE, TILT_RATE, SPECIFIC_FORCE, EST_CLEARANCE = 15, 16, 17, 18, 19, 20, 21, 22
     #: the ENU / FLU vector columns 0..14 -> NED / FRD: source columns and signs
     _VECTOR_ORDER = np.array([1, 0, 2, 4, 3, 5, 7, 6, 8, 10, 9, 11, 12, 13, 14])
     _VECTOR_SIGNS = np.array([1.0, 1.0, -1.0] * 4 + [1.0, -1.0, -1.0])
 
     def __init__(self, origin: tuple[float, float, float], boot_enu: np.ndarray, noise_m: np.ndarray,
-                 rng: np.random.Generator, max_thrust_N: float, local_origin_enu: np.ndarray | None = None):
+                 rng: np.random.Generator, hover_thrust: float, local_origin_enu: np.ndarray | None = None):
         self.origin = origin
         self.frame = GeodeticFrame(origin)
         self.boot_enu = boot_enu.copy()
@@ -204,44 +212,44 @@ class FleetTelemetry:
         self.noise_m = noise_m
         self._noisy = bool(noise_m.any())
         self.rng = rng
-        self.max_thrust_N = max_thrust_N
+        self.hover_thrust = hover_thrust
         self.boot_geodetic = np.stack(self.frame.to_geodetic(boot_enu), axis=1)
         n = len(boot_enu)
         self._enu = enu = np.zeros((n, 15))
-        self._block = block = np.zeros((n, 21))
+        self._block = block = np.zeros((n, 23))
         # column views of the two blocks (_col_*), named for what update() writes into them
         self._col_reported, self._col_true, self._col_velocity = enu[:, 0:3], enu[:, 3:6], enu[:, 6:9]
-        self._col_surface_velocity, self._col_rates = enu[:, 9:12], enu[:, 12:15]
+        self._col_true_velocity, self._col_rates = enu[:, 9:12], enu[:, 12:15]
         self._col_vectors, self._col_roll_yaw = block[:, :15], block[:, 15:17]
-        self._col_pitch, self._col_thrust, self._col_resting, self._col_clearance = block[:, 17], block[:, 18], block[:, 19], block[:, 20]
-        self._surface_vel = np.zeros((0, 3))
+        self._col_pitch, self._col_thrust, self._col_clearance = block[:, 17], block[:, 18], block[:, 19]
+        self._col_tilt_rate, self._col_force, self._col_est_clearance = block[:, 20], block[:, 21], block[:, 22]
+        self._gravity = np.zeros(3)
         self.rows: list[list[float]] = []
 
-    def update(self, world, pad_enu: np.ndarray, pad_radius: np.ndarray, ugv_vel_enu: np.ndarray) -> None:
-        """Read the world (positions, attitude, contact) and refresh :attr:`rows`.
+    def update(self, world, pad_enu: np.ndarray, pad_radius: np.ndarray, position_error: np.ndarray,
+               velocity_error: np.ndarray) -> None:
+        """Read the world (positions, attitude, thrust) and the estimate's errors (N, 3), world ENU
+        (m, m/s), and refresh :attr:`rows`.
 
         Geodetic positions (:meth:`geodetic`), quaternions (:meth:`quaternions`) and IMU values
         (:meth:`imu`) are computed on first use after each update: not every tick sends them.
         """
         p = world.uav_position
-        contact = world.contact
-        reported = p
+        reported = p + position_error
         if self._noisy:
-            reported = p + self.rng.standard_normal(p.shape) * self.noise_m[:, None]
+            reported += self.rng.standard_normal(p.shape) * self.noise_m[:, None]
         rot = world.uav_rotation.take(_NED_ROWS, axis=1)
         rot *= _NED_FRD_SIGNS
         rot += 0.0  # zeros +0.0, as the matrix products gave them (the sign of a zero pitch shows on the wire)
-        self._world, self._rot, self._reported = world, rot, reported
-        self._geodetic = self._quaternions = self._imu = None
+        self._world, self._rot, self._reported, self._true = world, rot, reported, p
+        self._geodetic = self._true_geodetic = self._quaternions = self._imu = None
         np.subtract(reported, self.local_origin_enu, self._col_reported)
         np.subtract(p, self.local_origin_enu, self._col_true)
-        self._col_velocity[...] = world.uav_velocity
-        # the surface a UAV rests on by its contact index: pads, then the ground and "airborne" (both still)
-        if len(self._surface_vel) != len(ugv_vel_enu) + 2:
-            self._surface_vel = np.zeros((len(ugv_vel_enu) + 2, 3))
-        self._surface_vel[:-2] = ugv_vel_enu
-        self._surface_vel.take(contact, axis=0, out=self._col_surface_velocity)
-        self._col_rates[...] = world.uav_body_rates
+        velocity = world.uav_velocity
+        self._col_true_velocity[...] = velocity
+        np.add(velocity, velocity_error, self._col_velocity)
+        rates = self._col_rates
+        rates[...] = world.uav_body_rates
         np.multiply(self._enu.take(self._VECTOR_ORDER, axis=1), self._VECTOR_SIGNS, self._col_vectors)
         flat = rot.reshape(-1, 9)
         np.arctan2(flat[:, 7:2:-4], flat[:, 8::-8], self._col_roll_yaw)  # roll (r21, r22), yaw (r10, r00)
@@ -250,12 +258,17 @@ class FleetTelemetry:
         np.maximum(pitch, -1.0, out=pitch)
         np.arcsin(pitch, pitch)
         np.negative(pitch, pitch)
+        self._gravity[2] = g = world.params.gravity_mps2
         thrust = self._col_thrust
-        np.divide(world.thrust_N, self.max_thrust_N, thrust)
+        np.multiply(np.linalg.norm(world.acceleration_command + self._gravity, axis=1), self.hover_thrust / g, thrust)
+        thrust *= world.armed
         np.minimum(thrust, 1.0, out=thrust)
-        np.maximum(thrust, 0.0, out=thrust)
-        np.not_equal(contact, -2, self._col_resting)
-        self._col_clearance[...] = _clearance(p, pad_enu, pad_radius)
+        np.hypot(rates[:, 0], rates[:, 1], self._col_tilt_rate)
+        self._col_force[...] = np.linalg.norm(world.uav_acceleration + self._gravity, axis=1)
+        clearance = self._col_clearance
+        clearance[...] = _clearance(p, pad_enu, pad_radius)
+        np.add(clearance, position_error[:, 2], self._col_est_clearance)
+        np.maximum(self._col_est_clearance, 0.0, out=self._col_est_clearance)
         self.rows = self._block.tolist()
 
     def geodetic(self) -> tuple[list[int], list[int], list[float]]:
@@ -267,6 +280,15 @@ class FleetTelemetry:
             self._geodetic = (np.rint(lat, lat).astype(np.int64).tolist(), np.rint(lon, lon).astype(np.int64).tolist(),
                               alt.tolist())
         return self._geodetic
+
+    def true_geodetic(self) -> tuple[list[int], list[int], list[int]]:
+        """True positions as (lat 1e-7 deg, lon 1e-7 deg, alt mm AMSL): SIH's ground truth."""
+        if self._true_geodetic is None:
+            lat, lon, alt = self.frame.to_geodetic(self._true)
+            self._true_geodetic = (np.rint(lat * 1e7).astype(np.int64).tolist(),
+                                   np.rint(lon * 1e7).astype(np.int64).tolist(),
+                                   np.rint(alt * 1000.0).astype(np.int64).tolist())
+        return self._true_geodetic
 
     def quaternions(self) -> list[list[float]]:
         """Attitude quaternions (w, x, y, z), body FRD to NED."""
@@ -284,10 +306,11 @@ class FleetTelemetry:
         return self._imu
 
     def state(self, i: int) -> VehicleState:
-        """The commander's (noise-free) view of UAV ``i``."""
+        """What UAV ``i``'s PX4 sees of itself: its estimate, thrust, rates and range finder."""
         row = self.rows[i]
-        return VehicleState(tuple(row[self.TRUE_POS]), tuple(row[self.VEL]), row[self.YAW],
-                            row[self.RESTING] > 0.5, tuple(row[self.SURFACE_VEL]), row[self.CLEARANCE])
+        return VehicleState(tuple(row[self.POS]), tuple(row[self.VEL]), row[self.YAW], row[self.THRUST],
+                            row[self.TILT_RATE], row[self.SPECIFIC_FORCE], row[self.EST_CLEARANCE],
+                            row[self.CLEARANCE] > RANGE_VALID_M)
 
     def yaw(self, i: int) -> float:
         """UAV ``i``'s yaw, rad (NED: from north towards east)."""
@@ -470,12 +493,16 @@ class MavlinkVehicle:
     signing : SigningKey, optional
         With a key, every frame sent is signed and unsigned or wrongly signed frames received
         are dropped and counted (``stats.rx_bad_signature``).
+    accuracy : PositioningErrors, optional
+        The vehicle's positioning: ESTIMATOR_STATUS reports its ``reported_*`` accuracies (default:
+        GPS, as PX4 on GPS and barometer).
     """
 
     def __init__(self, index: int, sysid: int, commander: Px4Commander, destinations: list[tuple[str, int]],
                  clock: SimClock, faults: LinkFaults, rng: np.random.Generator, bind_host: str = "127.0.0.1",
-                 signing: SigningKey | None = None):
+                 signing: SigningKey | None = None, accuracy: PositioningErrors = GPS_ERRORS):
         self.index = index
+        self.accuracy = accuracy
         self.sysid = sysid
         self.commander = commander
         self.clock = clock
@@ -735,7 +762,7 @@ class MavlinkVehicle:
         if interval_us < 0:
             stream.period = 0.0
         elif interval_us == 0:
-            stream.period = 1.0 / DEFAULT_RATES_HZ[stream.name]
+            stream.period = 1.0 / (DEFAULT_RATES_HZ.get(stream.name) or REQUESTED_RATES_HZ[stream.name])
         else:
             stream.period = max(interval_us * 1e-6, 0.001)
         stream.next_t = t
@@ -881,7 +908,7 @@ class MavlinkVehicle:
         """Every PX4 stream at its default rate; each builder gives its message's fields in encode order."""
         clock, c = self.clock, self.commander
         T = FleetTelemetry
-        POS, VEL, RATES, ROLL, PITCH, YAW = T.POS, T.VEL, T.RATES, T.ROLL, T.PITCH, T.YAW
+        POS, VEL, TRUE_VEL, RATES, ROLL, PITCH, YAW = T.POS, T.VEL, T.TRUE_VEL, T.RATES, T.ROLL, T.PITCH, T.YAW
         THRUST, CLEARANCE = T.THRUST, T.CLEARANCE
 
         def heartbeat(t, i):
@@ -992,7 +1019,9 @@ class MavlinkVehicle:
                     int(volts * 1000), centiamps, remaining, 0, 0, 0, 0, 0, 0)
 
         def estimator_status(t, i):
-            return (self._us, 0x3FF, 0.01, 0.01, 0.01, 0.01, 0.01, 0.0, 0.3, 0.5)
+            a = self.accuracy
+            vertical = a.reported_epv_m if c.armed else a.reported_epv_rest_m
+            return (self._us, 0x3FF, 0.01, 0.01, 0.01, 0.01, 0.01, 0.0, a.reported_eph_m, vertical)
 
         def mission_current(t, i):
             return (0, 0, mavlink.MISSION_STATE_NO_MISSION, 0)
@@ -1044,9 +1073,18 @@ class MavlinkVehicle:
         def vibration(t, i):
             return (self._us, 0.01, 0.01, 0.01, 0, 0, 0)
 
+        def hil_state_quaternion(t, i):
+            tel = self.tel
+            row = tel.rows[i]
+            lat_e7, lon_e7, alt_mm = tel.true_geodetic()
+            v, r = row[TRUE_VEL], row[RATES]
+            return (0, tel.quaternions()[i], r[0], r[1], r[2], lat_e7[i], lon_e7[i], alt_mm[i],
+                    _cm(v[0]), _cm(v[1]), _cm(v[2]), 0, 0, 0, 0, 0)
+
         builders = locals()
-        return [_Stream(name, MSG_IDS[name], 1.0 / hz, t0, builders[name.lower()], self.framer.encoder(name))
-                for name, hz in DEFAULT_RATES_HZ.items()]
+        rates = [(name, 1.0 / hz) for name, hz in DEFAULT_RATES_HZ.items()] + [(name, 0.0) for name in REQUESTED_RATES_HZ]
+        return [_Stream(name, MSG_IDS[name], period, t0, builders[name.lower()], self.framer.encoder(name))
+                for name, period in rates]
 
     def _home_geodetic(self) -> tuple[float, float, float]:
         """Home (lat deg, lon deg, alt m AMSL), recomputed only when the commander moves home."""

@@ -170,18 +170,23 @@ def fly(work: Path, fleet: Px4Fleet, config: dict, timeout_s: float = 240.0, on_
     finally:
         stop(supervisor)
         stop(ugvs)
+    truth_by_system = fleet.truth_arrays()
+    truth = {uav["id"]: truth_by_system[instance.system_id] for uav, instance in zip(data["uavs"], fleet.instances)}
+    modes = {uav["id"]: list(fleet.truth.tracks[instance.system_id].modes)
+             for uav, instance in zip(data["uavs"], fleet.instances)}
+    return Flight(status=status, run_dir=run_dir, config=data, truth=truth, modes=modes, pads=pads,
+                  stderr=tail(work / "supervise.err", 6000), phases=supervisor_phases(work))
+
+
+def supervisor_phases(work: Path) -> dict[int, str]:
+    """Each UAV's last phase as the supervisor printed it ("UAV k: phase ...") in ``work``."""
     phases = {}
     for line in (work / "supervise.out").read_text().splitlines() + (work / "supervise.err").read_text().splitlines():
         if line.startswith("UAV ") and ":" in line:
             uav, rest = line[4:].split(":", 1)
             if uav.isdigit():
                 phases[int(uav)] = rest.strip().split(" ")[0]
-    truth_by_system = fleet.truth_arrays()
-    truth = {uav["id"]: truth_by_system[instance.system_id] for uav, instance in zip(data["uavs"], fleet.instances)}
-    modes = {uav["id"]: list(fleet.truth.tracks[instance.system_id].modes)
-             for uav, instance in zip(data["uavs"], fleet.instances)}
-    return Flight(status=status, run_dir=run_dir, config=data, truth=truth, modes=modes, pads=pads,
-                  stderr=tail(work / "supervise.err", 6000), phases=phases)
+    return phases
 
 
 @dataclass
