@@ -49,7 +49,9 @@ def random_scenario(n: int, seed: int, spacing_m: float = 3.0, sigma: float = 2.
     The law fits the dynamics: the paper's (order 1) for ``kinematic``, the lag-aware one for
     ``quadrotor`` with ``tau_s`` (default the offline quadrotor's ``[0.8, 0.5]``, as in
     ``configs/scenario*.yaml``; PX4-like vehicles over MAVLink want ``[1.5, 0.35]`` with
-    ``tau_fast_ratio`` 0.28, as in ``configs/scenario*-px4.yaml``).
+    ``tau_fast_ratio`` 0.28, as in ``configs/scenario*-px4.yaml``). Its UAVs fly under motion
+    capture (``positioning: external_vision``), as the paper's did: GPS's uncertainty would grow
+    every radius by about 1.3 m, more than the grid's spacing allows.
     """
     rng = np.random.default_rng(seed)
     side = math.ceil(math.sqrt(n))
@@ -78,7 +80,8 @@ def random_scenario(n: int, seed: int, spacing_m: float = 3.0, sigma: float = 2.
     start = block_derangement(n)
     order, tau = (1, 0.5) if dynamics == "kinematic" else (2, [0.8, 0.5])
     tau = tau if tau_s is None else tau_s
-    uavs = [{"id": k + 1, "target_ugv": k + 1, "start_on_ugv": int(start[k]) + 1, "radius_m": 0.25, "tau_s": tau}
+    uavs = [{"id": k + 1, "target_ugv": k + 1, "start_on_ugv": int(start[k]) + 1, "radius_m": 0.25, "tau_s": tau,
+             "positioning": "external_vision"}
             for k in range(n)]
     data = {
         "name": f"random-{n}-seed{seed}",

@@ -9,7 +9,7 @@ TICK = 0.02
 def run(contact: GroundContact, t0: float, seconds: float, in_zone: bool, vz: float) -> tuple[float, bool]:
     t, seen = t0, False
     while t < t0 + seconds:
-        seen = bool(contact.update(t, np.array([in_zone]), np.array([vz]))[0])
+        seen = bool(contact.update(t, np.array([in_zone]), np.array([vz]), np.array([0.1 + t]))[0])
         t += TICK
     return t, seen
 
@@ -40,3 +40,13 @@ def test_leaving_the_zone_forgets_the_contact():
     assert not resting
     _, resting = run(contact, t, 1.0, True, 0.0)
     assert not resting
+
+
+def test_the_distance_from_the_pad_is_kept_from_the_moment_of_contact():
+    contact = GroundContact(1)
+    t, _ = run(contact, 0.0, 1.0, True, -0.7)
+    t, resting = run(contact, t, 1.0, True, 0.0)
+    assert resting
+    first = float(contact.distance_at_contact[0])
+    run(contact, t, 1.0, True, 0.0)
+    assert contact.distance_at_contact[0] == first and first < 0.1 + t

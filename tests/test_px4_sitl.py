@@ -34,13 +34,16 @@ CLEARANCE_FLOOR_M = 0.2
 
 #: PX4's custom_mode of AUTO.LOITER (Hold): main mode 4 (AUTO), sub mode 3 (LOITER)
 PX4_HOLD = (3 << 24) | (4 << 16)
+#: the lost UAV's link is cut once it is truly this high (m): PX4 flies on with its last setpoint for
+#: COM_OF_LOSS_T before it holds, and a GPS estimate may read it 1 m higher than it is
+CUT_HEIGHT_M = 1.0
 #: pads moving north (m/s, world ENU)
 PAD_VELOCITY = (0.0, 0.3, 0.0)
 
 
 def _fly(tmp_path, config, relay_uav: int | None = None, positioning: str = "gps", **fly_options):
     """Fly ``config`` on three fresh PX4 instances; ``relay_uav``: that UAV's link goes through a
-    :class:`CuttableRelay`, handed to ``on_start(supervisor, run_dir, relay)``; under
+    :class:`CuttableRelay`, handed to ``on_start(supervisor, run_dir, relay, fleet)``; under
     ``external_vision`` the instances fuse the test bed's motion capture (SIH's truth)."""
     with Px4Fleet(homes(HOMES_EAST_M), tmp_path / "px4", origin=ORIGIN, positioning=positioning) as fleet:
         if positioning == "external_vision":
@@ -57,7 +60,8 @@ def _fly(tmp_path, config, relay_uav: int | None = None, positioning: str = "gps
             on_start = fly_options.pop("on_start")
             try:
                 flight = fly(tmp_path, fleet, config, urls={relay_uav: relay.url},
-                             on_start=lambda supervisor, run_dir: on_start(supervisor, run_dir, relay), **fly_options)
+                             on_start=lambda supervisor, run_dir: on_start(supervisor, run_dir, relay, fleet),
+                             **fly_options)
             finally:
                 relay.close()
     try:
@@ -90,9 +94,17 @@ def test_three_external_vision_vehicles_swap_ends_and_land_within_15_cm(tmp_path
     _assert_landed_safely(flight, verdict, EXTERNAL_VISION_TOUCHDOWN_M)
 
 
-def test_three_gps_vehicles_swap_ends_and_land_on_pads_moving_at_0_3_mps(tmp_path):
+def test_three_gps_vehicles_swap_ends_and_touch_down_on_pads_moving_at_0_3_mps(tmp_path):
+    """Judged on truth up to each UAV's first ground contact: SIH's ground does not move with a pad, so
+    a UAV that touched down on its moving pad stays behind while the pad drives on, and PX4 (its
+    velocity loop fighting the ground) may report ON_GROUND late or not at all. The supervisor's own
+    verdict after contact is therefore not asserted here (docs/px4.md)."""
     flight, verdict = _fly(tmp_path, px4_scenario(HOMES_EAST_M, SWAP_PADS_EAST_M, pad_velocity=PAD_VELOCITY))
-    _assert_landed_safely(flight, verdict, GPS_TOUCHDOWN_M)
+    assert all(verdict.took_off.values()) and len(verdict.took_off) == 3, verdict.took_off
+    assert verdict.min_separation_m >= SEPARATION_M, verdict.line()
+    assert sorted(verdict.touchdown_error_m) == [1, 2, 3], verdict.line()
+    assert max(verdict.touchdown_error_m.values()) <= GPS_TOUCHDOWN_M, verdict.line()
+    assert min(verdict.lowest_far_from_pad_m.values()) >= CLEARANCE_FLOOR_M, verdict.line()
 
 
 def test_three_gps_vehicles_land_through_the_mavsdk_backend(tmp_path):
@@ -118,22 +130,30 @@ def _when_landing_starts(run_dir, uav: int, timeout_s: float) -> bool:
 
 
 def test_a_vehicle_whose_link_is_lost_is_held_by_px4_and_avoided_as_a_stale_obstacle(tmp_path):
-    """UAV 2's link is cut as its landing starts (it hovers 1.5 m over its pad, slow): PX4's offboard-loss
+    """UAV 2's link is cut once it is landing and truly at least 1 m up (it hovers over its pad, slow): PX4's offboard-loss
     failsafe holds it (COM_OBL_RC_ACT 5, set by the supervisor), the supervisor keeps it in the law
     as a stale obstacle, UAVs 1 and 3 swap past it and land; UAV 2 is reported failed."""
     lost = 2
     cut_at = []
 
-    def cut_during_landing(_supervisor, run_dir, relay):
+    def cut_during_landing(_supervisor, run_dir, relay, fleet):
+        track = fleet.truth.tracks[fleet.instances[lost - 1].system_id]
+
         def watch():
-            if _when_landing_starts(run_dir, lost, 60.0):
-                relay.cut()
-                cut_at.append(time.monotonic())
+            if not _when_landing_starts(run_dir, lost, 60.0):
+                return
+            deadline = time.monotonic() + 20.0
+            while time.monotonic() < deadline and not (track.position and track.position[-1][2] >= CUT_HEIGHT_M):
+                time.sleep(0.02)
+            relay.cut()
+            cut_at.append((time.monotonic(), track.position[-1][2] if track.position else None))
         threading.Thread(target=watch, daemon=True).start()
 
     flight, verdict = _fly(tmp_path, px4_scenario(HOMES_EAST_M, SWAP_PADS_EAST_M), relay_uav=lost,
                            on_start=cut_during_landing)
     assert cut_at, "UAV 2 never started landing: the link was not cut"
+    assert cut_at[0][1] is not None and cut_at[0][1] >= CUT_HEIGHT_M, f"cut at a true height of {cut_at[0][1]} m"
+    cut_at = [cut_at[0][0]]
     assert flight.phases == {1: "landed", 2: "failed", 3: "landed"}, flight.stderr
     assert flight.status == 1
     held = [t for t, armed, mode in flight.modes[lost] if t > cut_at[0] and armed and mode == PX4_HOLD]

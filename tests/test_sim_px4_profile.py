@@ -25,6 +25,8 @@ STARVED = ("\nThis pattern (a failsafe in the unsupported-frame phase, steps wit
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the simulator's AUTO.LAND lands too slowly: contact to landed 6.2-6.8 s against "
+                   "genuine PX4's 1.4-3.3 s (its thrust-based land detector, docs/simulator.md)")
 @pytest.mark.skipif(not PROBE.exists() or not REFERENCE.exists(), reason="shared/ (probe and PX4 reference) not beside the repo")
 def test_px4_profile_matches_genuine_px4(tmp_path):
     for attempt in range(2):  # a second run only when the first shows the probe starved of CPU

@@ -29,12 +29,17 @@ def _distance_to_pads_at(ticks, t):
     return np.linalg.norm(ticks.position[k] - ticks.pad_position[k], axis=1)
 
 
+#: where a kinematic UAV rests on its pad (m): the touchdown zone's 0.7 m/s final descent (PX4's land
+#: detector needs it) from up to 0.2 m off the axis, centred at kp = 2 on the way down, leaves about 4 cm
+RESTING_M = 0.05
+
+
 def test_kinematic_scenario1_reproduces_the_paper(tmp_path):
     summary, ticks = _run(tmp_path, "scenario1", "kinematic", "control.barrier.order=1")
     assert 0.6 <= _altitude_peak_time(ticks, 2) <= 0.85, "UAV 3 climbs at about 0.7 s in the paper"
     assert 1.15 <= _altitude_peak_time(ticks, 1) <= 1.45, "UAV 2 climbs at about 1.3 s in the paper"
     assert summary["min_separation_m"] >= SAFE
-    assert np.all(_distance_to_pads_at(ticks, 10.0) <= 0.02)
+    assert np.all(_distance_to_pads_at(ticks, 10.0) <= RESTING_M)
     assert all(summary["landed"].values())
     assert summary["qp"]["not_ok"] == 0 and summary["qp"]["max_violation"] <= 1e-6
 
@@ -42,7 +47,7 @@ def test_kinematic_scenario1_reproduces_the_paper(tmp_path):
 def test_kinematic_scenario2_lands_on_the_moving_pads(tmp_path):
     summary, ticks = _run(tmp_path, "scenario2", "kinematic", "control.barrier.order=1")
     assert summary["min_separation_m"] >= SAFE
-    assert np.all(_distance_to_pads_at(ticks, 10.0) <= 0.02)
+    assert np.all(_distance_to_pads_at(ticks, 10.0) <= RESTING_M)
     assert all(summary["landed"].values())
     assert np.any(np.abs(ticks.pad_velocity[:, :, 0]) > 0.1), "the pads move"
 

@@ -24,8 +24,10 @@ SUPERVISOR_TIMEOUT_S = 120.0  # wall seconds; an idle machine needs about 20
 @pytest.mark.slow
 @pytest.mark.parametrize("link", ["pymavlink", "mavsdk"])
 def test_supervisor_lands_every_uav_of_scenario2_against_the_simulator(tmp_path, link):
-    # the MAVSDK link does not relay motion capture: it flies the scenario under GPS positioning
-    positioning = [f"uavs.{k}.positioning=gps" for k in range(3)] if link == "mavsdk" else []
+    # the MAVSDK link does not relay motion capture: it flies the scenario under GPS positioning, whose
+    # radii grow by about 1.3 m each, on UGVs 4 m apart instead of 2 m (docs/px4.md)
+    positioning = ([f"uavs.{k}.positioning=gps" for k in range(3)]
+                   + ["ugvs.0.start=[0.0, 4.0, 0.1]", "ugvs.2.start=[0.0, -4.0, 0.1]"]) if link == "mavsdk" else []
     config_path = loopback_config(tmp_path, "scenario2-px4", f"supervisor.link={link}", *positioning)
     run_dir = tmp_path / "run"
     sim = start_sim(config_path, tmp_path / "sim.out", tmp_path / "sim.err", SPEED)

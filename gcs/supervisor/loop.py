@@ -270,7 +270,8 @@ class Supervisor:
         reach = np.array([stale_reach(s, self._last_setpoint[k]) for k, s in enumerate(states)])
         grown = np.where(fresh, self._latency_margin(states, measured), np.minimum(sigma * age, reach))
         radius = self.radius + self.uncertainty + grown
-        resting = self.contact.update(now, self.in_touchdown & flying & fresh, velocity[:, 2] - pad_velocity[:, 2])
+        resting = self.contact.update(now, self.in_touchdown & flying & fresh, velocity[:, 2] - pad_velocity[:, 2],
+                                      np.hypot(*(position[:, :2] - pad_position[:, :2]).T))
         approach = np.where(self.in_touchdown[:, None], pad_position, pad_position + self._approach_offset)
         approach[resting, :2] = position[resting, :2]
         target_position = np.where(pad_fresh[:, None], approach, pad_position + self._hold_offset)
@@ -347,6 +348,8 @@ class Supervisor:
                           pads: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
         pad_position, _, pad_fresh = pads
         distance = self._pad_distance(states, pad_position)
+        rested = self.contact.in_contact & np.isfinite(self.contact.distance_at_contact)
+        distance = np.where(rested, self.contact.distance_at_contact, distance)  # where it came to rest on the pad
         on_pad = (distance <= self.pad_radius + self.horizontal_uncertainty).tolist()
         distance, uncertainty = distance.tolist(), self.uncertainty.tolist()
         is_fresh, was_fresh, is_pad_fresh = fresh.tolist(), self._was_fresh.tolist(), pad_fresh.tolist()
