@@ -14,7 +14,7 @@ from gcs.frames import quaternion_enu_flu_to_ned_frd, quaternion_ned_frd_to_enu_
 from gcs.links.mavlink import MavlinkUavLink
 from gcs.links.mock import MockFleet
 from gcs.links.odometry import odometry_fields
-from gcs.links.zenoh_mocap import MocapPoses
+from gcs.links.zenoh_mocap import SENDER_RESTART_S, MocapPoses
 from gcs.mocap import MocapPose, RejectedPose, body_of_key, decode_pose, encode_pose, pose_key
 from gcs.supervisor.loop import Supervisor
 from gcs.supervisor.mocap_relay import MocapRelay
@@ -90,6 +90,16 @@ def test_the_source_counts_what_it_drops_by_reason_and_keeps_the_newest_valid_po
     assert poses.rejections == {"not JSON": 1, "not a configured body": 1, "not newer than the last pose": 1,
                                 "quaternion norm 2.0000, not 1": 1}
     assert poses.latest("uav1").t == 2.0 and poses.latest("uav1").arrived == 0.1
+
+
+def test_a_restarted_sender_is_heard_again_once_its_old_stream_has_been_silent_for_a_second():
+    """A motion-capture bridge (or the simulator) that restarts sends from a clock started over."""
+    poses = MocapPoses(["uav1"])
+    key = pose_key("uav1")
+    assert poses.take(key, _payload(t=100.0), arrived=10.0) is not None
+    assert poses.take(key, _payload(t=0.5), arrived=10.5) is None  # half a second later: a stray old pose
+    assert poses.take(key, _payload(t=0.9), arrived=10.0 + SENDER_RESTART_S + 0.1) is not None
+    assert poses.latest("uav1").t == 0.9
 
 
 # ------------------------------------------------------------------ frames and ODOMETRY

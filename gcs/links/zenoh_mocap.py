@@ -4,7 +4,9 @@
 pose of every configured body (``uavs[k].mocap_body`` of the ``external_vision`` UAVs), stamped
 with the supervisor clock's time of arrival. Payloads that :func:`~gcs.mocap.decode_pose`
 rejects, poses of bodies nobody flies, and poses older (by the sender's ``t``) than the last one
-taken are dropped and counted by reason (``rejections``); at most :data:`REJECTION_LOG_EVERY`-th
+taken are dropped and counted by reason (``rejections``), unless the last one arrived more than
+:data:`SENDER_RESTART_S` ago: then the sender restarted (its clock with it) and its poses are
+taken again; at most :data:`REJECTION_LOG_EVERY`-th
 rejection of each reason is logged.
 
 Its Zenoh session is the supervisor's (``zenoh``) and also connects to ``mocap.connect`` (the
@@ -26,6 +28,8 @@ from gcs.mocap import POSE_KEY_EXPR, MocapPose, RejectedPose, body_of_key, decod
 log = logging.getLogger(__name__)
 
 QUEUE_LIMIT = 4096
+#: a body silent this long (s, receiver's clock) whose poses then come with an older ``t`` has a restarted sender
+SENDER_RESTART_S = 1.0
 REJECTION_LOG_EVERY = 100
 
 
@@ -57,7 +61,7 @@ class MocapPoses:
             self._reject(str(error).split(":")[0])
             return None
         previous = self._latest[body]
-        if previous is not None and pose.t <= previous.t:
+        if previous is not None and pose.t <= previous.t and arrived - previous.arrived <= SENDER_RESTART_S:
             self._reject("not newer than the last pose")
             return None
         self.received += 1
