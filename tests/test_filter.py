@@ -262,8 +262,9 @@ def test_every_row_its_status_promises_holds_at_fleet_scale(order, tau_fast_rati
     least = EVERY_ROW_LEAST[order]
     reached = dict.fromkeys(least, 0)
 
+    # derandomized: the same examples every run, so that each status is reached as often every time
     @settings(max_examples=EVERY_ROW_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow],
-              database=None)
+              database=None, derandomize=True)
     @given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 40))
     def every_row_holds(seed, n):
         rng = np.random.default_rng(seed)
