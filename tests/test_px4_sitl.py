@@ -26,8 +26,8 @@ SWAP_PADS_EAST_M = [8.0, 4.0, 0.0]
 GPS_TOUCHDOWN_M = 0.8
 #: under motion capture a pad is hit within this (m) at first ground contact: PX4's estimate lags the
 #: vehicle by 3-5 cm through the relay (motion capture -> Zenoh -> supervisor -> ODOMETRY), the touchdown
-#: zone is 5 cm wide, and a UAV drifts a few centimetres in its last 0.15 m of descent (measured worst
-#: per flight 0.09-0.18 m over seven flights)
+#: zone is 5 cm wide, and a UAV drifts a few centimetres in its last 0.3 m of descent (measured worst
+#: per flight 0.09-0.13 m over four flights with this approach)
 EXTERNAL_VISION_TOUCHDOWN_M = 0.2
 SEPARATION_M = 0.5
 CLEARANCE_FLOOR_M = 0.2

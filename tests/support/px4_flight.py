@@ -34,14 +34,14 @@ TRANSIT_CLEARANCE_M = {"gps": 1.5, "external_vision": 1.0}
 #: the final approach per positioning (docs/px4.md): under GPS a UAV comes over its pad at
 #: APPROACH_HEIGHT_M (its altitude may be 0.8 m off) and descends vertically from there, in a touchdown
 #: zone whose exit is wide, as a GPS estimate of a vehicle resting on its pad wanders by half a metre
-#: within seconds; under motion capture a UAV comes over its pad 0.15 m up and descends vertically once it is
+#: within seconds; under motion capture a UAV comes over its pad 0.3 m up and descends vertically once it is
 #: within 5 cm of the pad's axis and slower than 0.1 m/s
-APPROACH_HEIGHT_M = {"gps": 1.0, "external_vision": 0.15}
+APPROACH_HEIGHT_M = {"gps": 1.0, "external_vision": 0.3}
 #: how far each UAV climbs by its estimate before the law takes it (m): during take-off PX4's GPS
 #: altitude can run 0.8 m ahead of the vehicle
 TAKEOFF_HEIGHT_M = {"gps": 1.5, "external_vision": 1.0}
 TOUCHDOWN = {"gps": {"height_m": 1.15, "exit_radius_m": 1.0, "exit_height_m": 1.5},
-             "external_vision": {"radius_m": 0.05, "height_m": 0.25, "max_relative_speed_mps": 0.1, "exit_radius_m": 0.15,
+             "external_vision": {"radius_m": 0.05, "height_m": 0.35, "max_relative_speed_mps": 0.1, "exit_radius_m": 0.15,
                                  "exit_height_m": 0.5}}
 #: SIH keeps its home in 32-bit floats: the vehicles really boot this far north of it (m)
 SIH_HOME_NORTH_M = 0.13
