@@ -23,6 +23,7 @@ from collections import deque
 from typing import Callable
 
 from gcs.config import Config, zenoh_session_settings
+from gcs.links.zenoh_ugv import close_session
 from gcs.mocap import POSE_KEY_EXPR, MocapPose, RejectedPose, body_of_key, decode_pose
 
 log = logging.getLogger(__name__)
@@ -105,9 +106,4 @@ class ZenohMocapSource(MocapPoses):
 
     def close(self) -> None:
         session, self._session = getattr(self, "_session", None), None
-        if session is None:
-            return
-        try:
-            session.close()
-        except Exception as error:  # zenoh raises its own error type when a peer is frozen
-            log.warning("closing the Zenoh session: %s", error)
+        close_session(session)

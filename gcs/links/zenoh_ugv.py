@@ -203,9 +203,14 @@ class ZenohUgvSource(UgvInputTally):
 
     def close(self) -> None:
         session, self._session = getattr(self, "_session", None), None
-        if session is None:
-            return
-        try:
-            session.close()
-        except Exception as error:  # zenoh raises its own error type when a peer is frozen
-            log.warning("closing the Zenoh session: %s", error)
+        close_session(session)
+
+
+def close_session(session) -> None:
+    """Close a Zenoh session (None: nothing to close), logging instead of raising when it cannot."""
+    if session is None:
+        return
+    try:
+        session.close()
+    except Exception as error:  # zenoh raises its own error type when a peer is frozen
+        log.warning("closing the Zenoh session: %s", error)
